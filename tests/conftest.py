@@ -1,5 +1,23 @@
-"""Test configuration: the physics runs in float64, switched on here at the entry point."""
+"""Test configuration: the physics runs in float64, switched on here at the entry point.
+
+Compiled programs are kept in a persistent JAX compilation cache under
+``.pytest_cache/jax`` (exported as ``JAX_COMPILATION_CACHE_DIR`` so that subprocesses,
+such as the CLI and notebook kernels started by the tests, share it): the same solver
+compiled by two test modules, or by a test and a subprocess, is compiled once.
+"""
+
+import os
+from pathlib import Path
 
 import jax
 
+_CACHE = Path(__file__).resolve().parent.parent / ".pytest_cache" / "jax"
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+
 jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update(
+    "jax_persistent_cache_min_compile_time_secs",
+    float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]),
+)

@@ -5,6 +5,16 @@ inerjax does not switch JAX to float64 on import; call
 ``jax.config.update("jax_enable_x64", True)`` first (the ``inerjax`` command does).
 """
 
+from inerjax.hybrid import STATUS_NAMES, StepInfo, initial_state, step_map
+from inerjax.params import Params, Settings, batch_params
+from inerjax.simulate import (
+    NOT_RUN,
+    Rollout,
+    StepTrajectory,
+    rollout_trajectory,
+    simulate,
+    step_trajectory,
+)
 from inerjax.translational import (
     PAPER_B1_SWEEP,
     PAPER_CONDITIONS,
@@ -22,18 +32,30 @@ from inerjax.translational import (
 )
 
 __all__ = [
-    # Section IV: translational motion (translational.py)
+    "NOT_RUN",
     "PAPER_B1_SWEEP",
     "PAPER_CONDITIONS",
+    "STATUS_NAMES",
     "ConditionResult",
+    "Params",
+    "Rollout",
+    "Settings",
+    "StepInfo",
+    "StepTrajectory",
     "TranslationalAnalysis",
     "TranslationalCharacteristics",
     "TranslationalParams",
     "analyse_translational",
     "b1_sweep",
+    "batch_params",
     "characteristics",
     "closed_form",
+    "initial_state",
     "integrate_numerically",
+    "rollout_trajectory",
+    "simulate",
+    "step_map",
+    "step_trajectory",
     "translational_params",
     "validate_translational_params",
 ]

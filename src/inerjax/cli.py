@@ -205,9 +205,342 @@ def _run_translational(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- simulate (Sections II-III and V) ----------------------------------------------------------
+
+_PARAM_HELP = {
+    "m1": "foot mass",
+    "m2": "body mass",
+    "l0": "natural leg length",
+    "K": "leg spring constant",
+    "B": "inerter constant (inertance)",
+    "I": "body inertia about the hip",
+    "g": "gravitational acceleration",
+    "KP1": "stance body-attitude gain, eq (17)",
+    "KD1": "stance body-rate gain, eq (17)",
+    "KP2": "flight leg-angle gain, eq (18)",
+    "KD2": "flight leg-rate gain, eq (18)",
+    "slope": "slope angle phi, downhill is +x",
+}
+
+#: Columns of steps.csv: the StepInfo fields written per step, SI units.
+_STEP_COLUMNS = {
+    "speed": "m/s",
+    "step_length": "m",
+    "step_time": "s",
+    "stance_time": "s",
+    "flight_time": "s",
+    "theta_td": "rad",
+    "theta_lo": "rad",
+    "l_td": "m",
+    "l_lo": "m",
+    "alpha": "rad",
+    "max_compression": "m",
+    "foot_clearance": "m",
+    "dip_depth": "m",
+    "impact_loss": "J",
+}
+
+_LAST_STEP_FIELDS = ("speed", "step_length", "step_time", "stance_time", "flight_time")
+
+#: The paper's speed of the converged gait with its parameters (Section V) [m/s].
+_PAPER_SPEED = 0.89
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def _add_param_options(parser: argparse.ArgumentParser) -> None:
+    """``--<field>`` for every Params field, defaulting to the paper's values."""
+    from inerjax.params import PAPER_VALUES, PARAM_FIELDS, UNITS
+
+    for name in PARAM_FIELDS:
+        parser.add_argument(
+            f"--{name}",
+            type=float,
+            default=None,
+            metavar="VALUE",
+            help=f"{_PARAM_HELP[name]} [{UNITS[name]}] (default: {PAPER_VALUES[name]:g})",
+        )
+
+
+def _params_from_args(args: argparse.Namespace):
+    """Params from the ``--<field>`` options (validated: a bad value is a ValueError)."""
+    from inerjax.params import PARAM_FIELDS, Params
+
+    return Params(**{f: getattr(args, f) for f in PARAM_FIELDS if getattr(args, f) is not None})
+
+
+def _add_simulate(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "simulate",
+        help="Sections II-III, V: run the robot for N steps from the paper's initial state",
+        description=(
+            "Iterate the step map (stance, lift-off at F_z = 0, flight, touch-down, "
+            "inelastic impact; the conventions of src/inerjax/hybrid.py) for N steps from "
+            "the paper's initial state (th1 = 0.30 rad, l1 = 0.65 m, at rest in stance) and "
+            "write config.json, steps.csv (one row a step: status, speed, step length, "
+            "times, touch-down and lift-off postures, alpha, diagnostics), trajectory.png "
+            "and animation.gif (the last M steps) and speed.png (speed per step). "
+            "A step that fails (fall, leg collapse, scuff, no lift-off or touch-down, "
+            "alpha out of the arcsine's domain) ends the run: the steps before it are "
+            "kept, the failure is reported (status, failed_at_step) and the figures show "
+            "the last completed steps. Exit status: 0 when the simulation ran, whether or "
+            "not the robot kept running (read 'status' in the output); 2 for a bad "
+            "argument or invalid parameters; 1 if the run folder cannot be written."
+        ),
+    )
+    _add_output_options(parser, "runs/simulate")
+    parser.add_argument(
+        "--steps",
+        type=_positive_int,
+        default=150,
+        metavar="N",
+        help="number of steps to run (default: 150, as in the paper)",
+    )
+    parser.add_argument(
+        "--last",
+        type=_positive_int,
+        default=5,
+        metavar="M",
+        help="number of final completed steps drawn in trajectory.png and animation.gif "
+        "(default: 5)",
+    )
+    _add_param_options(parser)
+    parser.set_defaults(handler=_run_simulate)
+
+
+def _step_rows(info, count: int) -> list[dict[str, Any]]:
+    """The first ``count`` steps of a rollout's StepInfo as records (NaN where unknown)."""
+    import numpy as np
+
+    from inerjax.simulate import status_name
+
+    status = np.asarray(info.status)
+    columns = {name: np.asarray(getattr(info, name), float) for name in _STEP_COLUMNS}
+    return [
+        {
+            "step": k + 1,
+            "status": status_name(status[k]),
+            **{name: float(values[k]) for name, values in columns.items()},
+        }
+        for k in range(count)
+    ]
+
+
+def _write_steps_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["step", "status", *_STEP_COLUMNS])
+        for row in rows:
+            writer.writerow([row["step"], row["status"], *(repr(row[c]) for c in _STEP_COLUMNS)])
+
+
+def _simulate_figures(out: Path, rollout, params, rows, completed: int, last: int, n: int):
+    from inerjax import plots
+    from inerjax.params import PARAM_FIELDS, Params
+    from inerjax.simulate import rollout_trajectory
+
+    shown = min(last, completed)
+    first = completed - shown
+    traj = rollout_trajectory(rollout, params, first=first, count=shown)
+    span = f"step {first + 1}" if shown == 1 else f"steps {first + 1}-{completed}"
+    plots.plot_step_trajectory(
+        traj, params, out / "trajectory.png", title=f"Running model: {span} of {n}"
+    )
+    paper = all(float(getattr(params, f)) == float(getattr(Params(), f)) for f in PARAM_FIELDS)
+    speeds = [row["speed"] for row in rows[:completed]]
+    plots.plot_speed(
+        speeds,
+        out / "speed.png",
+        reference=_PAPER_SPEED if paper else None,
+        title=f"Running speed per step ({completed} of {n} steps completed)",
+    )
+    plots.animate_steps(traj, params, out / "animation.gif")
+    return ["trajectory.png", "speed.png", "animation.gif"]
+
+
+def _print_simulate_summary(summary: dict[str, Any], rows, params, written, out) -> None:
+    n, done = summary["steps_requested"], summary["steps_completed"]
+    print(
+        f"simulate: {done} of {n} steps completed, status: {summary['status']} "
+        f"(K = {float(params.K):g} N/m, B = {float(params.B):g} kg, "
+        f"slope = {float(params.slope):g} rad)"
+    )
+    if summary["failed_at_step"] is not None:
+        k = summary["failed_at_step"]
+        kept = f"steps 1-{k - 1} completed and kept" if k > 1 else "no step completed"
+        print(f"failed at step {k}: {summary['status']} ({kept})")
+    last = summary["last_step"]
+    if last is not None:
+        row = rows[last["step"] - 1]
+        print(
+            f"last completed step ({last['step']}): speed {last['speed']:.4f} m/s, "
+            f"step length {last['step_length']:.4f} m, step time {last['step_time']:.4f} s "
+            f"(stance {last['stance_time']:.4f} s, flight {last['flight_time']:.4f} s)"
+        )
+        print(
+            f"  leg angle at touch-down {row['theta_td']:.4f} rad, at lift-off "
+            f"{row['theta_lo']:.4f} rad, alpha {row['alpha']:.4f} rad, "
+            f"max compression {row['max_compression']:.4f} m"
+        )
+        if last["step"] > 1:
+            change = last["speed"] - rows[last["step"] - 2]["speed"]
+            print(f"  speed change from the step before: {change:+.2e} m/s")
+    if written:
+        print(f"wrote {out}/: {' '.join(written)}")
+
+
+def _run_simulate(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    import numpy as np
+
+    from inerjax.hybrid import OK
+    from inerjax.params import PARAM_FIELDS, UNITS, Settings
+    from inerjax.simulate import simulate, status_name
+
+    params = _params_from_args(args)
+    settings = Settings()
+    rollout = simulate(params, steps=args.steps, settings=settings)
+    n = args.steps
+    completed = int(rollout.completed)
+    status = int(rollout.status)
+    failed = status != OK
+    rows = _step_rows(rollout.info, completed + 1 if failed else completed)
+    summary = {
+        "status": status_name(status),
+        "steps_completed": completed,
+        "steps_requested": n,
+        "failed_at_step": completed + 1 if failed else None,
+        "last_step": (
+            {"step": completed, **{f: rows[completed - 1][f] for f in _LAST_STEP_FIELDS}}
+            if completed
+            else None
+        ),
+    }
+    written: list[str] = []
+    if not args.no_write:
+        out: Path = args.out
+        out.mkdir(parents=True, exist_ok=True)
+        config = _run_config(
+            args,
+            command="simulate",
+            params={f: float(getattr(params, f)) for f in PARAM_FIELDS},
+            param_units=dict(UNITS),
+            settings=dataclasses.asdict(settings),
+            initial_state=[float(v) for v in rollout.states[0]],
+            dtype=str(rollout.states.dtype),
+            numpy_version=np.__version__,
+            steps_csv_units={"step": "1-based", "status": "name", **_STEP_COLUMNS},
+            result=summary,
+        )
+        _write_json(out / "config.json", config)
+        _write_steps_csv(out / "steps.csv", rows)
+        written = ["config.json", "steps.csv"]
+        if completed:
+            written += _simulate_figures(out, rollout, params, rows, completed, args.last, n)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_simulate_summary(summary, rows, params, written, args.out)
+        if not args.no_write and not completed:
+            print("no step completed: trajectory.png, speed.png and animation.gif not drawn")
+    return 0
+
+
+# -- gait (periodic gaits) ----------------------------------------------------------------------
+
+
+def _add_gait(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "gait",
+        help="find the 1-periodic gait of one design, its stability and gradients",
+        description=(
+            "Solve P(z) = z for the Poincare map P (post-impact section) by Newton's method "
+            "with exact Jacobians, starting from a rollout of the paper's initial state, "
+            "and report the gait's speed, step length and times, its Floquet multipliers "
+            "and the gradients of speed, step length, step time and floquet_max with "
+            "respect to K [per N/m] and B [per kg] by implicit differentiation. "
+            "Exit status 0 when the solve ran (read 'status': a design without a gait is "
+            "a result), 2 for a bad argument."
+        ),
+    )
+    _add_param_options(parser)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.set_defaults(handler=_run_gait)
+
+
+def _gait_record(g, grads) -> dict[str, Any]:
+    import numpy as np
+
+    from inerjax import gait as gait_mod
+
+    ok = int(g.status) == gait_mod.CONVERGED
+    value = lambda x: float(x) if ok else None
+    floquet = np.asarray(g.floquet)
+    return {
+        "status": gait_mod.status_name(g.status, g.step_status),
+        "converged": ok,
+        "z": [float(x) for x in np.asarray(g.z)] if ok else None,
+        "residual": float(g.residual),
+        "iterations": int(g.iterations),
+        **{f: value(getattr(g, f)) for f in gait_mod.GAIT_OUTPUTS},
+        "floquet": [[float(x.real), float(x.imag)] for x in floquet] if ok else None,
+        "floquet_max": value(g.floquet_max),
+        "stable": bool(g.stable),
+        "grad": {out: {name: value(v) for name, v in per.items()} for out, per in grads.items()},
+    }
+
+
+def _print_gait(rec: dict[str, Any], params) -> None:
+    print(
+        f"gait: {rec['status']} (K = {float(params.K):g} N/m, B = {float(params.B):g} kg, "
+        f"slope = {float(params.slope):g} rad), residual {rec['residual']:.1e} after "
+        f"{rec['iterations']} evaluations"
+    )
+    if not rec["converged"]:
+        return
+    print(
+        f"  speed {rec['speed']:.6f} m/s, step length {rec['step_length']:.6f} m, "
+        f"step time {rec['step_time']:.6f} s (stance {rec['stance_time']:.6f} s, "
+        f"flight {rec['flight_time']:.6f} s), max compression {rec['max_compression']:.5f} m"
+    )
+    mods = ", ".join(f"{abs(complex(*f)):.4f}" for f in rec["floquet"])
+    stable = "stable" if rec["stable"] else "unstable"
+    print(
+        f"  Floquet multipliers |lambda|: {mods} -> floquet_max {rec['floquet_max']:.6f} ({stable})"
+    )
+    units = {"speed": "m/s", "step_length": "m", "step_time": "s", "floquet_max": "1"}
+    for out, per in rec["grad"].items():
+        print(
+            f"  d{out}/dK = {per['K']:+.6e} {units[out]}/(N/m), "
+            f"d{out}/dB = {per['B']:+.6e} {units[out]}/kg"
+        )
+
+
+def _run_gait(args: argparse.Namespace) -> int:
+    from inerjax.gait import gait_gradients
+
+    params = _params_from_args(args)
+    g, grads = gait_gradients(params, names=("K", "B"))
+    rec = _gait_record(g, grads)
+    if args.json:
+        print(json.dumps(rec))
+    else:
+        _print_gait(rec, params)
+    return 0
+
+
 # -- entry point --------------------------------------------------------------------------------
 
-_SUBCOMMANDS = (_add_translational,)
+_SUBCOMMANDS = (_add_translational, _add_simulate, _add_gait)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -222,11 +555,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _enable_compilation_cache() -> None:
+    """Keep compiled programs on disk (``$INERJAX_CACHE_DIR``, default
+    ``~/.cache/inerjax/jax``; set it empty to disable), so that a second run of a
+    command skips most of JAX's compilation."""
+    import os
+
+    path = os.environ.get("INERJAX_CACHE_DIR", str(Path.home() / ".cache" / "inerjax" / "jax"))
+    if path and not jax.config.jax_compilation_cache_dir:
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line with ``argv`` (default ``sys.argv[1:]``); return the exit
     status (0 success, 2 bad argument or parameters, 1 other failure). float64 is turned
     on here, at the entry point."""
     jax.config.update("jax_enable_x64", True)
+    _enable_compilation_cache()
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

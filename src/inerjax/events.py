@@ -29,10 +29,17 @@ ScalarFn = Callable[[jax.Array, Any], jax.Array]
 
 
 def locate_crossing(
-    f: VectorField, e: ScalarFn, y: jax.Array, h: jax.Array, args: Any, iterations: int
+    f: VectorField,
+    e: ScalarFn,
+    y: jax.Array,
+    h: jax.Array,
+    args: Any,
+    iterations: int,
+    bracket: tuple[jax.Array, jax.Array] | None = None,
 ) -> jax.Array:
     """The step ``tau`` in ``[0, h]`` at which ``e(rk_step(f, y, tau, args))`` is zero,
-    given ``e > 0`` at ``tau = 0`` and ``e <= 0`` at ``tau = h``.
+    given ``e > 0`` at ``tau = 0`` and ``e <= 0`` at ``tau = h``. ``bracket`` gives
+    those two values where the caller has them already (the phase loop does).
 
     The root is differentiable in ``y``, ``args`` (and ``h``) by the implicit
     function theorem (``lax.custom_root``). Where the bracket does not hold (a member
@@ -44,7 +51,7 @@ def locate_crossing(
 
     def solve(fn, tau0):
         lo, hi = jnp.zeros_like(tau0), jnp.full_like(tau0, h)
-        e_lo, e_hi = fn(lo), fn(hi)
+        e_lo, e_hi = (fn(lo), fn(hi)) if bracket is None else jax.lax.stop_gradient(bracket)
         valid = (e_lo > 0) & (e_hi <= 0)
         # Start from the secant through the bracket (a regula-falsi guess).
         denom = jnp.where(valid, e_lo - e_hi, 1.0)
@@ -79,27 +86,35 @@ def locate_crossing(
 class PhaseResult(NamedTuple):
     """A phase integrated to its event. ``y_before`` is the state at the last step
     before the crossing and ``steps`` the number of full steps to it; the event is at
-    ``steps * h + tau``. ``status`` is 0 or the failure code that stopped the phase."""
+    ``steps * h + tau``. ``status`` is 0 or the failure code that stopped the phase.
+    ``bracket`` holds the event values at the two ends of the crossing step; the
+    ``extremum_*`` fields the same for the tracked extremum."""
 
     y_before: jax.Array
     steps: jax.Array
     crossed: jax.Array
     status: jax.Array
+    bracket: tuple[jax.Array, jax.Array]
     pre_arm_min: jax.Array  # the lowest event value before the guard was armed
     extremum_y: jax.Array  # the state at the step before the tracked extremum
+    extremum_bracket: tuple[jax.Array, jax.Array]
     extremum_found: jax.Array
 
 
 class _Carry(NamedTuple):
     y: jax.Array
+    e: jax.Array
+    d: jax.Array
     k: jax.Array
     armed: jax.Array
     done: jax.Array
     crossed: jax.Array
     status: jax.Array
+    e_after: jax.Array
     pre_arm_min: jax.Array
     ext_y: jax.Array
     ext_val: jax.Array
+    ext_bracket: tuple[jax.Array, jax.Array]
     ext_found: jax.Array
 
 
@@ -109,13 +124,13 @@ def integrate_to_event(
     args: Any,
     *,
     event: ScalarFn,
-    arm_threshold: float,
+    arm_threshold: jax.Array,
     failure: Callable[[jax.Array, jax.Array, Any], jax.Array],
-    timeout_status: int,
+    timeout_status: jax.Array,
     h: float,
     max_steps: int,
     active: jax.Array,
-    extremum: tuple[ScalarFn, ScalarFn] | None = None,
+    extremum: tuple[ScalarFn, ScalarFn],
 ) -> PhaseResult:
     """Integrate ``dy/dt = f(y, args)`` from ``y0`` until ``event`` crosses zero
     downward after having exceeded ``arm_threshold``.
@@ -123,21 +138,25 @@ def integrate_to_event(
     ``failure(y, pre_arm_min, args)`` returns 0 or a failure code, checked at every
     step; running past ``max_steps`` gives ``timeout_status``. A member with
     ``active = False`` does not integrate at all (its phase is skipped).
-    ``extremum = (s, ds)`` tracks the lowest interior minimum of ``s(y)``, located at a
-    zero of ``ds`` (its time derivative) crossing upward.
+    ``extremum = (s, d)`` tracks the lowest interior minimum of ``s(y)``, where ``d``
+    (minus its rate, or a positive multiple of that) crosses zero downward.
     """
+    s_fn, d_fn = extremum
     e0 = event(y0, args)
-    s_fn, ds_fn = extremum if extremum is not None else (None, None)
     carry = _Carry(
         y=y0,
+        e=e0,
+        d=d_fn(y0, args),
         k=jnp.zeros((), jnp.int32),
         armed=e0 > arm_threshold,
         done=~active,
         crossed=jnp.zeros((), bool),
         status=jnp.zeros((), jnp.int32),
+        e_after=e0,
         pre_arm_min=jnp.minimum(e0, 0.0),
         ext_y=y0,
         ext_val=jnp.asarray(jnp.inf, y0.dtype),
+        ext_bracket=(e0, e0),
         ext_found=jnp.zeros((), bool),
     )
 
@@ -146,33 +165,34 @@ def integrate_to_event(
 
     def body(c: _Carry):
         y_new = rk_step(f, c.y, h, args)
-        e_new = event(y_new, args)
+        e_new, d_new = event(y_new, args), d_fn(y_new, args)
         crossed = c.armed & (e_new <= 0)
         pre_arm_min = jnp.where(c.armed, c.pre_arm_min, jnp.minimum(c.pre_arm_min, e_new))
         status = jnp.where(crossed, 0, failure(y_new, pre_arm_min, args)).astype(jnp.int32)
         timeout = (status == 0) & ~crossed & (c.k + 1 >= max_steps)
         status = jnp.where(timeout, timeout_status, status).astype(jnp.int32)
-        done = crossed | (status != 0)
-        ext_y, ext_val, ext_found = c.ext_y, c.ext_val, c.ext_found
-        if s_fn is not None:
-            turn = (ds_fn(c.y, args) < 0) & (ds_fn(y_new, args) >= 0) & ~crossed
-            val = jnp.minimum(s_fn(c.y, args), s_fn(y_new, args))
-            better = turn & (val < ext_val)
-            ext_y = jnp.where(better, c.y, ext_y)
-            ext_val = jnp.where(better, val, ext_val)
-            ext_found = ext_found | better
+        turn = (c.d > 0) & (d_new <= 0) & ~crossed
+        val = jnp.minimum(s_fn(c.y, args), s_fn(y_new, args))
+        better = turn & (val < c.ext_val)
+        keep_old = lambda old, new: jnp.where(crossed, old, new)  # noqa: E731
         return _Carry(
             # On a crossing keep the state before it: the event is located from there.
-            y=jnp.where(crossed, c.y, y_new),
-            k=jnp.where(crossed, c.k, c.k + 1),
+            y=keep_old(c.y, y_new),
+            e=keep_old(c.e, e_new),
+            d=keep_old(c.d, d_new),
+            k=keep_old(c.k, c.k + 1),
             armed=c.armed | (e_new > arm_threshold),
-            done=done,
+            done=crossed | (status != 0),
             crossed=crossed,
             status=status,
+            e_after=e_new,
             pre_arm_min=pre_arm_min,
-            ext_y=ext_y,
-            ext_val=ext_val,
-            ext_found=ext_found,
+            ext_y=jnp.where(better, c.y, c.ext_y),
+            ext_val=jnp.where(better, val, c.ext_val),
+            ext_bracket=jax.tree_util.tree_map(
+                lambda a, b: jnp.where(better, a, b), (c.d, d_new), c.ext_bracket
+            ),
+            ext_found=c.ext_found | better,
         )
 
     c = jax.lax.while_loop(cond, body, carry)
@@ -181,7 +201,9 @@ def integrate_to_event(
         steps=c.k,
         crossed=c.crossed,
         status=c.status,
+        bracket=(c.e, c.e_after),
         pre_arm_min=c.pre_arm_min,
         extremum_y=c.ext_y,
+        extremum_bracket=c.ext_bracket,
         extremum_found=c.ext_found,
     )

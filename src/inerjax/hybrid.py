@@ -30,7 +30,7 @@ from inerjax.events import integrate_to_event, locate_crossing
 from inerjax.integrate import rk_step
 from inerjax.params import Params, Settings
 
-OK, FALL, COLLAPSE, NO_LIFTOFF, NO_TOUCHDOWN, ALPHA_DOMAIN, SCUFF = range(7)
+OK, FALL, COLLAPSE, NO_LIFTOFF, NO_TOUCHDOWN, ALPHA_DOMAIN, SCUFF, INVALID_STATE = range(8)
 STATUS_NAMES = {
     OK: "ok",
     FALL: "fall",
@@ -39,6 +39,7 @@ STATUS_NAMES = {
     NO_TOUCHDOWN: "no touch-down",
     ALPHA_DOMAIN: "alpha out of domain",
     SCUFF: "scuff",
+    INVALID_STATE: "non-finite state",
 }
 
 #: The paper's initial state (Section V): at rest in stance, th1 = 0.30, l1 = 0.65.
@@ -72,24 +73,58 @@ class StepInfo(NamedTuple):
     touchdown_state: jax.Array  # flight state [q, qdot] just before impact
 
 
-# -- stance: the foot fixed at the origin, y = [th1, th2, l1, th1d, th2d, l1d] --------
+STANCE, FLIGHT = 0, 1
 
 
-def _stance_q(y):
-    zero = jnp.zeros_like(y[0])
-    return jnp.stack([y[0], y[1], y[2], zero, zero]), jnp.stack([y[3], y[4], y[5], zero, zero])
+class PhaseArgs(NamedTuple):
+    """What the vector field and the events of a phase see besides the state."""
+
+    p: Params
+    alpha: jax.Array  # flight's target leg angle, eq (21)
+    phase: jax.Array  # STANCE or FLIGHT (traced: one compiled field serves both)
+
+
+def phase_field(y: jax.Array, args: PhaseArgs) -> jax.Array:
+    """d/dt [q, qdot] in either phase, with that phase's controller (eq 17 or 18)."""
+    q, qd = y[:5], y[5:]
+    stance = args.phase == STANCE
+    u1 = jnp.where(
+        stance,
+        control.stance_torque(q, qd, args.p),
+        control.flight_torque(q, qd, args.alpha, args.p),
+    )
+    qdd, _ = model.acceleration(q, qd, u1, args.p, stance)
+    return jnp.concatenate([qd, qdd])
+
+
+def _full_state(y6: jax.Array) -> jax.Array:
+    """A stance state [th1, th2, l1, rates] as [q, qdot] with the foot at rest at 0."""
+    zero2 = jnp.zeros(2, y6.dtype)
+    return jnp.concatenate([y6[:3], zero2, y6[3:], zero2])
 
 
 def stance_field(y: jax.Array, p: Params) -> jax.Array:
-    q, qd = _stance_q(y)
-    acc, _ = model.stance_acceleration(q, qd, control.stance_torque(q, qd, p), p)
-    return jnp.concatenate([y[3:], acc[:3]])
+    """The stance vector field on [th1, th2, l1, th1dot, th2dot, l1dot] (foot fixed)."""
+    f = phase_field(_full_state(y), PhaseArgs(p, jnp.zeros_like(y[0]), STANCE))
+    return jnp.concatenate([f[:3], f[5:8]])
+
+
+def flight_field(y: jax.Array, args) -> jax.Array:
+    """The flight vector field on [q, qdot]; ``args = (params, alpha)``."""
+    p, alpha = args
+    return phase_field(y, PhaseArgs(p, alpha, FLIGHT))
+
+
+def _normal_force(y: jax.Array, p: Params) -> jax.Array:
+    q, qd = y[:5], y[5:]
+    u1 = control.stance_torque(q, qd, p)
+    return model.acceleration(q, qd, u1, p, jnp.asarray(True))[1]
 
 
 def ground_force(y: jax.Array, p: Params) -> jax.Array:
-    """[F_x, F_z], the ground force on the foot in stance (eq 6) [N]."""
-    q, qd = _stance_q(y)
-    return model.stance_acceleration(q, qd, control.stance_torque(q, qd, p), p)[1]
+    """[F_x, F_z], the ground force on the foot in stance (eq 6) [N], from a stance
+    state [th1, th2, l1, rates]."""
+    return _normal_force(_full_state(y), p)
 
 
 def liftoff_event(y: jax.Array, p: Params) -> jax.Array:
@@ -97,40 +132,33 @@ def liftoff_event(y: jax.Array, p: Params) -> jax.Array:
     return ground_force(y, p)[1]
 
 
-def _stance_failure(settings: Settings):
-    def failure(y, _pre_arm_min, p):
-        hip = y[2] * jnp.cos(y[0])
-        return jnp.where(
-            hip < settings.fall_height * p.l0,
-            FALL,
-            jnp.where(y[2] < settings.collapse_length * p.l0, COLLAPSE, OK),
-        )
-
-    return failure
-
-
-# -- flight: y = [q, qdot], args = (params, alpha) -------------------------------------
-
-
-def flight_field(y: jax.Array, args) -> jax.Array:
-    p, alpha = args
-    q, qd = y[:5], y[5:]
-    u1 = control.flight_torque(q, qd, alpha, p)
-    return jnp.concatenate([qd, model.flight_acceleration(q, qd, u1, p)])
-
-
 def touchdown_event(y: jax.Array, args) -> jax.Array:
     """z1: touch-down where the foot reaches the ground moving down."""
     return y[4]
 
 
-def _flight_failure(settings: Settings):
-    def failure(y, pre_arm_min, args):
-        p, _ = args
+def _event(y: jax.Array, args: PhaseArgs) -> jax.Array:
+    # Stance ends where F_z crosses zero downward, flight where z1 does.
+    return jnp.where(args.phase == STANCE, _normal_force(y, args.p)[1], y[4])
+
+
+def _extremum_value(y: jax.Array, args: PhaseArgs) -> jax.Array:
+    # The tracked extremum: the shortest leg in stance, the highest foot in flight.
+    return jnp.where(args.phase == STANCE, y[2], -y[4])
+
+
+def _extremum_event(y: jax.Array, args: PhaseArgs) -> jax.Array:
+    # Minus the rate of ``_extremum_value``: it crosses zero downward at a minimum.
+    return jnp.where(args.phase == STANCE, -y[7], y[9])
+
+
+def _failure(settings: Settings):
+    def failure(y, pre_arm_min, args: PhaseArgs):
         hip = y[4] + y[2] * jnp.cos(y[0])
-        code = jnp.where(pre_arm_min < -settings.scuff_depth, SCUFF, OK)
-        code = jnp.where(y[2] < settings.collapse_length * p.l0, COLLAPSE, code)
-        return jnp.where(hip < settings.fall_height * p.l0, FALL, code)
+        scuff = (args.phase == FLIGHT) & (pre_arm_min < -settings.scuff_depth)
+        code = jnp.where(scuff, SCUFF, OK)
+        code = jnp.where(y[2] < settings.collapse_length * args.p.l0, COLLAPSE, code)
+        return jnp.where(hip < settings.fall_height * args.p.l0, FALL, code)
 
     return failure
 
@@ -152,8 +180,65 @@ def impact_map(q: jax.Array, qd_minus: jax.Array, p: Params) -> tuple[jax.Array,
 # -- the step map ---------------------------------------------------------------------
 
 
-def _phase_time(result, tau, h):
-    return result.steps.astype(tau.dtype) * h + tau
+class _Cycle(NamedTuple):
+    y: jax.Array  # [q, qdot] at the end of the phases run so far
+    status: jax.Array
+    alpha: jax.Array
+    times: jax.Array  # duration of each phase
+    extremum: jax.Array  # the tracked extremum of each phase (NaN where none)
+    pre_arm_min: jax.Array  # per phase
+    events: jax.Array  # [q, qdot] at each phase's event
+    phase_status: jax.Array  # status after each phase
+
+
+def _run_phase(i, c: _Cycle, z, p: Params, settings: Settings) -> _Cycle:
+    """Integrate phase ``i`` (STANCE or FLIGHT) from ``c.y`` to its event."""
+    h, it = settings.h, settings.event_iterations
+    args = PhaseArgs(p, c.alpha, i)
+    stance = i == STANCE
+    res = integrate_to_event(
+        phase_field,
+        c.y,
+        args,
+        event=_event,
+        arm_threshold=jnp.where(stance, 0.0, settings.arm_height),
+        failure=_failure(settings),
+        timeout_status=jnp.where(stance, NO_LIFTOFF, NO_TOUCHDOWN),
+        h=h,
+        max_steps=settings.max_steps,
+        active=c.status == OK,
+        extremum=(_extremum_value, _extremum_event),
+    )
+
+    # The event and the extremum are located together (one compiled locator).
+    def locate(y, bracket, which):
+        e = lambda yy, a: jnp.where(which == 0, _event(yy, a), _extremum_event(yy, a))  # noqa: E731
+        tau = locate_crossing(phase_field, e, y, h, args, it, bracket)
+        return rk_step(phase_field, y, tau, args), tau
+
+    ys = jnp.stack([res.y_before, res.extremum_y])
+    brackets = jax.tree_util.tree_map(
+        lambda a, b: jnp.stack([a, b]), res.bracket, res.extremum_bracket
+    )
+    y_at, taus = jax.vmap(locate)(ys, brackets, jnp.arange(2))
+    y_event = y_at[0]
+    extremum = jnp.where(res.extremum_found, _extremum_value(y_at[1], args), jnp.nan)
+
+    status = jnp.where(c.status == OK, res.status, c.status)
+    # Eqs (20)-(21) at lift-off: alpha from this stance's touch-down and lift-off postures.
+    alpha_new, alpha_ok = control.desired_leg_angle(z[0], z[2], y_event[0], y_event[2], p)
+    alpha = jnp.where(stance, alpha_new, c.alpha)
+    status = jnp.where(stance & (status == OK) & ~alpha_ok, ALPHA_DOMAIN, status)
+    return _Cycle(
+        y=y_event,
+        status=status.astype(jnp.int32),
+        alpha=alpha,
+        times=c.times.at[i].set(res.steps.astype(y_event.dtype) * h + taus[0]),
+        extremum=c.extremum.at[i].set(extremum),
+        pre_arm_min=c.pre_arm_min.at[i].set(res.pre_arm_min),
+        events=c.events.at[i].set(y_event),
+        phase_status=c.phase_status.at[i].set(status),
+    )
 
 
 def step_map(
@@ -163,68 +248,30 @@ def step_map(
 
     Returns ``(z_next, info)``. Where ``info.status`` is not ``OK`` the numbers in
     ``z_next`` and ``info`` are NaN (the failure is reported by the status).
-    Pure and jit-able; ``vmap`` over ``z`` and ``p`` and ``jacfwd`` work.
+    Pure and jit-able; ``vmap`` over ``z`` and ``p`` and ``jacfwd`` work. The two
+    phases run in one ``fori_loop`` over the same compiled phase integrator.
     """
-    h, it = settings.h, settings.event_iterations
     dtype = z.dtype
-
-    # Stance, eq (17), to lift-off, eq (13).
-    stance = integrate_to_event(
-        stance_field,
-        z,
-        p,
-        event=liftoff_event,
-        arm_threshold=0.0,
-        failure=_stance_failure(settings),
-        timeout_status=NO_LIFTOFF,
-        h=h,
-        max_steps=settings.max_steps,
-        active=jnp.ones((), bool),
-        extremum=(lambda y, _: y[2], lambda y, _: y[5]),
+    # A non-finite state (a diverged Newton iterate, say) is not integrated at all:
+    # it would otherwise run every phase to its time-out and hold a vmap batch.
+    finite = jnp.all(jnp.isfinite(z))
+    nan2 = jnp.full(2, jnp.nan, dtype)
+    cycle0 = _Cycle(
+        y=_full_state(z),
+        status=jnp.where(finite, OK, INVALID_STATE).astype(jnp.int32),
+        alpha=jnp.zeros((), dtype),
+        times=jnp.zeros(2, dtype),
+        extremum=nan2,
+        pre_arm_min=jnp.zeros(2, dtype),
+        events=jnp.zeros((2, 10), dtype),
+        phase_status=jnp.zeros(2, jnp.int32),
     )
-    tau_s = locate_crossing(stance_field, liftoff_event, stance.y_before, h, p, it)
-    y_lo = rk_step(stance_field, stance.y_before, tau_s, p)
-    stance_time = _phase_time(stance, tau_s, h)
-
-    # Maximum compression: the lowest interior minimum of l1 or an end of the stance.
-    neg_l1dot = lambda y, _: -y[5]  # noqa: E731
-    tau_c = locate_crossing(stance_field, neg_l1dot, stance.extremum_y, h, p, it)
-    l_min_inner = rk_step(stance_field, stance.extremum_y, tau_c, p)[2]
-    l_min = jnp.minimum(z[2], y_lo[2])
-    l_min = jnp.where(stance.extremum_found, jnp.minimum(l_min, l_min_inner), l_min)
-
-    # Eqs (20)-(21): alpha from this stance's touch-down and lift-off postures.
-    alpha, alpha_ok = control.desired_leg_angle(z[0], z[2], y_lo[0], y_lo[2], p)
-    stance_ok = stance.status == OK
-    status = jnp.where(stance_ok, jnp.where(alpha_ok, OK, ALPHA_DOMAIN), stance.status)
-
-    # Flight, eq (18), from lift-off (foot at rest on the ground) to touch-down.
-    zero2 = jnp.zeros(2, dtype)
-    y_f0 = jnp.concatenate([y_lo[:3], zero2, y_lo[3:], zero2])
-    args = (p, alpha)
-    flight = integrate_to_event(
-        flight_field,
-        y_f0,
-        args,
-        event=touchdown_event,
-        arm_threshold=settings.arm_height,
-        failure=_flight_failure(settings),
-        timeout_status=NO_TOUCHDOWN,
-        h=h,
-        max_steps=settings.max_steps,
-        active=status == OK,
-        extremum=(lambda y, _: -y[4], lambda y, _: -y[9]),
-    )
-    tau_f = locate_crossing(flight_field, touchdown_event, flight.y_before, h, args, it)
-    y_td = rk_step(flight_field, flight.y_before, tau_f, args)
-    flight_time = _phase_time(flight, tau_f, h)
-    status = jnp.where(status == OK, flight.status, status)
-
-    tau_a = locate_crossing(
-        flight_field, lambda y, _: y[9], flight.extremum_y, h, args, it
-    )
-    apex = rk_step(flight_field, flight.extremum_y, tau_a, args)[4]
-    clearance = jnp.where(flight.extremum_found, jnp.maximum(apex, 0.0), 0.0)
+    # Stance then flight, in a loop so that the phase integrator is compiled once.
+    # The lift-off state is the flight's initial state: the foot is at rest on the
+    # ground at lift-off, as it was held in stance.
+    c = jax.lax.fori_loop(STANCE, FLIGHT + 1, lambda i, c: _run_phase(i, c, z, p, settings), cycle0)
+    y_lo, y_td = c.events[0], c.events[1]
+    status = c.status
 
     # Touch-down impact, eqs (14)-(16).
     q_td, qd_minus = y_td[:5], y_td[5:]
@@ -232,28 +279,34 @@ def step_map(
     loss = model.kinetic_energy(q_td, qd_minus, p) - model.kinetic_energy(q_td, qd_plus, p)
     z_next = jnp.concatenate([q_td[:3], qd_plus[:3]])
 
+    l_min = jnp.minimum(z[2], y_lo[2])
+    l_min = jnp.where(jnp.isnan(c.extremum[0]), l_min, jnp.minimum(l_min, c.extremum[0]))
+    clearance = jnp.where(jnp.isnan(c.extremum[1]), 0.0, jnp.maximum(-c.extremum[1], 0.0))
+    stance_time, flight_time = c.times[0], c.times[1]
     step_time = stance_time + flight_time
     step_length = q_td[3]
     ok = status == OK
+    stance_ok = c.phase_status[0] == OK
     nan = jnp.asarray(jnp.nan, dtype)
     mask = lambda x: jnp.where(ok, x, nan)  # noqa: E731
+    mask_stance = lambda x: jnp.where(stance_ok, x, nan)  # noqa: E731
     info = StepInfo(
         status=status,
         stance_time=mask(stance_time),
         flight_time=mask(flight_time),
         step_time=mask(step_time),
         step_length=mask(step_length),
-        speed=mask(step_length / step_time),
+        speed=mask(step_length / jnp.where(ok, step_time, 1.0)),
         theta_td=z[0],
         l_td=z[2],
-        theta_lo=jnp.where(stance_ok, y_lo[0], nan),
-        l_lo=jnp.where(stance_ok, y_lo[2], nan),
-        alpha=jnp.where(stance_ok, alpha, nan),
-        max_compression=jnp.where(stance_ok, p.l0 - l_min, nan),
+        theta_lo=mask_stance(y_lo[0]),
+        l_lo=mask_stance(y_lo[2]),
+        alpha=mask_stance(c.alpha),
+        max_compression=mask_stance(p.l0 - l_min),
         foot_clearance=mask(clearance),
-        dip_depth=jnp.where(stance_ok & alpha_ok, 0.0 - flight.pre_arm_min, nan),
+        dip_depth=jnp.where(stance_ok, 0.0 - c.pre_arm_min[1], nan),
         impact_loss=mask(loss),
-        liftoff_state=jnp.where(stance_ok, y_lo, nan),
+        liftoff_state=mask_stance(jnp.concatenate([y_lo[:3], y_lo[5:8]])),
         touchdown_state=mask(y_td),
     )
     return mask(z_next), info

@@ -115,26 +115,40 @@ def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
     return jnp.stack(x)
 
 
+def acceleration(
+    q: jax.Array, qd: jax.Array, u1: jax.Array, p: Params, stance: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """(qddot, lambda) from eq (4), in stance (``stance`` true) or in flight.
+
+    In flight lambda = 0 and qddot solves ``M_B qddot = S(u + tau_K) - H``. In stance
+    the foot is fixed (eqs 9-12): the first three rows of eq (4) give the
+    accelerations of (th1, th2, l1) and the last two the constraint force, which is
+    eqs (6)-(8) evaluated without forming X^-1 (the tests check that they agree).
+    Both are one 5x5 solve: in stance the foot's rows and columns of M_B are
+    replaced by the identity and its right-hand side by zero, which decouples the
+    held foot (qddot_foot = 0 exactly) from the same elimination. ``stance`` may be
+    traced, so one compiled vector field serves both phases.
+    lambda = [F_x, F_z] is the ground force on the foot [N]; F_z its normal part.
+    """
+    mb = mass_matrix_B(q, p)
+    rhs = generalized_input(q, u1, p) - bias_forces(q, qd, p)
+    held = stance & (jnp.arange(5) >= 3)
+    a = jnp.where(held[:, None] | held[None, :], jnp.eye(5, dtype=mb.dtype), mb)
+    qdd = solve_spd(a, jnp.where(held, 0.0, rhs))
+    lam = jnp.where(stance, mb[3:, :3] @ qdd[:3] - rhs[3:], 0.0)
+    return qdd, lam
+
+
 def flight_acceleration(q: jax.Array, qd: jax.Array, u1: jax.Array, p: Params) -> jax.Array:
     """qddot in flight: eq (4) with lambda = 0."""
-    return solve_spd(mass_matrix_B(q, p), generalized_input(q, u1, p) - bias_forces(q, qd, p))
+    return acceleration(q, qd, u1, p, jnp.asarray(False))[0]
 
 
 def stance_acceleration(
     q: jax.Array, qd: jax.Array, u1: jax.Array, p: Params
 ) -> tuple[jax.Array, jax.Array]:
-    """(qddot, lambda) in stance, the foot fixed (eqs 9-12).
-
-    With x1 and z1 held, the first three rows of eq (4) give the accelerations of
-    (th1, th2, l1) and the last two the constraint force; this is eqs (6)-(8)
-    evaluated without forming X^-1 (the tests check the two agree).
-    lambda = [F_x, F_z] is the ground force on the foot [N]; F_z is its normal part.
-    """
-    mb = mass_matrix_B(q, p)
-    rhs = generalized_input(q, u1, p) - bias_forces(q, qd, p)
-    acc = solve_spd(mb[:3, :3], rhs[:3])
-    lam = mb[3:, :3] @ acc - rhs[3:]
-    return jnp.concatenate([acc, jnp.zeros(2, acc.dtype)]), lam
+    """(qddot, lambda) in stance, the foot fixed (eqs 6-12)."""
+    return acceleration(q, qd, u1, p, jnp.asarray(True))
 
 
 def kinetic_energy(q: jax.Array, qd: jax.Array, p: Params) -> jax.Array:

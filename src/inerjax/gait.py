@@ -1,0 +1,425 @@
+"""Periodic gaits: fixed points of the Poincare map, their stability and their
+implicit gradients.
+
+The Poincare section is just after the touch-down impact; its coordinates are the
+step state ``z = [th1, th2, l1, th1dot, th2dot, l1dot]`` and the Poincare map ``P`` is
+:func:`inerjax.hybrid.step_map`. A 1-periodic gait is a root of ``P(z) - z``.
+
+:func:`find_gait` solves it by Newton's method with the exact Jacobian ``dP/dz``
+(forward-mode AD of the step map, evaluated with the map in one pass), globalised by
+a backtracking line search on ``|P(z) - z|``. Every iteration is one evaluation of
+``(P, dP/dz)``; a member of a ``vmap`` batch that has converged or failed is frozen
+and reports its own status.
+
+Gradients of the gait's outputs with respect to any ``Params`` leaf come from the
+implicit function theorem at the fixed point, ``dz*/dp = (I - P_z)^-1 P_p``, never
+from the Newton iterations: ``find_gait`` carries a ``custom_jvp`` that computes
+only the columns for the leaves whose tangents are not symbolically zero, as
+explicit Jacobian columns, so ``jax.jvp``, ``jax.jacfwd`` and ``jax.grad`` all work
+(also under ``jit`` and ``vmap``). The derivative of ``floquet_max`` uses the
+dominant eigenpair, ``d|lam| = Re(conj(lam) w^T dA v / (w^T v)) / |lam|``, with
+``dA`` the second derivative of ``P`` along the implicit tangent. The individual
+``floquet`` multipliers are returned without gradient (they are not differentiable
+where they collide).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
+
+from inerjax import hybrid
+from inerjax.params import PARAM_FIELDS, Params, Settings
+
+CONVERGED, NOT_CONVERGED, NO_GAIT, STEP_FAILURE = range(4)
+GAIT_STATUS_NAMES = {
+    CONVERGED: "converged",
+    NOT_CONVERGED: "not converged",
+    NO_GAIT: "no gait",
+    STEP_FAILURE: "step failure",
+}
+
+#: Step outputs that a gait reports and differentiates, in this order.
+GAIT_OUTPUTS = (
+    "speed",
+    "step_length",
+    "step_time",
+    "stance_time",
+    "flight_time",
+    "max_compression",
+)
+
+
+class NewtonOptions(NamedTuple):
+    """Settings of the fixed-point solve (static)."""
+
+    tol: float = 1e-10  # converged when max |P(z) - z| <= tol
+    max_iterations: int = 40  # evaluations of (P, dP/dz), line-search trials included
+    min_step: float = 1.0 / 1024  # smallest line-search fraction before "no gait"
+    max_update: float = 1.0  # cap on max |dz| of a Newton update
+    warmup_steps: int = 30  # simulated steps from the paper's initial state (default guess)
+
+
+class Gait(NamedTuple):
+    """A periodic gait (or why there is none), for one design or a batch.
+
+    ``status`` is a code of ``GAIT_STATUS_NAMES``; for ``STEP_FAILURE`` the step's
+    own reason is ``step_status`` (``hybrid.STATUS_NAMES``). Where the gait did not
+    converge the numbers are NaN, and so are their gradients: "not available".
+    Units: m/s, m, s, m; ``z`` as in :mod:`inerjax.hybrid`.
+    """
+
+    status: jax.Array
+    step_status: jax.Array
+    z: jax.Array
+    residual: jax.Array
+    iterations: jax.Array
+    speed: jax.Array
+    step_length: jax.Array
+    step_time: jax.Array
+    stance_time: jax.Array
+    flight_time: jax.Array
+    max_compression: jax.Array
+    floquet: jax.Array  # eigenvalues of dP/dz at z* (complex)
+    floquet_max: jax.Array  # their largest modulus
+    stable: jax.Array  # floquet_max < 1
+
+    @property
+    def converged(self) -> jax.Array:
+        return self.status == CONVERGED
+
+
+def status_name(status, step_status=hybrid.OK) -> str:
+    """A readable status, e.g. ``"converged"`` or ``"step failure: fall"``."""
+    name = GAIT_STATUS_NAMES[int(status)]
+    if int(status) == STEP_FAILURE:
+        name += ": " + hybrid.STATUS_NAMES.get(int(step_status), "unknown")
+    return name
+
+
+# -- evaluation of the map with its Jacobian -----------------------------------------
+
+
+class _Eval(NamedTuple):
+    r: jax.Array  # P(z) - z
+    jac: jax.Array  # dP/dz
+    info: hybrid.StepInfo
+
+
+def _evaluate(z, p, settings) -> _Eval:
+    def f(z):
+        z_next, info = hybrid.step_map(z, p, settings)
+        return z_next, (z_next, info)
+
+    # jacfwd with the value as aux: the map and its 6 tangents in one forward pass.
+    jac, (z_next, info) = jax.jacfwd(f, has_aux=True)(z)
+    return _Eval(z_next - z, jac, info)
+
+
+def _usable(ev: _Eval) -> jax.Array:
+    return (
+        (ev.info.status == hybrid.OK) & jnp.all(jnp.isfinite(ev.r)) & jnp.all(jnp.isfinite(ev.jac))
+    )
+
+
+def _newton_direction(ev: _Eval, max_update: float) -> jax.Array:
+    eye = jnp.eye(ev.r.shape[0], dtype=ev.r.dtype)
+    dz = jnp.linalg.solve(ev.jac - eye, -ev.r)
+    big = jnp.max(jnp.abs(dz))
+    scale = jnp.where(big > max_update, max_update / jnp.where(big > 0, big, 1.0), 1.0)
+    return dz * scale
+
+
+class _Newton(NamedTuple):
+    z: jax.Array
+    ev: _Eval
+    norm: jax.Array  # |P(z) - z| at z (inf before the first evaluation)
+    dz: jax.Array
+    frac: jax.Array
+    it: jax.Array
+    done: jax.Array
+    status: jax.Array
+    step_status: jax.Array
+
+
+def _newton(z0, p, settings: Settings, opts: NewtonOptions) -> _Newton:
+    # Every iteration is one evaluation of (P, dP/dz) at the trial point
+    # z + frac * dz; the first one evaluates the guess itself (dz = 0). Keeping a
+    # single call site keeps the compiled program small.
+    shapes = jax.eval_shape(lambda z, p: _evaluate(z, p, settings), z0, p)
+    state = _Newton(
+        z=z0,
+        ev=jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes),
+        norm=jnp.asarray(jnp.inf, z0.dtype),
+        dz=jnp.zeros_like(z0),
+        frac=jnp.ones((), z0.dtype),
+        it=jnp.zeros((), jnp.int32),
+        done=jnp.zeros((), bool),
+        status=jnp.full((), -1, jnp.int32),
+        step_status=jnp.zeros((), jnp.int32),
+    )
+
+    def cond(s: _Newton):
+        return ~s.done
+
+    def body(s: _Newton):
+        first = s.it == 0
+        z_try = s.z + s.frac * s.dz
+        ev = _evaluate(z_try, p, settings)
+        ok = _usable(ev)
+        norm_try = jnp.linalg.norm(ev.r)
+        accept = ok & (first | (norm_try <= (1.0 - 1e-4 * s.frac) * s.norm))
+        converged = accept & (jnp.max(jnp.abs(ev.r)) <= opts.tol)
+        dz_new = _newton_direction(ev, opts.max_update)
+        bad_dir = accept & ~converged & ~jnp.all(jnp.isfinite(dz_new))
+        frac = jnp.where(accept, 1.0, 0.5 * s.frac)
+        # The guess itself failing, or backtracking exhausted on failing steps, is a
+        # step failure; exhausted on a residual that will not decrease, no gait.
+        failed = (first & ~ok) | (~accept & ~ok & (frac < opts.min_step))
+        no_gait = bad_dir | (~accept & ok & (frac < opts.min_step))
+        it = s.it + 1
+        status = jnp.where(
+            converged,
+            CONVERGED,
+            jnp.where(
+                failed,
+                STEP_FAILURE,
+                jnp.where(
+                    no_gait, NO_GAIT, jnp.where(it >= opts.max_iterations, NOT_CONVERGED, -1)
+                ),
+            ),
+        ).astype(jnp.int32)
+        return _Newton(
+            z=jnp.where(accept, z_try, s.z),
+            ev=jax.tree_util.tree_map(lambda a, b: jnp.where(accept, a, b), ev, s.ev),
+            norm=jnp.where(accept, norm_try, s.norm),
+            dz=jnp.where(accept, jnp.where(jnp.isfinite(dz_new), dz_new, 0.0), s.dz),
+            frac=frac,
+            it=it,
+            done=status >= 0,
+            status=status,
+            step_status=jnp.where(ok, s.step_status, ev.info.status).astype(jnp.int32),
+        )
+
+    return jax.lax.while_loop(cond, body, state)
+
+
+# -- implicit differentiation ---------------------------------------------------------
+
+
+class _Values(NamedTuple):
+    """The differentiable part of a Gait."""
+
+    z: jax.Array
+    speed: jax.Array
+    step_length: jax.Array
+    step_time: jax.Array
+    stance_time: jax.Array
+    flight_time: jax.Array
+    max_compression: jax.Array
+    floquet_max: jax.Array
+
+
+def _outputs(info: hybrid.StepInfo) -> jax.Array:
+    return jnp.stack([getattr(info, name) for name in GAIT_OUTPUTS])
+
+
+def _values(z, info, jac, ok) -> _Values:
+    nan = jnp.asarray(jnp.nan, z.dtype)
+    mask = lambda x: jnp.where(ok, x, nan)  # noqa: E731
+    rho = jnp.max(jnp.abs(jnp.linalg.eigvals(jac)))
+    return _Values(mask(z), *[mask(getattr(info, n)) for n in GAIT_OUTPUTS], mask(rho))
+
+
+def _with_leaves(p: Params, names, theta) -> Params:
+    leaves = dict(zip(names, theta))
+    return jax.tree_util.tree_unflatten(
+        jax.tree_util.tree_structure(p),
+        [leaves.get(n, getattr(p, n)) for n in PARAM_FIELDS],
+    )
+
+
+def _sensitivities(z, jac, p: Params, names, settings: Settings):
+    """d(values)/d(theta) for the Params leaves ``names``, at the fixed point z, where
+    ``jac = P_z``.
+
+    Returns (dz* (6, n), d outputs (len(GAIT_OUTPUTS), n), d floquet_max (n,)). One
+    forward-over-forward pass gives the first derivatives of P and of the outputs and
+    the derivatives of ``P_z v`` along every coordinate, ``v`` the dominant
+    eigenvector; the implicit tangent then combines them.
+    """
+    n = len(names)
+    theta0 = jnp.stack([jnp.asarray(getattr(p, name), z.dtype) for name in names])
+
+    def f(x):
+        z_next, info = hybrid.step_map(x[:6], _with_leaves(p, names, x[6:]), settings)
+        return z_next, _outputs(info)
+
+    # Dominant Floquet multiplier: right eigenvector v of A = P_z, left w (A^T w = lam w).
+    lams, vs = jnp.linalg.eig(jac)
+    k = jnp.argmax(jnp.abs(lams))
+    lam, v = lams[k], vs[:, k]
+    mus, ws = jnp.linalg.eig(jac.T)
+    w = ws[:, jnp.argmin(jnp.abs(mus - lam))]
+    basis = jnp.stack([v.real, v.imag])  # (2, 6)
+
+    def g(x):
+        # The map, the outputs, and A(x) v for the real and imaginary parts of v.
+        (z_next, outs), av = jax.vmap(
+            lambda u: jax.jvp(lambda y: f(jnp.concatenate([y, x[6:]])), (x[:6],), (u,)),
+            out_axes=(None, 0),
+        )(basis)
+        return z_next, outs, av[0]
+
+    x0 = jnp.concatenate([z, theta0])
+    jz, jo, jav = jax.jacfwd(g)(x0)  # (6, 6+n), (n_out, 6+n), (2, 6, 6+n)
+    pz, pp = jz[:, :6], jz[:, 6:]
+    eye = jnp.eye(6, dtype=z.dtype)
+    dz = jnp.linalg.solve(eye - pz, pp)  # (6, n)
+    dout = jo[:, :6] @ dz + jo[:, 6:]
+    # d(A v)/ds along the implicit tangent (dz_j, e_j) of each parameter j.
+    dav = jav[..., :6] @ dz + jav[..., 6:]  # (2, 6, n)
+    dav = dav[0] + 1j * dav[1]
+    dlam = (w @ dav) / (w @ v)
+    drho = jnp.real(jnp.conj(lam) * dlam) / jnp.abs(lam)
+    return dz, dout, drho
+
+
+def _make_values_fn(settings: Settings):
+    @jax.custom_jvp
+    def values(p: Params, z, info, jac, ok):
+        return _values(z, info, jac, ok)
+
+    def values_jvp(primals, tangents):
+        p, z, info, jac, ok = primals
+        dp = tangents[0]
+        out = _values(z, info, jac, ok)
+        names = [n for n in PARAM_FIELDS if not isinstance(getattr(dp, n), SymbolicZero)]
+        if not names:
+            return out, jax.tree_util.tree_map(jnp.zeros_like, out)
+        dz, dout, drho = _sensitivities(jax.lax.stop_gradient(z), jac, p, names, settings)
+        t = jnp.stack([jnp.asarray(getattr(dp, n), z.dtype) for n in names])
+        nan = jnp.asarray(jnp.nan, z.dtype)
+        mask = lambda x: jnp.where(ok, x, nan)  # noqa: E731
+        tz = mask(dz @ t)
+        tout = dout @ t
+        tangent = _Values(tz, *[mask(tout[i]) for i in range(len(GAIT_OUTPUTS))], mask(drho @ t))
+        return out, tangent
+
+    values.defjvp(values_jvp, symbolic_zeros=True)
+    return values
+
+
+# -- the public solver -----------------------------------------------------------------
+
+
+def default_guess(p: Params, settings: Settings = Settings(), steps: int = 30) -> jax.Array:
+    """The state after ``steps`` steps from the paper's initial state (a rollout)."""
+    z0 = hybrid.initial_state(jnp.result_type(float))
+
+    def body(z, _):
+        z_next, info = hybrid.step_map(z, p, settings)
+        # Keep the last good state if the rollout fails: Newton then reports why.
+        return jnp.where(info.status == hybrid.OK, z_next, z), None
+
+    z, _ = jax.lax.scan(body, z0, None, length=steps)
+    return z
+
+
+def solve_gait(
+    p: Params,
+    guess: jax.Array | None = None,
+    settings: Settings = Settings(),
+    options: NewtonOptions = NewtonOptions(),
+) -> Gait:
+    """The un-jitted body of :func:`find_gait` (for use inside a user's own jit)."""
+    if guess is None:
+        guess = default_guess(p, settings, options.warmup_steps)
+    guess = jax.lax.stop_gradient(jnp.asarray(guess, jnp.result_type(float)))
+    # The iterations carry no derivative: gradients come from the implicit rule.
+    sol = _newton(guess, jax.lax.stop_gradient(p), settings, options)
+    ok = sol.status == CONVERGED
+    z, info, jac = jax.lax.stop_gradient((sol.z, sol.ev.info, sol.ev.jac))
+    vals = _make_values_fn(settings)(p, z, info, jac, ok)
+    floquet = jnp.linalg.eigvals(jac)
+    nan = jnp.asarray(jnp.nan, z.dtype)
+    floquet = jnp.where(ok, floquet, nan + 0j)
+    return Gait(
+        status=sol.status,
+        step_status=jnp.where(sol.status == STEP_FAILURE, sol.step_status, hybrid.OK),
+        z=vals.z,
+        residual=jnp.max(jnp.abs(sol.ev.r)),
+        iterations=sol.it,
+        speed=vals.speed,
+        step_length=vals.step_length,
+        step_time=vals.step_time,
+        stance_time=vals.stance_time,
+        flight_time=vals.flight_time,
+        max_compression=vals.max_compression,
+        floquet=floquet,
+        floquet_max=vals.floquet_max,
+        stable=ok & (vals.floquet_max < 1.0),
+    )
+
+
+_find_gait = jax.jit(solve_gait, static_argnames=("settings", "options"))
+
+
+def find_gait(
+    p: Params,
+    guess: jax.Array | None = None,
+    settings: Settings = Settings(),
+    options: NewtonOptions = NewtonOptions(),
+) -> Gait:
+    """The 1-periodic gait of design ``p``: a fixed point of the Poincare map.
+
+    ``guess`` is a post-impact state ``z``; by default the state after
+    ``options.warmup_steps`` steps from the paper's initial state. Jit-compiled;
+    ``jax.vmap(find_gait)`` over a batch of Params (and guesses) works, and so do
+    ``jax.grad``/``jax.jacfwd`` of any function of its float outputs.
+    """
+    return _find_gait(p, guess, settings=settings, options=options)
+
+
+#: The gait outputs whose gradients ``gait_gradients`` and ``inerjax gait`` report.
+GRADIENT_OUTPUTS = ("speed", "step_length", "step_time", "floquet_max")
+
+
+def _gait_gradients(p, guess, names, settings, options):
+    theta0 = jnp.stack([jnp.asarray(getattr(p, n), jnp.result_type(float)) for n in names])
+
+    def outs(theta):
+        g = solve_gait(_with_leaves(p, names, theta), guess, settings, options)
+        return jnp.stack([getattr(g, o) for o in GRADIENT_OUTPUTS]), g
+
+    jac, g = jax.jacfwd(outs, has_aux=True)(theta0)
+    return g, jac
+
+
+_gait_gradients_jit = jax.jit(_gait_gradients, static_argnames=("names", "settings", "options"))
+
+
+def gait_gradients(
+    p: Params,
+    names: tuple[str, ...] = ("K", "B"),
+    guess: jax.Array | None = None,
+    settings: Settings = Settings(),
+    options: NewtonOptions = NewtonOptions(),
+) -> tuple[Gait, dict[str, dict[str, jax.Array]]]:
+    """The gait of ``p`` and the gradients of ``GRADIENT_OUTPUTS`` with respect to
+    the Params leaves ``names`` (implicit differentiation), in SI units:
+    ``grads["speed"]["K"]`` is d(speed)/dK in (m/s)/(N/m). NaN where the gait did not
+    converge ("not available")."""
+    names = tuple(names)
+    unknown = [n for n in names if n not in PARAM_FIELDS]
+    if unknown:
+        raise ValueError(f"unknown Params field(s) {unknown}; choose from {PARAM_FIELDS}")
+    g, jac = _gait_gradients_jit(p, guess, names=names, settings=settings, options=options)
+    grads = {
+        out: {name: jac[i, j] for j, name in enumerate(names)}
+        for i, out in enumerate(GRADIENT_OUTPUTS)
+    }
+    return g, grads

@@ -1,0 +1,273 @@
+"""Rollouts of the running robot: many steps of the step map from an initial state, and
+the time history of a step for figures.
+
+:func:`simulate` iterates :func:`inerjax.hybrid.step_map` in one jitted ``lax.scan``
+(the paper's Section V runs 150 steps from :func:`inerjax.hybrid.initial_state`). Once a
+step fails, the later steps are not run: a ``lax.cond`` skips them and marks them
+``NOT_RUN``, and the steps before are kept. :func:`step_trajectory` re-integrates one
+step's stance and flight on a fine grid of equal Runge-Kutta steps, with the phase times
+and the leg target alpha found by the step map, so its end points are the step map's
+lift-off and touch-down states.
+
+Everything here is a pure function of ``(state, params)``; ``steps``, ``samples`` and
+``Settings`` are static (changing them recompiles), parameter values are not.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from inerjax.hybrid import (
+    OK,
+    STATUS_NAMES,
+    StepInfo,
+    flight_field,
+    ground_force,
+    initial_state,
+    stance_field,
+    step_map,
+)
+from inerjax.integrate import rk_step
+from inerjax.model import hip_position
+from inerjax.params import Params, Settings
+
+__all__ = [
+    "NOT_RUN",
+    "Rollout",
+    "StepTrajectory",
+    "rollout_trajectory",
+    "simulate",
+    "status_name",
+    "step_trajectory",
+]
+
+#: Status of the steps of a rollout after its first failure: they were not run.
+NOT_RUN = -1
+
+
+def status_name(code: int) -> str:
+    """The name of a step status: those of :data:`inerjax.hybrid.STATUS_NAMES`, or
+    ``"not run"`` for :data:`NOT_RUN`."""
+    code = int(code)
+    return "not run" if code == NOT_RUN else STATUS_NAMES[code]
+
+
+class Rollout(NamedTuple):
+    """``steps`` steps of the step map from ``states[0]``.
+
+    ``states[k]`` is the post-impact state z before step ``k`` (0-based) and
+    ``states[steps]`` the state after the last; ``info`` is :class:`StepInfo` stacked
+    over the steps. A failed step has NaN numbers and its failure code in
+    ``info.status``; the steps after it have status :data:`NOT_RUN` and NaN states.
+    """
+
+    states: jax.Array  # (steps + 1, 6)
+    info: StepInfo  # each field (steps, ...)
+    completed: jax.Array  # number of OK steps (the steps before the first failure)
+    status: jax.Array  # the first failure's code, or OK
+
+
+def _not_run_info(info_shape: StepInfo) -> StepInfo:
+    def fill(s):
+        if jnp.issubdtype(s.dtype, jnp.integer):
+            return jnp.full(s.shape, NOT_RUN, s.dtype)
+        return jnp.full(s.shape, jnp.nan, s.dtype)
+
+    return jax.tree.map(fill, info_shape)
+
+
+def _rollout(z0: jax.Array, p: Params, steps: int, settings: Settings) -> Rollout:
+    info_shape = jax.eval_shape(lambda z: step_map(z, p, settings)[1], z0)
+
+    def run(z):
+        return step_map(z, p, settings)
+
+    def skip(z):
+        return jnp.full_like(z, jnp.nan), _not_run_info(info_shape)
+
+    def body(carry, _):
+        z, alive = carry
+        # Under vmap lax.cond becomes a select that runs both branches: a member that
+        # has failed is fed z0, so its discarded step costs what a live one does
+        # rather than integrating NaN up to the phase timeout.
+        z_in = jnp.where(alive, z, z0)
+        z_next, info = jax.lax.cond(alive, run, skip, z_in)
+        return (z_next, alive & (info.status == OK)), (z, info)
+
+    (z_last, _), (states, info) = jax.lax.scan(body, (z0, jnp.ones((), bool)), None, length=steps)
+    failed = info.status != OK
+    first = jnp.argmax(failed)
+    return Rollout(
+        states=jnp.concatenate([states, z_last[None]], axis=0),
+        info=info,
+        completed=jnp.sum(info.status == OK),
+        status=jnp.where(jnp.any(failed), info.status[first], OK).astype(info.status.dtype),
+    )
+
+
+_simulate = jax.jit(_rollout, static_argnames=("steps", "settings"))
+
+
+def _as_state(z0) -> jax.Array:
+    if z0 is None:
+        return initial_state()
+    z0 = jnp.asarray(z0, dtype=jnp.result_type(float))
+    if z0.shape != (6,):
+        raise ValueError(f"z0 must have shape (6,), got {z0.shape}")
+    return z0
+
+
+def simulate(
+    params: Params,
+    steps: int = 150,
+    z0: jax.Array | None = None,
+    settings: Settings = Settings(),  # noqa: B008 - frozen and hashable
+) -> Rollout:
+    """Run ``steps`` steps of the step map (eqs 13-21) from the post-impact state ``z0``
+    (default: the paper's initial state, Section V) with the parameters ``params``.
+
+    One jitted ``lax.scan``, compiled once per ``(steps, settings)``: new parameter
+    values or initial states do not recompile. After the first failed step the rest are
+    skipped (status :data:`NOT_RUN`). For a batch of designs
+    ``jax.vmap(lambda p: simulate(p, steps))``. Differentiable in forward mode
+    (``jax.jacfwd``; its compilation takes minutes on a CPU).
+    """
+    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
+        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+    return _simulate(_as_state(z0), params, steps=steps, settings=settings)
+
+
+# -- the time history of a step ------------------------------------------------------------
+
+
+class StepTrajectory(NamedTuple):
+    """The time history of one step on ``2 * samples + 1`` points: the stance on
+    ``samples + 1`` equally spaced times from touch-down (just after the impact) to
+    lift-off, then the flight on ``samples`` equally spaced times after lift-off up to
+    touch-down (just before the impact). SI units: s, rad, m, N.
+    """
+
+    t: jax.Array  # (N,) time [s], from the step's start time t0
+    q: jax.Array  # (N, 5) [th1, th2, l1, x1, z1]; x1 from the step's foot point x0
+    qdot: jax.Array  # (N, 5)
+    F_z: jax.Array  # (N,) normal ground force on the foot, eq (13) [N]; 0 in flight
+    hip_height: jax.Array  # (N,) hip height above the ground (along the normal) [m]
+    stance: jax.Array  # (N,) True in stance, False in flight
+    status: jax.Array  # the step's status (the arrays are NaN unless OK)
+
+
+def _sample(f, y0, t1, samples, args):
+    h = t1 / samples
+
+    def body(y, _):
+        y = rk_step(f, y, h, args)
+        return y, y
+
+    _, ys = jax.lax.scan(body, y0, None, length=samples)
+    return ys
+
+
+def _trajectory(z, p, x0, t0, info, settings, samples):
+    if info is None:
+        info = step_map(z, p, settings)[1]
+    dtype = z.dtype
+    stance = jnp.concatenate([z[None], _sample(stance_field, z, info.stance_time, samples, p)])
+    y_lo = stance[-1]
+    zero2 = jnp.zeros(2, dtype)
+    y_f0 = jnp.concatenate([y_lo[:3], zero2, y_lo[3:], zero2])
+    flight = _sample(flight_field, y_f0, info.flight_time, samples, (p, info.alpha))
+
+    zeros = jnp.zeros((samples + 1, 2), dtype)
+    q = jnp.concatenate([jnp.concatenate([stance[:, :3], zeros], axis=1), flight[:, :5]])
+    qdot = jnp.concatenate([jnp.concatenate([stance[:, 3:], zeros], axis=1), flight[:, 5:]])
+    q = q.at[:, 3].add(x0)
+    F_z = jnp.concatenate(
+        [jax.vmap(ground_force, (0, None))(stance, p)[:, 1], jnp.zeros(samples, dtype)]
+    )
+    frac = jnp.arange(samples + 1, dtype=dtype) / samples
+    t = t0 + jnp.concatenate(
+        [frac * info.stance_time, info.stance_time + frac[1:] * info.flight_time]
+    )
+    in_stance = jnp.arange(2 * samples + 1) <= samples
+    return StepTrajectory(
+        t=t,
+        q=q,
+        qdot=qdot,
+        F_z=F_z,
+        hip_height=jax.vmap(hip_position)(q)[:, 1],
+        stance=in_stance,
+        status=info.status,
+    )
+
+
+_step_trajectory = jax.jit(_trajectory, static_argnames=("settings", "samples"))
+
+
+def _trajectories(zs, p, x0s, t0s, infos, settings, samples):
+    one = lambda z, x0, t0, info: _trajectory(z, p, x0, t0, info, settings, samples)
+    return jax.vmap(one)(zs, x0s, t0s, infos)
+
+
+_rollout_trajectories = jax.jit(_trajectories, static_argnames=("settings", "samples"))
+
+
+def step_trajectory(
+    z: jax.Array,
+    params: Params,
+    settings: Settings = Settings(),  # noqa: B008 - frozen and hashable
+    samples: int = 200,
+    *,
+    x0: float | jax.Array = 0.0,
+    t0: float | jax.Array = 0.0,
+    info: StepInfo | None = None,
+) -> StepTrajectory:
+    """The time history of the step from the post-impact state ``z``, for figures.
+
+    The step map gives the stance time, the flight time and the leg target alpha
+    (eq 21); the stance (foot fixed at the foot point ``x0`` on the slope) and the
+    flight are then integrated again with ``samples`` equal Runge-Kutta steps each.
+    Times start at ``t0``. ``info``, the step's :class:`StepInfo` from a
+    :class:`Rollout`, saves running the step map again. If the step failed, the arrays
+    are NaN and ``status`` says why.
+    """
+    if not isinstance(samples, int) or samples < 1:
+        raise ValueError(f"samples must be an integer >= 1, got {samples!r}")
+    dtype = jnp.result_type(float)
+    x0, t0 = jnp.asarray(x0, dtype), jnp.asarray(t0, dtype)
+    return _step_trajectory(
+        jnp.asarray(z, dtype), params, x0, t0, info, settings=settings, samples=samples
+    )
+
+
+def rollout_trajectory(
+    rollout: Rollout,
+    params: Params,
+    first: int = 0,
+    count: int | None = None,
+    settings: Settings = Settings(),  # noqa: B008 - frozen and hashable
+    samples: int = 200,
+) -> StepTrajectory:
+    """The time histories of steps ``first, ..., first + count - 1`` (0-based, default
+    all from ``first``) of a rollout with ``params``, stacked: each field has a leading
+    axis of length ``count``. Times run from the start of the rollout and the foot
+    position x1 from the rollout's first foot point (the sums of the earlier steps'
+    step times and step lengths). One vmapped, jitted integration of all the steps.
+    """
+    n = rollout.info.status.shape[0]
+    count = n - first if count is None else count
+    if not (0 <= first and count >= 1 and first + count <= n):
+        raise ValueError(f"steps {first}..{first + count - 1} are not in a {n}-step rollout")
+    if not isinstance(samples, int) or samples < 1:
+        raise ValueError(f"samples must be an integer >= 1, got {samples!r}")
+    info = rollout.info
+    zero = jnp.zeros(1, info.step_time.dtype)
+    t_start = jnp.concatenate([zero, jnp.cumsum(info.step_time)])[first : first + count]
+    x_start = jnp.concatenate([zero, jnp.cumsum(info.step_length)])[first : first + count]
+    picked = jax.tree.map(lambda a: a[first : first + count], info)
+    zs = rollout.states[first : first + count]
+    return _rollout_trajectories(
+        zs, params, x_start, t_start, picked, settings=settings, samples=samples
+    )
