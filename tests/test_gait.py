@@ -79,11 +79,12 @@ def test_speed_gradients_match_central_differences(batched_gait, grads):
 
 def test_vmap_of_grad_equals_grad_design_by_design(grads):
     gk, gb = grads
-    single = jax.jit(jax.grad(_speed, argnums=(0, 1)))
+    # Design by design, in forward mode (the jitted gait_gradients, also what the CLI
+    # uses), against the batched reverse-mode gradients.
     for i, (K, B) in enumerate(zip(DESIGNS_K, DESIGNS_B)):
-        sk, sb = single(K, B)
-        np.testing.assert_allclose(float(sk), gk[i], rtol=1e-9)
-        np.testing.assert_allclose(float(sb), gb[i], rtol=1e-9)
+        _, g = gait.gait_gradients(Params(K=K, B=B))
+        np.testing.assert_allclose(float(g["speed"]["K"]), gk[i], rtol=1e-9)
+        np.testing.assert_allclose(float(g["speed"]["B"]), gb[i], rtol=1e-9)
     # grad of a batched (vmapped) objective gives the same per-design gradients.
     total = jax.jit(jax.grad(lambda K, B: jnp.sum(jax.vmap(_speed)(K, B)), argnums=(0, 1)))
     tk, tb = total(jnp.asarray(DESIGNS_K), jnp.asarray(DESIGNS_B))
@@ -107,7 +108,9 @@ def test_floquet_multipliers_match_finite_difference_jacobian(solved):
     assert abs(float(solved.floquet_max[0]) - np.max(np.abs(fd))) < 1e-6
 
 
-def test_design_without_gait_reports_status_without_spoiling_neighbours(batched_gait, solved):
+def test_design_without_gait_reports_status_without_spoiling_neighbours(
+    batched_gait, solved, vmap_grad
+):
     # K = 100 N/m cannot carry the robot: the leg collapses or the body falls.
     K = jnp.asarray([DESIGNS_K[0], 100.0, DESIGNS_K[1]])
     B = jnp.asarray([DESIGNS_B[0], 0.0, DESIGNS_B[1]])
@@ -122,19 +125,21 @@ def test_design_without_gait_reports_status_without_spoiling_neighbours(batched_
         assert status[i] == gait.CONVERGED
         np.testing.assert_allclose(float(g.speed[i]), float(solved.speed[j]), rtol=1e-12)
     # its gradient is "not available" (NaN), its neighbours' are finite
-    gk, _ = jax.jit(jax.vmap(jax.grad(_speed, argnums=(0, 1))))(K, B)
+    gk, _ = vmap_grad(K, B)
     gk = np.asarray(gk)
     assert np.isnan(gk[1]) and np.all(np.isfinite(gk[[0, 2]]))
 
 
 def test_gait_gradients_and_no_recompile(solved, grads):
-    g1, gr1 = gait.gait_gradients(Params(K=DESIGNS_K[1], B=DESIGNS_B[1]))
+    # gait_gradients was compiled by the test above; new values must not recompile.
     size = gait._gait_gradients_jit._cache_size()
-    g2, gr2 = gait.gait_gradients(Params(K=DESIGNS_K[2], B=DESIGNS_B[2]))
+    g2, gr2 = gait.gait_gradients(Params(K=1530.0, B=0.0015))
     assert gait._gait_gradients_jit._cache_size() == size
-    gk, gb = grads
-    np.testing.assert_allclose(float(gr1["speed"]["K"]), gk[1], rtol=1e-9)
-    np.testing.assert_allclose(float(gr2["speed"]["B"]), gb[2], rtol=1e-9)
-    np.testing.assert_allclose(float(g2.speed), float(solved.speed[2]), rtol=1e-12)
+    assert int(g2.status) == gait.CONVERGED
+    assert all(np.isfinite(float(v)) for per in gr2.values() for v in per.values())
+    size = gait._find_gait._cache_size()
+    gait.find_gait(Params(K=1510.0))
+    gait.find_gait(Params(K=1520.0, B=0.001))
+    assert gait._find_gait._cache_size() <= size + 1
     with pytest.raises(ValueError, match="unknown Params field"):
         gait.gait_gradients(Params(), names=("Q",))

@@ -8,8 +8,6 @@ them: the batched step map (``vmap``, a fixed batch of ``BATCH`` members, padded
 its forward-mode Jacobian with respect to the state and every parameter.
 """
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,7 +15,7 @@ import pytest
 
 from inerjax import control, hybrid, model
 from inerjax.integrate import integrate
-from inerjax.params import PARAM_FIELDS, Params, Settings
+from inerjax.params import PARAM_FIELDS, Params, Settings, batch_params
 
 BATCH = 16
 #: The design at which derivatives are checked: the paper's with a small inerter, so
@@ -35,6 +33,11 @@ FD_EPS = 1e-6
 FD_RTOL = 1e-6
 
 
+def take(tree, i):
+    """Member ``i`` of a batched pytree."""
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
 def stack_params(ps):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *ps)
 
@@ -49,7 +52,7 @@ def run_batch(batched_step, zs, ps):
         z_chunk = np.concatenate([zs[k : k + n], np.repeat(zs[k + n - 1 : k + n], BATCH - n, 0)])
         p_chunk = ps[k : k + n] + [ps[k + n - 1]] * (BATCH - n)
         z_next, info = batched_step(jnp.asarray(z_chunk), stack_params(p_chunk))
-        outs.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], (z_next, info)))
+        outs.append(take(jax.tree_util.tree_map(np.asarray, (z_next, info)), slice(0, n)))
     return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
 
 
@@ -57,7 +60,9 @@ def step_outputs(z, p):
     """The step map's outputs that are smooth in (z, p): the next state, the stance and
     flight times and the step length; with the full result as auxiliary data."""
     z_next, info = hybrid.step_map(z, p)
-    out = jnp.concatenate([z_next, jnp.stack([info.stance_time, info.flight_time, info.step_length])])
+    out = jnp.concatenate(
+        [z_next, jnp.stack([info.stance_time, info.flight_time, info.step_length])]
+    )
     return out, (out, z_next, info)
 
 
@@ -89,6 +94,7 @@ def burned_in(batched_step):
 
 # -- derivatives of the step map ---------------------------------------------------------
 
+Z_NAMES = ("th1", "th2", "l1", "th1dot", "th2dot", "l1dot")
 FD_PARAMS = {"K": 1500.0, "B": 1.0, "slope": 1.0}  # scale of each parameter's FD step
 
 
@@ -134,7 +140,7 @@ def test_step_map_jacobian_matches_central_differences(
     scale = np.abs(ad).max(axis=1)
     assert scale.min() > 1e-5  # every direction moves the map
     err = np.abs(fd - ad).max(axis=1) / scale
-    assert err.max() < FD_RTOL, dict(zip([*"z" * 6, *FD_PARAMS], err))
+    assert err.max() < FD_RTOL, dict(zip([*Z_NAMES, *FD_PARAMS], err))
 
 
 def test_step_jacobian_wrt_every_parameter_is_finite(step_jacobian, burned_in):
@@ -148,8 +154,9 @@ def test_step_jacobian_wrt_every_parameter_is_finite(step_jacobian, burned_in):
 
 # -- batching ----------------------------------------------------------------------------
 
-BATCH_K = [1400.0, 1500.0, 1600.0]
-BATCH_B = [0.0, 0.05, 0.5]
+#: A 4 x 4 grid of designs in (K, B): one full batch.
+BATCH_K = [1400.0, 1466.0, 1533.0, 1600.0]
+BATCH_B = [0.0, 0.05, 0.2, 0.5]
 
 
 def assert_same_step(batch_member, single, rtol=1e-12):
@@ -162,18 +169,26 @@ def assert_same_step(batch_member, single, rtol=1e-12):
         np.testing.assert_allclose(a, b, rtol=rtol, atol=1e-13, equal_nan=True, err_msg=name)
 
 
-def test_vmap_over_designs_equals_single_designs(batched_step, step_jacobian, burned_in):
-    designs = [DESIGN.replace(K=k, B=b) for k in BATCH_K for b in BATCH_B]
-    zs = [burned_in] * len(designs)
-    z_next, info = run_batch(batched_step, zs, designs)
+@pytest.fixture(scope="module")
+def design_sweep(batched_step, burned_in):
+    """One step from the burned-in state for each design of the (K, B) grid, batched."""
+    k, b = np.meshgrid(BATCH_K, BATCH_B, indexing="ij")
+    designs = batch_params(DESIGN, K=k.ravel(), B=b.ravel())
+    z_next, info = batched_step(jnp.tile(burned_in, (BATCH, 1)), designs)
+    return designs, np.asarray(z_next), jax.tree_util.tree_map(np.asarray, info)
+
+
+def test_vmap_over_designs_equals_single_designs(
+    design_sweep, batched_step, step_jacobian, burned_in
+):
+    designs, z_next, info = design_sweep
     assert np.all(info.status == hybrid.OK)
     assert np.all(np.isfinite(z_next))
     # The designs differ: K and B change the step (the paper's Figs 7-15).
     assert np.ptp(info.stance_time) > 1e-3 and np.ptp(info.step_length) > 1e-3
-    for i, p in enumerate(designs):
-        _, (_, z_single, info_single) = step_jacobian(jnp.asarray(zs[i]), p)
-        member = jax.tree_util.tree_map(lambda x: x[i], (z_next, info))
-        assert_same_step(member, (z_single, info_single))
+    for i in range(BATCH):
+        _, (_, z_single, info_single) = step_jacobian(burned_in, take(designs, i))
+        assert_same_step(take((z_next, info), i), (z_single, info_single))
     # New values in the same shapes reuse the compiled functions.
     assert batched_step._cache_size() == 1
     assert step_jacobian._cache_size() == 1
@@ -182,7 +197,7 @@ def test_vmap_over_designs_equals_single_designs(batched_step, step_jacobian, bu
 @jax.jit
 def _impact_and_loss(y_td, p):
     qd_plus, _ = hybrid.impact_map(y_td[:5], y_td[5:], p)
-    ke = lambda qd: model.kinetic_energy(y_td[:5], qd, p)  # noqa: E731
+    ke = lambda qd: model.kinetic_energy(y_td[:5], qd, p)
     return qd_plus, ke(y_td[5:]) - ke(qd_plus)
 
 
@@ -231,7 +246,8 @@ def test_step_energy_balance_without_input(batched_step, burned_in):
         e0, e1 = float(_step_energy(burned_in, p)), float(_step_energy(z_next[i], p))
         descent = float((p.m1 + p.m2) * p.g * jnp.sin(p.slope)) * info.step_length[i]
         assert info.impact_loss[i] > 1e-3
-        np.testing.assert_allclose(e1, e0 - info.impact_loss[i] + descent, rtol=0, atol=1e-10)
+        # Measured: 1e-13 J on E ~ 44 J.
+        np.testing.assert_allclose(e1, e0 - info.impact_loss[i] + descent, rtol=0, atol=1e-11)
 
 
 # -- the events: located exactly, and their times' implicit derivatives -------------------
@@ -239,6 +255,12 @@ def test_step_energy_balance_without_input(batched_step, burned_in):
 #: The independent re-integrations: a fixed number of steps over [0, t], h ~ 0.2 ms
 #: over a stance or a flight (not the step map's 1 ms grid).
 FINE_STEPS = 1000
+#: Event times against bisection on the re-integration [s]; measured 3.6e-14 s for
+#: lift-off and for touch-down.
+EVENT_TIME_TOL = 1e-12
+#: Forward-mode event-time derivatives against the implicit-function formula on the
+#: re-integration; measured 6e-15 (lift-off) and 9e-13 (touch-down) relative.
+IFT_RTOL = 1e-10
 
 
 def _stance_flow(z, p, t):
@@ -288,18 +310,16 @@ def liftoff_by_bisection(z, p, lo, hi):
 @pytest.fixture(scope="module")
 def event_case(step_jacobian, burned_in):
     (jz, jp), (_, _, info) = step_jacobian(burned_in, DESIGN)
-    return dict(jz=np.asarray(jz), jk=np.asarray(jp.K), info=info)
+    return {"jz": np.asarray(jz), "jk": np.asarray(jp.K), "info": info}
 
 
-def test_events_are_located_exactly(event_case, batched_step, burned_in):
+def test_events_are_located_exactly(event_case, design_sweep):
     info = event_case["info"]
     assert abs(float(_liftoff_event(info.liftoff_state, DESIGN))) < 1e-9  # [N]
     assert abs(float(info.touchdown_state[4])) < 1e-12  # [m]
-    # Over a batch of designs too.
-    designs = [DESIGN.replace(K=k, B=b) for k, b in zip(BATCH_K * 2, BATCH_B + BATCH_B[::-1])]
-    _, infos = run_batch(batched_step, [burned_in] * len(designs), designs)
-    assert np.all(infos.status == hybrid.OK)
-    f_z = [float(_liftoff_event(jnp.asarray(y), p)) for y, p in zip(infos.liftoff_state, designs)]
+    # Over the batch of designs too.
+    designs, _, infos = design_sweep
+    f_z = jax.jit(jax.vmap(hybrid.liftoff_event))(jnp.asarray(infos.liftoff_state), designs)
     assert np.abs(f_z).max() < 1e-9
     assert np.abs(infos.touchdown_state[:, 4]).max() < 1e-12
     assert np.all(infos.touchdown_state[:, 9] < 0)  # the foot lands moving down
@@ -311,7 +331,7 @@ def test_event_times_match_bisection_on_fine_integration(event_case, burned_in):
     info = event_case["info"]
     t_lo, t_f = float(info.stance_time), float(info.flight_time)
     t_lo_ref = liftoff_by_bisection(burned_in, DESIGN, t_lo - 5e-3, t_lo + 5e-3)
-    assert abs(t_lo - t_lo_ref) < 1e-10, t_lo - t_lo_ref
+    assert abs(t_lo - t_lo_ref) < EVENT_TIME_TOL, t_lo - t_lo_ref
 
     y_f0 = _flight_initial_state(info.liftoff_state)
 
@@ -319,7 +339,7 @@ def test_event_times_match_bisection_on_fine_integration(event_case, burned_in):
         return float(_flight_flow_jit(y_f0, info.alpha, DESIGN, t)[4])
 
     t_f_ref = _bisect(z1, t_f - 5e-3, t_f + 5e-3)
-    assert abs(t_f - t_f_ref) < 1e-10, t_f - t_f_ref
+    assert abs(t_f - t_f_ref) < EVENT_TIME_TOL, t_f - t_f_ref
 
 
 def test_liftoff_time_derivative_is_the_implicit_function_formula(event_case, burned_in):
@@ -328,14 +348,14 @@ def test_liftoff_time_derivative_is_the_implicit_function_formula(event_case, bu
     StepInfo.stance_time that forward mode gives through the event locator."""
     info, jz, jk = event_case["info"], event_case["jz"], event_case["jk"]
     (dy_dz, dy_dp), y_lo = _stance_flow_jac(burned_in, DESIGN, info.stance_time)
-    np.testing.assert_allclose(y_lo, info.liftoff_state, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(y_lo, info.liftoff_state, rtol=0, atol=1e-12)
     df_dy, df_dp = _liftoff_event_grad(y_lo, DESIGN)
     rate = df_dy @ _stance_field(y_lo, DESIGN)
     assert rate < 0  # F_z crosses zero downward
     dt_dz = -(df_dy @ dy_dz) / rate
     dt_dk = -(df_dy @ dy_dp.K + df_dp.K) / rate
-    np.testing.assert_allclose(jz[OUT_STANCE_TIME], dt_dz, rtol=1e-8, atol=1e-10)
-    np.testing.assert_allclose(jk[OUT_STANCE_TIME], dt_dk, rtol=1e-8, atol=1e-14)
+    np.testing.assert_allclose(jz[OUT_STANCE_TIME], dt_dz, rtol=IFT_RTOL, atol=1e-13)
+    np.testing.assert_allclose(jk[OUT_STANCE_TIME], dt_dk, rtol=IFT_RTOL)
     assert np.abs(dt_dz).max() > 1e-3 and abs(float(dt_dk)) > 1e-6
 
 
@@ -364,7 +384,7 @@ def test_touchdown_time_derivative_is_the_implicit_function_formula(event_case, 
 
     y_f0 = _flight_initial_state(y_lo)
     (jy, ja, jpf), y_td = _flight_flow_jac(y_f0, alpha, p, info.flight_time)
-    np.testing.assert_allclose(y_td, info.touchdown_state, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(y_td, info.touchdown_state, rtol=0, atol=1e-11)
     embed = np.asarray(jax.jacfwd(_flight_initial_state)(y_lo))  # (10, 6)
     dytd_dz = np.asarray(jy) @ embed @ dylo_dz + np.outer(np.asarray(ja), dalpha_dz)
     dytd_dk = np.asarray(jy) @ embed @ dylo_dk + np.asarray(ja) * dalpha_dk + np.asarray(jpf.K)
@@ -372,8 +392,8 @@ def test_touchdown_time_derivative_is_the_implicit_function_formula(event_case, 
     assert z1_rate < 0
     dtf_dz = -dytd_dz[4] / z1_rate
     dtf_dk = -dytd_dk[4] / z1_rate
-    np.testing.assert_allclose(jz[OUT_FLIGHT_TIME], dtf_dz, rtol=1e-7, atol=1e-9)
-    np.testing.assert_allclose(jk[OUT_FLIGHT_TIME], dtf_dk, rtol=1e-7, atol=1e-13)
+    np.testing.assert_allclose(jz[OUT_FLIGHT_TIME], dtf_dz, rtol=IFT_RTOL, atol=1e-13)
+    np.testing.assert_allclose(jk[OUT_FLIGHT_TIME], dtf_dk, rtol=IFT_RTOL)
     assert np.abs(dtf_dz).max() > 1e-3
 
 
@@ -383,11 +403,11 @@ STANDING = [0.0, 0.0, 0.8 - 5.0 * 9.8 / 1500.0, 0.0, 0.0, 0.0]
 
 #: (name, post-impact state, design changes, expected status)
 FAILURES = [
-    ("soft spring: the body sinks to the ground", None, dict(K=100.0), hybrid.FALL),
-    ("short natural length: the leg is pulled shut", None, dict(l0=0.2), hybrid.COLLAPSE),
-    ("soft spring: the foot drags below the ground", None, dict(K=400.0), hybrid.SCUFF),
-    ("long natural length: launched for over 3 s", None, dict(l0=2.0), hybrid.NO_TOUCHDOWN),
-    ("standing still at equilibrium", STANDING, dict(slope=0.0), hybrid.NO_LIFTOFF),
+    ("soft spring: the body sinks to the ground", None, {"K": 100.0}, hybrid.FALL),
+    ("short natural length: the leg is pulled shut", None, {"l0": 0.2}, hybrid.COLLAPSE),
+    ("soft spring: the foot drags below the ground", None, {"K": 400.0}, hybrid.SCUFF),
+    ("long natural length: launched for over 3 s", None, {"l0": 2.0}, hybrid.NO_TOUCHDOWN),
+    ("standing still at equilibrium", STANDING, {"slope": 0.0}, hybrid.NO_LIFTOFF),
     # A leg touching down stretched (0.8 m, l0 = 0.5 m) 1.3 rad behind the hip. The
     # ground first has to pull (F_z < 0, the guard is not armed), then carries the
     # body over the foot; c of eq (20) is 1.02 m > 2 l0. A random search over 2048
@@ -395,7 +415,7 @@ FAILURES = [
     (
         "stretched leg far behind: c > 2 l0",
         [-1.3, 0.0, 0.8, 4.0, 0.0, -4.0],
-        dict(l0=0.5),
+        {"l0": 0.5},
         hybrid.ALPHA_DOMAIN,
     ),
 ]
@@ -418,7 +438,7 @@ def failure_batch(batched_step, burned_in):
 
 
 def test_failure_statuses(failure_batch):
-    zs, ps, expected, z_next, info = failure_batch
+    _, _, expected, z_next, info = failure_batch
     names = [hybrid.STATUS_NAMES[int(s)] for s in info.status]
     assert list(info.status) == list(expected), names
     failed = expected != hybrid.OK
@@ -454,10 +474,10 @@ def test_failure_diagnostics_explain_the_status(failure_batch):
 
 
 def test_failed_members_do_not_spoil_their_neighbours(failure_batch, step_jacobian):
-    zs, ps, expected, z_next, info = failure_batch
+    zs, ps, _, z_next, info = failure_batch
     for i in range(len(zs)):
         _, (_, z_single, info_single) = step_jacobian(jnp.asarray(zs[i]), ps[i])
-        member = jax.tree_util.tree_map(lambda x: x[i], (z_next, info))
+        member = take((z_next, info), i)
         assert_same_step(member, (z_single, info_single))
 
 

@@ -20,12 +20,12 @@ N_STATES = 8
 #: Designs exercised throughout: no inerter, a small one and a large one, level and
 #: sloped ground, foot masses from the paper's to a heavy one.
 DESIGNS = [
-    dict(B=0.0, slope=0.0, m1=0.05),
-    dict(B=0.0, slope=0.05, m1=0.05),
-    dict(B=0.002, slope=0.0, m1=0.3),
-    dict(B=0.002, slope=0.05, m1=0.05),
-    dict(B=0.5, slope=0.0, m1=0.05),
-    dict(B=0.5, slope=0.05, m1=0.3),
+    {"B": 0.0, "slope": 0.0, "m1": 0.05},
+    {"B": 0.0, "slope": 0.05, "m1": 0.05},
+    {"B": 0.002, "slope": 0.0, "m1": 0.3},
+    {"B": 0.002, "slope": 0.05, "m1": 0.05},
+    {"B": 0.5, "slope": 0.0, "m1": 0.05},
+    {"B": 0.5, "slope": 0.05, "m1": 0.3},
 ]
 
 
@@ -88,7 +88,7 @@ def lagrangian_gravity(q, p):
 def lagrangian_terms(q, qd, p, with_inerter):
     """(M, H): M the Hessian of T in qdot, H the Euler-Lagrange terms without qddot,
     d/dt(dT/dqdot) - M qddot - dT/dq + dV_grav/dq."""
-    t_qd = lambda q_, qd_: jax.grad(lagrangian_kinetic, 1)(q_, qd_, p, with_inerter)  # noqa: E731
+    t_qd = lambda q_, qd_: jax.grad(lagrangian_kinetic, 1)(q_, qd_, p, with_inerter)
     m = jax.hessian(lagrangian_kinetic, 1)(q, qd, p, with_inerter)
     dtqd_dq = jax.jacfwd(t_qd, 0)(q, qd)
     h = (
@@ -170,7 +170,9 @@ def test_solve_spd(states):
     p = Params(B=0.3)
     a = jax.vmap(model.mass_matrix_B, (0, None))(q, p)
     x = jax.vmap(model.solve_spd)(a, qd)
-    np.testing.assert_allclose(x, np.linalg.solve(np.asarray(a), np.asarray(qd)[..., None])[..., 0], rtol=1e-11)
+    np.testing.assert_allclose(
+        x, np.linalg.solve(np.asarray(a), np.asarray(qd)[..., None])[..., 0], rtol=1e-11
+    )
 
 
 # -- energy conservation without input --------------------------------------------------
@@ -178,10 +180,10 @@ def test_solve_spd(states):
 ENERGY_T = 0.3  # [s]
 ENERGY_STEPS = 300  # h = 1 ms, the step the hybrid simulation uses
 ENERGY_CHUNKS = 3
-#: Tolerance on |E(t) - E(0)| / max(1 J, |E(0)|). Measured: 3e-15 in stance and
-#: 1.2e-13 in flight at h = 1 ms (the foot's spring mode in flight, at about
-#: sqrt(K / m1) ~ 170 rad/s with B = 0, is the stiffest); a 1e-9 drift would be a
-#: broken vector field, not integrator error.
+#: Tolerance on |E(t) - E(0)| / max(1 J, |E(0)|) over 0.3 s of RK8 at h = 1 ms.
+#: Measured: 3e-15 in stance and 1.2e-13 in flight, where the leg spring between the
+#: foot and the body, at sqrt(K (m1 + m2) / (m1 m2)) ~ 174 rad/s with B = 0, is the
+#: stiffest mode (h omega ~ 0.17); with B = 0.5 the flight drift is 4e-15.
 ENERGY_RTOL = 1e-12
 
 
@@ -261,7 +263,7 @@ def test_energy_changes_with_input():
 
 def _hip_acceleration(q, qd, qdd):
     """d/dt of the hip velocity, from the hip kinematics by automatic differentiation."""
-    velocity = lambda q_, qd_: jax.jvp(hip_point, (q_,), (qd_,))[1]  # noqa: E731
+    velocity = lambda q_, qd_: jax.jvp(hip_point, (q_,), (qd_,))[1]
     return jax.jvp(velocity, (q, qd), (qd, qdd))[1]
 
 
@@ -273,7 +275,7 @@ def _angular_momentum(q, qd, p):
     mt = p.m1 + p.m2
     rc = (p.m1 * r1 + p.m2 * r2) / mt
     vc = (p.m1 * v1 + p.m2 * v2) / mt
-    cross = lambda a, b: a[0] * b[1] - a[1] * b[0]  # noqa: E731
+    cross = lambda a, b: a[0] * b[1] - a[1] * b[0]
     return p.m1 * cross(r1 - rc, v1 - vc) + p.m2 * cross(r2 - rc, v2 - vc) - p.I * qd[1]
 
 
@@ -338,9 +340,7 @@ def test_stance_contact_force_matches_eqs_6_to_8_and_kkt(states):
             u1 = -p.KP1 * qi[1] - p.KD1 * qdi[1]
             qdd, lam = model.stance_acceleration(jnp.asarray(qi), jnp.asarray(qdi), u1, p)
             mb = np.asarray(model.mass_matrix_B(qi, p))
-            gamma = np.asarray(
-                model.generalized_input(qi, u1, p) - model.bias_forces(qi, qdi, p)
-            )
+            gamma = np.asarray(model.generalized_input(qi, u1, p) - model.bias_forces(qi, qdi, p))
             mb_inv = np.linalg.inv(mb)
             x = jc @ mb_inv @ jc.T  # eq (7); Jc_dot = 0, eq (12)
             lam_ref = -np.linalg.solve(x, jc @ mb_inv @ gamma)  # eq (6)

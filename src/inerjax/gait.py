@@ -251,7 +251,6 @@ def _sensitivities(z, jac, p: Params, names, settings: Settings):
     the derivatives of ``P_z v`` along every coordinate, ``v`` the dominant
     eigenvector; the implicit tangent then combines them.
     """
-    n = len(names)
     theta0 = jnp.stack([jnp.asarray(getattr(p, name), z.dtype) for name in names])
 
     def f(x):
@@ -301,12 +300,13 @@ def _make_values_fn(settings: Settings):
         if not names:
             return out, jax.tree_util.tree_map(jnp.zeros_like, out)
         dz, dout, drho = _sensitivities(jax.lax.stop_gradient(z), jac, p, names, settings)
+        # NaN coefficients where there is no gait: the tangent (jvp) and the cotangent
+        # (grad, the transpose) are then both NaN, "not available", for that design.
+        nan_mask = jnp.where(ok, 1.0, jnp.nan)
+        dz, dout, drho = dz * nan_mask, dout * nan_mask, drho * nan_mask
         t = jnp.stack([jnp.asarray(getattr(dp, n), z.dtype) for n in names])
-        nan = jnp.asarray(jnp.nan, z.dtype)
-        mask = lambda x: jnp.where(ok, x, nan)  # noqa: E731
-        tz = mask(dz @ t)
         tout = dout @ t
-        tangent = _Values(tz, *[mask(tout[i]) for i in range(len(GAIT_OUTPUTS))], mask(drho @ t))
+        tangent = _Values(dz @ t, *[tout[i] for i in range(len(GAIT_OUTPUTS))], drho @ t)
         return out, tangent
 
     values.defjvp(values_jvp, symbolic_zeros=True)

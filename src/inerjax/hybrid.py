@@ -225,6 +225,7 @@ def _run_phase(i, c: _Cycle, z, p: Params, settings: Settings) -> _Cycle:
     extremum = jnp.where(res.extremum_found, _extremum_value(y_at[1], args), jnp.nan)
 
     status = jnp.where(c.status == OK, res.status, c.status)
+    phase_status = status  # before the alpha check: the phase itself completed or not
     # Eqs (20)-(21) at lift-off: alpha from this stance's touch-down and lift-off postures.
     alpha_new, alpha_ok = control.desired_leg_angle(z[0], z[2], y_event[0], y_event[2], p)
     alpha = jnp.where(stance, alpha_new, c.alpha)
@@ -237,7 +238,7 @@ def _run_phase(i, c: _Cycle, z, p: Params, settings: Settings) -> _Cycle:
         extremum=c.extremum.at[i].set(extremum),
         pre_arm_min=c.pre_arm_min.at[i].set(res.pre_arm_min),
         events=c.events.at[i].set(y_event),
-        phase_status=c.phase_status.at[i].set(status),
+        phase_status=c.phase_status.at[i].set(phase_status),
     )
 
 

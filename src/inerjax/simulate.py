@@ -124,7 +124,7 @@ def simulate(
     params: Params,
     steps: int = 150,
     z0: jax.Array | None = None,
-    settings: Settings = Settings(),  # noqa: B008 - frozen and hashable
+    settings: Settings = Settings(),
 ) -> Rollout:
     """Run ``steps`` steps of the step map (eqs 13-21) from the post-impact state ``z0``
     (default: the paper's initial state, Section V) with the parameters ``params``.
@@ -217,7 +217,7 @@ _rollout_trajectories = jax.jit(_trajectories, static_argnames=("settings", "sam
 def step_trajectory(
     z: jax.Array,
     params: Params,
-    settings: Settings = Settings(),  # noqa: B008 - frozen and hashable
+    settings: Settings = Settings(),
     samples: int = 200,
     *,
     x0: float | jax.Array = 0.0,
@@ -247,7 +247,7 @@ def rollout_trajectory(
     params: Params,
     first: int = 0,
     count: int | None = None,
-    settings: Settings = Settings(),  # noqa: B008 - frozen and hashable
+    settings: Settings = Settings(),
     samples: int = 200,
 ) -> StepTrajectory:
     """The time histories of steps ``first, ..., first + count - 1`` (0-based, default
