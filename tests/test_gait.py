@@ -143,3 +143,24 @@ def test_gait_gradients_and_no_recompile(solved, grads):
     assert gait._find_gait._cache_size() <= size + 1
     with pytest.raises(ValueError, match="unknown Params field"):
         gait.gait_gradients(Params(), names=("Q",))
+
+
+def test_cli_gait_json(capsys, grads):
+    import json
+
+    from inerjax.cli import main
+
+    assert main(["gait", "--K", str(DESIGNS_K[1]), "--B", str(DESIGNS_B[1]), "--json"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["status"] == "converged" and rec["converged"] and rec["stable"]
+    assert rec["residual"] <= 1e-10
+    assert len(rec["floquet"]) == 6 and all(len(f) == 2 for f in rec["floquet"])
+    assert max(abs(complex(*f)) for f in rec["floquet"]) == pytest.approx(rec["floquet_max"])
+    gk, gb = grads
+    assert rec["grad"]["speed"]["K"] == pytest.approx(gk[1], rel=1e-9)
+    assert rec["grad"]["speed"]["B"] == pytest.approx(gb[1], rel=1e-9)
+    assert set(rec["grad"]) == {"speed", "step_length", "step_time", "floquet_max"}
+    # a bad value is one clear line on stderr and exit status 2
+    assert main(["gait", "--K", "-3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "K must be > 0" in err[0]

@@ -246,16 +246,25 @@ def _sensitivities(z, jac, p: Params, names, settings: Settings):
     """d(values)/d(theta) for the Params leaves ``names``, at the fixed point z, where
     ``jac = P_z``.
 
-    Returns (dz* (6, n), d outputs (len(GAIT_OUTPUTS), n), d floquet_max (n,)). One
-    forward-over-forward pass gives the first derivatives of P and of the outputs and
-    the derivatives of ``P_z v`` along every coordinate, ``v`` the dominant
-    eigenvector; the implicit tangent then combines them.
+    Returns (dz* (6, n), d outputs (len(GAIT_OUTPUTS), n), d floquet_max (n,)). A
+    first-order pass gives P_p and the outputs' derivatives, hence the implicit tangent
+    dz*; a second-order pass differentiates ``P_z v`` (``v`` the dominant eigenvector)
+    along each tangent for the Floquet derivative. The passes are separate so that,
+    under ``jit``, a caller who does not use ``floquet_max``'s derivative does not
+    compile or run the second-order one (it is dead code).
     """
     theta0 = jnp.stack([jnp.asarray(getattr(p, name), z.dtype) for name in names])
+    x0 = jnp.concatenate([z, theta0])
 
     def f(x):
         z_next, info = hybrid.step_map(x[:6], _with_leaves(p, names, x[6:]), settings)
         return z_next, _outputs(info)
+
+    jz, jo = jax.jacfwd(f)(x0)  # (6, 6+n), (n_out, 6+n)
+    pz, pp = jz[:, :6], jz[:, 6:]
+    eye = jnp.eye(6, dtype=z.dtype)
+    dz = jnp.linalg.solve(eye - pz, pp)  # (6, n)
+    dout = jo[:, :6] @ dz + jo[:, 6:]
 
     # Dominant Floquet multiplier: right eigenvector v of A = P_z, left w (A^T w = lam w).
     lams, vs = jnp.linalg.eig(jac)
@@ -265,24 +274,16 @@ def _sensitivities(z, jac, p: Params, names, settings: Settings):
     w = ws[:, jnp.argmin(jnp.abs(mus - lam))]
     basis = jnp.stack([v.real, v.imag])  # (2, 6)
 
-    def g(x):
-        # The map, the outputs, and A(x) v for the real and imaginary parts of v.
-        (z_next, outs), av = jax.vmap(
-            lambda u: jax.jvp(lambda y: f(jnp.concatenate([y, x[6:]])), (x[:6],), (u,)),
-            out_axes=(None, 0),
-        )(basis)
-        return z_next, outs, av[0]
+    def a_times_basis(x):
+        # A(x) [v.real, v.imag]: jvps of the map in z.
+        jvp = lambda u: jax.jvp(lambda y: f(jnp.concatenate([y, x[6:]]))[0], (x[:6],), (u,))[1]
+        return jax.vmap(jvp)(basis)  # (2, 6)
 
-    x0 = jnp.concatenate([z, theta0])
-    jz, jo, jav = jax.jacfwd(g)(x0)  # (6, 6+n), (n_out, 6+n), (2, 6, 6+n)
-    pz, pp = jz[:, :6], jz[:, 6:]
-    eye = jnp.eye(6, dtype=z.dtype)
-    dz = jnp.linalg.solve(eye - pz, pp)  # (6, n)
-    dout = jo[:, :6] @ dz + jo[:, 6:]
     # d(A v)/ds along the implicit tangent (dz_j, e_j) of each parameter j.
-    dav = jav[..., :6] @ dz + jav[..., 6:]  # (2, 6, n)
-    dav = dav[0] + 1j * dav[1]
-    dlam = (w @ dav) / (w @ v)
+    directions = jnp.concatenate([dz, jnp.eye(len(names), dtype=z.dtype)], axis=0).T
+    dav = jax.vmap(lambda d: jax.jvp(a_times_basis, (x0,), (d,))[1])(directions)  # (n, 2, 6)
+    dav = dav[:, 0] + 1j * dav[:, 1]
+    dlam = (dav @ w) / (w @ v)
     drho = jnp.real(jnp.conj(lam) * dlam) / jnp.abs(lam)
     return dz, dout, drho
 

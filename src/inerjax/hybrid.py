@@ -15,6 +15,17 @@ its own foot point). Conventions (issue 3):
   ground before that deeper than ``Settings.scuff_depth`` is a scuff;
 - the impact is inelastic, with the inerter's inertia in M_B.
 
+Where the conventions leave a choice, this module reads them literally and says so:
+lift-off needs F_z to have been positive first, so a stance that starts with the
+ground pulling (F_z <= 0 just after an impact) is held until F_z has turned positive
+and crosses zero again; the dip depth (the lowest foot height before the guard is
+armed) is sampled at the integration steps, not located between them; the maximum
+compression and the foot clearance are located exactly (zeros of l1dot and z1dot).
+
+Integration: both phases run in one fixed-step 8th-order Runge-Kutta loop
+(``Settings.h``, default 1 ms), and each event is located inside its last step by a
+safeguarded Newton iteration with an implicit-function derivative (``events``).
+
 Failures are status codes (``STATUS_NAMES``), never exceptions in traced code.
 """
 
