@@ -5,8 +5,10 @@ inerjax does not switch JAX to float64 on import; call
 ``jax.config.update("jax_enable_x64", True)`` first (the ``inerjax`` command does).
 """
 
+from inerjax.gait import Gait, find_gait, gait_gradients, solve_gait, status_name
 from inerjax.hybrid import STATUS_NAMES, StepInfo, initial_state, step_map
 from inerjax.params import Params, Settings, batch_params
+from inerjax.optimise import DesignProblem, optimise
 from inerjax.simulate import (
     NOT_RUN,
     Rollout,
@@ -15,6 +17,7 @@ from inerjax.simulate import (
     simulate,
     step_trajectory,
 )
+from inerjax.sweep import SweepSpec, load_sweep, run_sweep
 from inerjax.translational import (
     PAPER_B1_SWEEP,
     PAPER_CONDITIONS,
@@ -32,6 +35,16 @@ from inerjax.translational import (
 )
 
 __all__ = [
+    "DesignProblem",
+    "Gait",
+    "SweepSpec",
+    "find_gait",
+    "gait_gradients",
+    "load_sweep",
+    "optimise",
+    "run_sweep",
+    "solve_gait",
+    "status_name",
     "NOT_RUN",
     "PAPER_B1_SWEEP",
     "PAPER_CONDITIONS",

@@ -538,9 +538,506 @@ def _run_gait(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- sweep (Section V, Figs 7-15, and the stability boundary) ------------------------------------
+
+#: Both K and B need at least this many values for the speed map over (K, B).
+_MAP_MIN_VALUES = 4
+
+
+def _add_sweep(subparsers) -> None:
+    from inerjax.params import PAPER_VALUES, PARAM_FIELDS, UNITS
+
+    parser = subparsers.add_parser(
+        "sweep",
+        help="Section V, Figs 7-15: gaits over a K x B grid, continuation, stability boundary",
+        description=(
+            "Find the periodic gaits of every design of the grid K x B (other Params "
+            "fields fixed), batched with vmap in chunks of K lines and sharded over the "
+            "local JAX devices. Along each K line the sweep follows the branch that starts "
+            "at the B = 0 gait (reached by continuation in K from the anchor design "
+            "K = --anchor-K, B = 0), predicting each gait from its neighbour with the "
+            "implicit tangent dz*/dB; a fold or failure ends the branch and is reported. "
+            "Where floquet_max crosses 1 the crossing is located to --resolution kg. "
+            "Writes config.json, sweep.csv (one row a design), boundary.csv (per K: the "
+            "stability boundary and the end of the branch, with the reason), and "
+            "speed.png, step_length.png, step_time.png, floquet_max.png (one curve per K, "
+            "solid where stable, dashed where unstable) and, when K and B both take at "
+            f"least {_MAP_MIN_VALUES} values, speed_map.png. Progress goes to stderr. "
+            "The state is saved after every B column: rerunning the same command resumes "
+            "a killed sweep; different arguments into the same --out are refused. "
+            "Exit status 0 when the sweep ran (failed designs are results), 2 for a bad "
+            "argument or a folder holding another sweep, 1 if the folder cannot be written, "
+            "130 when interrupted."
+        ),
+    )
+    parser.add_argument(
+        "--K",
+        nargs="+",
+        required=True,
+        metavar="K",
+        help="spring constants [N/m]: values and/or START:STOP:N ranges (N values, inclusive)",
+    )
+    parser.add_argument(
+        "--B",
+        nargs="+",
+        required=True,
+        metavar="B",
+        help="inertances [kg], increasing: START:STOP:N (N evenly spaced values from START "
+        "to STOP inclusive, N >= 1) and/or values, e.g. 0:0.004:41",
+    )
+    _add_output_options(parser, "runs/sweep")
+    for name in PARAM_FIELDS:
+        if name in ("K", "B"):
+            continue
+        parser.add_argument(
+            f"--{name}",
+            type=float,
+            default=None,
+            metavar="VALUE",
+            help=f"{_PARAM_HELP[name]} [{UNITS[name]}] (default: {PAPER_VALUES[name]:g})",
+        )
+    parser.add_argument(
+        "--anchor-K",
+        type=float,
+        default=PAPER_VALUES["K"],
+        metavar="K",
+        help="K [N/m] of the B = 0 design whose gait (from the paper's initial state) starts "
+        f"the branch (default: {PAPER_VALUES['K']:g}, the paper's)",
+    )
+    parser.add_argument(
+        "--max-dK",
+        type=float,
+        default=10.0,
+        metavar="DK",
+        help="largest continuation step in K [N/m] (default: 10)",
+    )
+    parser.add_argument(
+        "--max-dB",
+        type=float,
+        default=None,
+        metavar="DB",
+        help="largest continuation step in B [kg] (default: the grid spacing)",
+    )
+    parser.add_argument(
+        "--resolution",
+        type=float,
+        default=1e-6,
+        metavar="KG",
+        help="precision of branch ends and stability boundaries [kg] (default: 1e-6)",
+    )
+    parser.add_argument(
+        "--chunk",
+        type=_positive_int,
+        default=32,
+        metavar="N",
+        help="K lines solved together in one batch (default: 32; memory grows with it)",
+    )
+    parser.add_argument("--no-figures", action="store_true", help="write no PNG figures")
+    parser.add_argument(
+        "--distributed",
+        action="store_true",
+        help="call jax.distributed.initialize() first (one process per host; see README)",
+    )
+    parser.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                        help="with --distributed: the coordinator's address")  # fmt: skip
+    parser.add_argument("--num-processes", type=_positive_int, default=None, metavar="N",
+                        help="with --distributed: the number of processes")  # fmt: skip
+    parser.add_argument("--process-id", type=int, default=None, metavar="I",
+                        help="with --distributed: this process's index, 0 ... N-1")  # fmt: skip
+    parser.set_defaults(handler=_run_sweep)
+
+
+def _sweep_progress(info: dict[str, Any]) -> None:
+    rate, eta = info["rate"], info["eta"]
+    timing = (
+        f", {rate:.3g} designs/s, about {eta:.0f} s left"
+        if rate == rate
+        else f", {info['elapsed']:.0f} s elapsed"
+    )
+    print(
+        f"sweep: {info['done']}/{info['total']} designs ({info['message']}){timing}",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def _sweep_figures(result, out: Path) -> list[str]:
+    from inerjax import plots
+
+    written = []
+    for quantity in ("speed", "step_length", "step_time"):
+        plots.plot_sweep_quantity(result, quantity, out / f"{quantity}.png")
+        written.append(f"{quantity}.png")
+    plots.plot_sweep_floquet(result, out / "floquet_max.png")
+    written.append("floquet_max.png")
+    if len(result.K) >= _MAP_MIN_VALUES and len(result.B) >= _MAP_MIN_VALUES:
+        plots.plot_sweep_map(result, out / "speed_map.png")
+        written.append("speed_map.png")
+    return written
+
+
+def _sweep_summary(result) -> dict[str, Any]:
+    import numpy as np
+
+    on = result.status == "converged"
+    return {
+        "designs": int(result.status.size),
+        "converged": int(on.sum()),
+        "stable": int(np.asarray(result.values["stable"]).sum()),
+        "anchor": result.anchor,
+        "boundary": result.boundary,
+        "stats": result.stats,
+    }
+
+
+def _print_sweep(result, summary: dict[str, Any]) -> None:
+    print(
+        f"sweep: {summary['converged']} of {summary['designs']} designs on the branch, "
+        f"{summary['stable']} stable ({len(result.K)} K x {len(result.B)} B)"
+    )
+    if result.anchor:
+        print(
+            f"anchor gait (K = {result.spec.anchor_K:g}, B = 0): {result.anchor['status']}, "
+            f"speed {result.anchor['speed']:.4f} m/s, floquet_max {result.anchor['floquet_max']:.4f}"
+        )
+    width = max([len("kind")] + [len(str(r.get("boundary_kind", ""))) for r in result.boundary])
+    print(f"{'K [N/m]':>8}  {'stability boundary B [kg]':<26} {'kind':<{width}}  branch end")
+    for row in result.boundary:
+        b = row.get("B_boundary", "")
+        b_text = f"{b:.7f} +- {row['B_boundary_error']:.1e}" if b != "" else "-"
+        end = row.get("branch_end_B", "")
+        end_text = (
+            f"after B = {end:.7f}: {row['branch_end_reason']}"
+            if end != ""
+            else row.get("branch_end_reason", "")
+        )
+        print(f"{row['K']:>8g}  {b_text:<26} {row.get('boundary_kind', ''):<{width}}  {end_text}")
+
+
+def _run_sweep(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from inerjax import sweep
+    from inerjax.params import PARAM_FIELDS
+
+    if args.distributed:
+        jax.distributed.initialize(
+            coordinator_address=args.coordinator,
+            num_processes=args.num_processes,
+            process_id=args.process_id,
+        )
+    K = sweep.parse_grid(args.K, "K")
+    B = sweep.parse_grid(args.B, "B")
+    params = tuple(
+        (f, getattr(args, f))
+        for f in PARAM_FIELDS
+        if f not in ("K", "B") and getattr(args, f) is not None
+    )
+    spec = sweep.SweepSpec(
+        K=tuple(K),
+        B=tuple(B),
+        params=params,
+        anchor_K=args.anchor_K,
+        max_dK=args.max_dK,
+        max_dB=args.max_dB,
+        resolution=args.resolution,
+        chunk=args.chunk,
+    )
+    out: Path | None = None if args.no_write else args.out
+    devices = jax.devices()
+    config = _run_config(
+        args,
+        command="sweep",
+        devices={
+            "count": len(devices),
+            "platform": devices[0].platform,
+            "processes": jax.process_count(),
+        },
+        numpy_version=np.__version__,
+        dtype="float64",
+        sweep_csv_units=sweep.SWEEP_COLUMNS,
+        boundary_csv_units=sweep.BOUNDARY_COLUMNS,
+    )
+    try:
+        result = sweep.run_sweep(spec, out=out, progress=_sweep_progress, config=config)
+    except KeyboardInterrupt:
+        print(
+            "inerjax: interrupted; the finished columns are saved: rerun the same command "
+            "to resume",
+            file=sys.stderr,
+        )
+        return 130
+    summary = _sweep_summary(result)
+    written: list[str] = []
+    if out is not None and jax.process_index() == 0:
+        written = ["config.json", "sweep.csv", "boundary.csv"]
+        if not args.no_figures:
+            written += _sweep_figures(result, out)
+        config = json.loads((out / "config.json").read_text())
+        config["result"] = {k: v for k, v in summary.items() if k != "boundary"}
+        # One entry per invocation: a resumed sweep keeps the timings of the earlier runs.
+        config.setdefault("runs", []).append(result.stats)
+        _write_json(out / "config.json", config)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_sweep(result, summary)
+        if written:
+            print(f"wrote {out}/: {' '.join(written)}")
+    return 0
+
+
+# -- optimise (design optimisation of K and B) ---------------------------------------------------
+
+_OPTIMISE_FIGURES = ("paths.png", "progress.png")
+
+
+def _add_optimise(subparsers) -> None:
+    from inerjax.params import PAPER_VALUES, PARAM_FIELDS, UNITS
+
+    parser = subparsers.add_parser(
+        "optimise",
+        help="maximise the periodic gait's speed over (K, B) under stability and compression limits",
+        description=(
+            "Maximise the speed of the periodic gait over the spring constant K and the "
+            "inertance B, within --K-range x --B-range, subject to a stable gait with margin "
+            "(floquet_max <= --margin) and the leg's maximum compression <= "
+            "--max-compression. --starts designs (the start --K0/--B0 and a Halton set in "
+            "the box) are optimised at once with vmap: bounds by projection, the stability "
+            "and compression constraints by gradient projection with Gauss-Newton "
+            "restoration, steps by optax (Rprop) on the projected gradient of the implicit "
+            "gradients; every trial's gait is warm-started from the accepted iterate's "
+            "fixed point predicted along the implicit tangent, and a trial without a stable "
+            "gait on the branch is rejected and the step halved. Then a --grid x --grid "
+            "grid over the box is solved as find_gait solves it (the comparison), the "
+            "branch through the optimum is mapped on a --map x --map grid by continuation "
+            "(the figure's speed map), and the optimum is re-solved from the paper's "
+            "initial state. Writes config.json, result.json, history.csv (every evaluated "
+            "design of every start, with z*), grid.csv, branch_map.csv, paths.png and "
+            "progress.png; one progress line per iteration on stderr. Exit status 0 when it "
+            "ran (read 'found' in result.json), 2 for a bad argument, 1 if the folder cannot "
+            "be written."
+        ),
+    )
+    _add_output_options(parser, "runs/optimise")
+    parser.add_argument("--K0", type=float, default=PAPER_VALUES["K"], metavar="K",
+                        help="start: spring constant [N/m] (default: 1500)")  # fmt: skip
+    parser.add_argument("--B0", type=float, default=PAPER_VALUES["B"], metavar="B",
+                        help="start: inertance [kg] (default: 0)")  # fmt: skip
+    parser.add_argument("--K-range", type=float, nargs=2, default=(1400.0, 1800.0),
+                        metavar=("MIN", "MAX"), help="K bounds [N/m] (default: 1400 1800)")  # fmt: skip
+    parser.add_argument("--B-range", type=float, nargs=2, default=(0.0, 0.006),
+                        metavar=("MIN", "MAX"), help="B bounds [kg] (default: 0 0.006)")  # fmt: skip
+    parser.add_argument("--margin", type=float, default=0.99,
+                        help="stability margin: floquet_max <= MARGIN (default: 0.99)")  # fmt: skip
+    parser.add_argument("--max-compression", type=float, default=0.2, metavar="M",
+                        help="limit on the leg's maximum compression [m] (default: 0.2)")  # fmt: skip
+    parser.add_argument("--starts", type=_positive_int, default=4, metavar="N",
+                        help="starting designs optimised at once (default: 4)")  # fmt: skip
+    parser.add_argument("--steps", type=_positive_int, default=40, metavar="M",
+                        help="largest number of trial steps per start (default: 40)")  # fmt: skip
+    parser.add_argument("--grid", type=int, default=7, metavar="N",
+                        help="N x N comparison grid solved from the paper's initial state; "
+                        "0 for none (default: 7)")  # fmt: skip
+    parser.add_argument("--map", type=int, default=13, metavar="N",
+                        help="N x N continuation map of the optimum's branch for paths.png; "
+                        "0 for none (default: 13)")  # fmt: skip
+    for name in PARAM_FIELDS:
+        if name in ("K", "B"):
+            continue
+        parser.add_argument(
+            f"--{name}",
+            type=float,
+            default=None,
+            metavar="VALUE",
+            help=f"{_PARAM_HELP[name]} [{UNITS[name]}] (default: {PAPER_VALUES[name]:g})",
+        )
+    parser.set_defaults(handler=_run_optimise, K=None, B=None)
+
+
+def _optimise_progress(steps: int, t0: float):
+    import time
+
+    def progress(k, rows, best) -> None:
+        accepted = sum(r.accepted for r in rows)
+        reasons: dict[str, int] = {}
+        for r in rows:
+            if not r.accepted:
+                reasons[r.reason] = reasons.get(r.reason, 0) + 1
+        rejected = ", ".join(f"{n} {why}" for why, n in reasons.items()) or "none"
+        head = "starts" if k == 0 else f"iteration {k}/{steps}"
+        best_text = (
+            f"best feasible {best.speed:.5f} m/s at K = {best.K:.3f} N/m, B = {best.B * 1e3:.4f} g "
+            f"(start {best.start})"
+            if best is not None
+            else "no feasible design yet"
+        )
+        print(
+            f"optimise: {head}: {best_text}; {len(rows)} evaluated, {accepted} accepted, "
+            f"rejected: {rejected} [{time.perf_counter() - t0:.1f} s]",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return progress
+
+
+def _write_records(path: Path, rows: list[dict[str, Any]]) -> None:
+    with path.open("w", newline="") as f:
+        if not rows:
+            return
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+
+
+def _grid_records(grid) -> list[dict[str, Any]]:
+    return [
+        {
+            "K": float(grid.K[i]),
+            "B": float(grid.B[j]),
+            "status": str(grid.reason[i, j]),
+            "speed": float(grid.speed[i, j]),
+            "floquet_max": float(grid.floquet_max[i, j]),
+            "max_compression": float(grid.max_compression[i, j]),
+            "feasible": bool(grid.feasible[i, j]),
+        }
+        for i in range(len(grid.K))
+        for j in range(len(grid.B))
+    ]
+
+
+def _print_optimise(summary: dict[str, Any], written: list[str], out: Path) -> None:
+    if not summary["found"]:
+        print("optimise: no feasible design found (see history.csv for why each start failed)")
+    else:
+        b, c = summary["best"], summary["constraints"]
+        print(
+            f"optimise: best design K = {b['K']:.4f} N/m, B = {b['B']:.6g} kg "
+            f"({b['B'] * 1e3:.4f} g): speed {b['speed']:.5f} m/s, step length "
+            f"{b['step_length']:.4f} m, step time {b['step_time']:.4f} s"
+        )
+        print(
+            f"  floquet_max {b['floquet_max']:.6f} (margin {c['stability']['limit']:g}), "
+            f"max compression {b['max_compression']:.4f} m (limit "
+            f"{c['compression']['limit']:g} m); active: {', '.join(c['active']) or 'none'}"
+        )
+        kkt = summary["kkt"]
+        print(f"  relative projected gradient {kkt['relative_projected_gradient']:.1e}")
+        re = summary.get("reevaluation")
+        if re is not None:
+            f = re["fresh"]
+            speed = "n/a" if f["speed"] is None else f"{f['speed']:.5f} m/s"
+            print(
+                f"  re-solved from the paper's initial state: {f['status']}, speed {speed}, "
+                f"same gait: {re['same_gait']}, feasible: {f['feasible']}"
+            )
+    for key, label in (("grid", "grid (find_gait)"), ("branch_map", "branch map")):
+        g = summary.get(key)
+        if g is None:
+            continue
+        bf = g["best_feasible"]
+        if bf is None:
+            print(f"  {label} {g['shape'][0]}x{g['shape'][1]}: no feasible point")
+        else:
+            print(
+                f"  {label} {g['shape'][0]}x{g['shape'][1]}: {g['feasible_points']} feasible, "
+                f"best {bf['speed']:.5f} m/s at K = {bf['K']:g}, B = {bf['B'] * 1e3:.4g} g; "
+                f"optimum is {g['optimum_minus_best_feasible_speed']:+.5f} m/s faster"
+            )
+    if written:
+        print(f"wrote {out}/: {' '.join(written)}")
+
+
+def _run_optimise(args: argparse.Namespace) -> int:
+    import dataclasses
+    import time
+
+    from inerjax import optimise as opt
+    from inerjax import plots
+    from inerjax.params import PARAM_FIELDS
+
+    if args.grid < 0 or args.map < 0:
+        raise ValueError("--grid and --map must be >= 0")
+    if args.grid == 1 or args.map == 1:
+        raise ValueError("--grid and --map need at least 2 points per axis (or 0 for none)")
+    params = _params_from_args(args)
+    problem = opt.DesignProblem(
+        K_range=tuple(args.K_range),
+        B_range=tuple(args.B_range),
+        margin=args.margin,
+        max_compression=args.max_compression,
+        base=params,
+    )
+    starts = opt.default_starts(problem, args.starts, args.K0, args.B0)
+    settings = opt.OptimiserSettings(steps=args.steps)
+    probe = opt.model_probe(problem, args.starts)
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    result = opt.optimise(
+        problem, starts, settings, probe=probe, callback=_optimise_progress(args.steps, t0)
+    )
+    timing["optimise"] = time.perf_counter() - t0
+    best = result.best
+    reevaluation = branch = grid = None
+    if best is not None:
+        t = time.perf_counter()
+        reevaluation = opt.reevaluate(problem, probe, best.K, best.B, best.z)
+        timing["reevaluation"] = time.perf_counter() - t
+    if args.grid:
+        t = time.perf_counter()
+        print(f"optimise: solving the {args.grid}x{args.grid} comparison grid ...",
+              file=sys.stderr, flush=True)  # fmt: skip
+        grid = opt.grid_search(problem, probe, args.grid, args.grid)
+        timing["grid"] = time.perf_counter() - t
+    if args.map and best is not None:
+        t = time.perf_counter()
+        print(f"optimise: mapping the optimum's branch on {args.map}x{args.map} ...",
+              file=sys.stderr, flush=True)  # fmt: skip
+        branch = opt.branch_map(problem, probe, [best.K, best.B], best.z, args.map, args.map,
+                                batch_size=args.starts, settings=settings)  # fmt: skip
+        timing["branch_map"] = time.perf_counter() - t
+    summary = opt.summarise(result, grid=grid, reevaluation=reevaluation, branch=branch)
+    timing["total"] = time.perf_counter() - t0
+    summary["timing_s"] = timing
+    written: list[str] = []
+    if not args.no_write:
+        out: Path = args.out
+        out.mkdir(parents=True, exist_ok=True)
+        config = _run_config(
+            args,
+            command="optimise",
+            params={f: float(getattr(params, f)) for f in PARAM_FIELDS},
+            starts=[[float(a) for a in s] for s in starts],
+            optimiser=settings._asdict(),
+            newton=problem.newton._asdict(),
+            settings=dataclasses.asdict(problem.settings),
+            constraint_scales=dict(zip(opt.CONSTRAINTS, opt.CONSTRAINT_SCALES)),
+        )
+        _write_json(out / "config.json", config)
+        _write_json(out / "result.json", summary)
+        _write_records(out / "history.csv", opt.history_records(result))
+        written = ["config.json", "result.json", "history.csv"]
+        if grid is not None:
+            _write_records(out / "grid.csv", _grid_records(grid))
+            written.append("grid.csv")
+        if branch is not None:
+            _write_records(out / "branch_map.csv", _grid_records(branch))
+            written.append("branch_map.csv")
+        plots.plot_optimisation_paths(result, out / "paths.png", branch=branch, grid=grid)
+        plots.plot_optimisation_progress(result, out / "progress.png")
+        written += list(_OPTIMISE_FIGURES)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_optimise(summary, written, args.out)
+    return 0
+
+
 # -- entry point --------------------------------------------------------------------------------
 
-_SUBCOMMANDS = (_add_translational, _add_simulate, _add_gait)
+_SUBCOMMANDS = (_add_translational, _add_simulate, _add_gait, _add_sweep, _add_optimise)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,47 @@
+"""Section V, Figs 7-15: running speed, step length and step time against the
+inertance B for K = 1500, 1525 and 1550 N/m, one figure each as in the paper.
+
+    python experiments/figs7_15_inerter_sweep.py                  # runs/figs7_15/, ~4 min
+    python experiments/figs7_15_inerter_sweep.py --B 0:0.004:11   # a coarser grid
+
+Runs ``inerjax sweep --K 1500 1525 1550 --B 0:0.004:41`` into the run folder
+(config.json, sweep.csv, boundary.csv and the combined figures: speed.png,
+step_length.png, step_time.png, floquet_max.png) and adds fig7.png ... fig15.png.
+Rerunning resumes the sweep: nothing finished is recomputed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from inerjax import cli, plots, sweep
+
+PAPER_K = ("1500", "1525", "1550")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=Path("runs/figs7_15"))
+    parser.add_argument("--B", default="0:0.004:41", help="the B grid [kg] (START:STOP:N)")
+    args = parser.parse_args(argv)
+    out: Path = args.out
+    status = cli.main(["sweep", "--K", *PAPER_K, "--B", args.B, "--out", str(out)])
+    if status:
+        return status
+    result = sweep.load_sweep(out)
+    figures = []
+    for number, _, _ in plots.PAPER_SWEEP_FIGURES:
+        plots.plot_paper_sweep_figure(result, number, out / f"fig{number}.png")
+        figures.append(f"fig{number}.png")
+    config = json.loads((out / "config.json").read_text())
+    config["experiment"] = {"name": "figs7_15_inerter_sweep", "figures": figures}
+    (out / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+    print(f"wrote {out}/: {' '.join(figures)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,252 @@
+"""Design optimisation: the constrained optimiser on smooth problems with known optima,
+the running model in a small box whose optimum is on a bound and on the stability
+margin (checked against an independent root-find, a fresh re-solve from the paper's
+initial state and a coarse grid), the command line, and the notebook.
+
+Compilation dominates: every real-model evaluation in this module (and in the CLI run
+and the notebook's kernel, through the persistent cache) goes through one compiled
+program, ``evaluate_designs`` on batches of ``BATCH`` designs.
+"""
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from inerjax import gait
+from inerjax import optimise as opt
+from inerjax.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+NOTEBOOK = ROOT / "notebooks" / "optimise.ipynb"
+
+BATCH = 4  # the CLI's default --starts: one batch size, one compiled program
+
+# A box on the fast branch where the stability margin runs through it: speed rises
+# along the margin line with K, so the optimum is K at its upper bound and B on the
+# margin (B free).
+SMALL = dict(K_range=(1500.0, 1550.0), B_range=(0.001, 0.004))
+SMALL_START = (1500.0, 0.001)
+
+
+# -- smooth problems through the same optimiser ----------------------------------------
+
+
+def _smooth_probe(theta, guess, fresh):
+    """speed = 100 B - ((K - 1650)/100)^2, "floquet_max" = 0.8 + 40 B + ((K - 1600)/200)^2,
+    compression 0.1; no gait where floquet_max >= 1 (as the model's branch ends at its
+    stability boundary)."""
+    K, B = theta[:, 0], theta[:, 1]
+    n = len(K)
+    speed = 100 * B - ((K - 1650) / 100) ** 2
+    floquet = 0.8 + 40 * B + ((K - 1600) / 200) ** 2
+    values = np.stack([speed, floquet, np.full(n, 0.1)], 1)
+    jac = np.zeros((n, 3, 2))
+    jac[:, 0] = np.stack([-2 * (K - 1650) / 100**2, np.full(n, 100.0)], 1)
+    jac[:, 1] = np.stack([2 * (K - 1600) / 200**2, np.full(n, 40.0)], 1)
+    z = np.zeros((n, 6))
+    z[:, 0], z[:, 1] = K / 1000, B * 100
+    dz = np.zeros((n, 6, 2))
+    dz[:, 0, 0], dz[:, 1, 1] = 1e-3, 100.0
+    none = floquet >= 1.0
+    values[none], jac[none], z[none] = np.nan, np.nan, np.nan
+    status = np.where(none, gait.NO_GAIT, gait.CONVERGED)
+    return opt.Probe(status, [gait.status_name(s) for s in status], values, jac, z, dz, {})
+
+
+def _smooth_optimum(K_max):
+    # Interior along the margin: stationarity of speed - lam floquet gives
+    # -(K - 1650) = 0.625 (K - 1600); with K <= K_max, K* = min(that, K_max).
+    K = min((1650 + 0.625 * 1600) / 1.625, K_max)
+    B = (0.19 - ((K - 1600) / 200) ** 2) / 40
+    return K, B, 100 * B - ((K - 1650) / 100) ** 2
+
+
+@pytest.mark.parametrize("K_max", [1800.0, 1620.0], ids=["on-margin", "on-margin-and-bound"])
+def test_smooth_problem_reaches_the_known_optimum(K_max):
+    problem = opt.DesignProblem(K_range=(1400.0, K_max), B_range=(0.0, 0.006))
+    starts = opt.default_starts(problem, 4, 1500.0, 0.0)
+    starts = np.concatenate([starts, [[1450.0, 0.006]]])  # no "gait" there
+    result = opt.optimise(problem, starts, opt.OptimiserSettings(steps=80), probe=_smooth_probe)
+    K, B, speed = _smooth_optimum(K_max)
+    best = result.best
+    assert best.feasible and best.floquet_max <= problem.margin
+    assert best.speed == pytest.approx(speed, abs=1e-6)
+    assert best.speed <= speed + 1e-12  # feasible: never above the true optimum
+    # (positions along the margin, where speed is flat to second order, less tightly)
+    assert abs(best.K - K) < 1.0 and abs(best.B - B) < 5e-5
+    # The projected gradient (KKT residual) vanishes on the free variables.
+    assert np.linalg.norm(result.best_plan.projected_gradient) < 1e-2
+    assert result.best_plan.multipliers[0] > 0  # the margin is active
+    if K_max < 1800.0:
+        assert best.K == K_max
+        assert "K max" in opt.active_constraints(problem, best, result.best_plan)
+    # The start without a gait was reported and continued from another start.
+    rows = [r for r in result.history if r.start == 4]
+    assert rows[0].reason == "no gait" and not rows[0].accepted
+    assert any(r.accepted for r in rows)
+    # Rejected trials never reach the optimiser: every accepted row is finite.
+    assert all(np.isfinite(r.speed) for r in result.history if r.accepted)
+
+
+def test_problem_validation_and_starts():
+    with pytest.raises(ValueError, match="K_range"):
+        opt.DesignProblem(K_range=(1800.0, 1400.0))
+    with pytest.raises(ValueError, match="margin"):
+        opt.DesignProblem(margin=1.5)
+    problem = opt.DesignProblem()
+    with pytest.raises(ValueError, match="outside"):
+        opt.default_starts(problem, 4, 1300.0, 0.0)
+    starts = opt.default_starts(problem, 6, 1500.0, 0.0)
+    assert starts.shape == (6, 2) and np.all(problem.contains(starts))
+    assert tuple(starts[0]) == (1500.0, 0.0) and len(np.unique(starts, axis=0)) == 6
+
+
+# -- the running model ---------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def small_problem():
+    return opt.DesignProblem(**SMALL)
+
+
+@pytest.fixture(scope="module")
+def probe(small_problem):
+    return opt.model_probe(small_problem, BATCH)
+
+
+@pytest.fixture(scope="module")
+def small_result(small_problem, probe):
+    starts = opt.default_starts(small_problem, BATCH, *SMALL_START)
+    return opt.optimise(small_problem, starts, opt.OptimiserSettings(steps=30), probe=probe)
+
+
+def _margin_root(problem, probe, K, B, z=None, iterations=8):
+    """B with floquet_max(K, B) = margin by Newton's method on B alone (warm starts)."""
+    guess = np.zeros((1, 6)) if z is None else np.asarray(z)[None]
+    fresh = np.array([z is None])
+    for _ in range(iterations):
+        pr = probe(np.array([[K, B]]), guess, fresh)
+        assert pr.status[0] == gait.CONVERGED
+        step = (pr.values[0, 1] - problem.margin) / pr.jac[0, 1, 1]
+        B, guess, fresh = B - step, pr.z + pr.dz[:, :, 1] * -step, np.array([False])
+        if abs(step) < 1e-13:
+            break
+    return B
+
+
+def test_real_model_optimum_is_on_the_bound_and_the_margin(small_problem, probe, small_result):
+    best, plan = small_result.best, small_result.best_plan
+    assert best is not None and best.feasible
+    # K on its upper bound, B where floquet_max = margin (an independent root-find).
+    assert best.K == small_problem.K_range[1]
+    B_star = _margin_root(small_problem, probe, best.K, 0.5 * sum(SMALL["B_range"]))
+    assert best.B == pytest.approx(B_star, abs=1e-8)
+    assert 0 <= small_problem.margin - best.floquet_max < 1e-4
+    assert opt.active_constraints(small_problem, best, plan) == ["stability", "K max"]
+    # KKT: positive multipliers for the margin and the bound, and the projected gradient
+    # (zero on the free variable B, the bound's multiplier absorbing K) vanishes.
+    assert plan.multipliers[0] > 0 and plan.multipliers[3] > 0
+    assert np.linalg.norm(plan.projected_gradient) < 1e-8
+    lam = best.dspeed_dB / best.dfloquet_dB  # stationarity in B alone
+    assert lam > 0 and best.dspeed_dK - lam * best.dfloquet_dK > 0  # K pushes on its bound
+    converged = [s for s in small_result.per_start if s.status == "converged"]
+    assert len(converged) >= 2
+
+
+def test_real_model_optimum_holds_when_solved_afresh(small_problem, probe, small_result):
+    best = small_result.best
+    re = opt.reevaluate(small_problem, probe, best.K, best.B, best.z)
+    assert re["fresh"]["status"] == "converged" and re["fresh"]["feasible"]
+    assert re["same_gait"]
+    assert re["fresh"]["speed"] == pytest.approx(best.speed, rel=1e-9)
+    assert re["fresh"]["floquet_max"] <= small_problem.margin
+    assert re["fresh"]["max_compression"] <= small_problem.max_compression
+
+
+def test_real_model_optimum_beats_a_coarse_grid(small_problem, probe, small_result):
+    grid = opt.grid_search(small_problem, probe, 4, 4)
+    bf = grid.best_feasible()
+    assert bf is not None
+    assert small_result.best.speed >= bf[2]
+    # The grid's feasible points really are feasible, and the others say why not.
+    assert np.all(grid.floquet_max[grid.feasible] <= small_problem.margin)
+    assert all(str(r) for r in grid.reason[~grid.feasible])
+
+
+def test_history_follows_the_branch(small_result):
+    for s in small_result.per_start:
+        acc = [r for r in small_result.history if r.start == s.start and r.accepted]
+        for a, b in zip(acc, acc[1:]):
+            # warm starts: each accepted fixed point close to the previous one's
+            assert np.max(np.abs(np.subtract(a.z, b.z))) < 0.5
+        assert all(r.newton_iterations <= 10 for r in acc[1:])
+    first = [r for r in small_result.history if r.iteration == 0]
+    assert len(first) == BATCH
+
+
+# -- command line and notebook ------------------------------------------------------------
+
+CLI_ARGS = [
+    "optimise",
+    "--K-range", "1500", "1550",
+    "--B-range", "0.001", "0.004",
+    "--K0", "1500", "--B0", "0.001",
+    "--steps", "6", "--grid", "2", "--map", "3",
+]  # fmt: skip
+
+
+def test_cli_writes_the_run_folder(small_result, tmp_path, capsys):
+    # small_result first: the compiled program is then already in this process.
+    cli_run = tmp_path / "run"
+    assert main([*CLI_ARGS, "--out", str(cli_run), "--json"]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    progress = [line for line in captured.err.splitlines() if line.startswith("optimise: ")]
+    assert any("iteration 1/6" in line for line in progress)
+    for name in ("config.json", "result.json", "history.csv", "grid.csv", "branch_map.csv",
+                 "paths.png", "progress.png"):  # fmt: skip
+        assert (cli_run / name).stat().st_size > 0, name
+    assert json.loads((cli_run / "result.json").read_text()) == summary
+    assert summary["found"] and summary["best"]["K"] <= 1550.0
+    assert set(summary["constraints"]) >= {"stability", "compression", "active"}
+    assert summary["reevaluation"]["fresh"]["status"] == "converged"
+    assert summary["grid"]["shape"] == [2, 2]
+    with (cli_run / "history.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert {"start", "iteration", "K", "B", "speed", "floquet_max", "g_stability",
+            "g_compression", "z0", "z5"} <= set(rows[0])  # fmt: skip
+    config = json.loads((cli_run / "config.json").read_text())
+    assert config["command"] == "optimise" and config["K_range"] == [1500.0, 1550.0]
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--K-range", "1600", "1500"], "K_range"),
+        (["--margin", "1.2"], "margin"),
+        (["--K0", "1300"], "outside"),
+        (["--grid", "1"], "--grid"),
+    ],
+)
+def test_cli_refuses_bad_arguments(args, message, capsys):
+    assert main(["optimise", "--no-write", *args]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_notebook_runs_a_small_optimisation(small_result, tmp_path):
+    import nbformat
+    from nbclient import NotebookClient
+
+    nb = nbformat.read(NOTEBOOK, as_version=4)
+    NotebookClient(nb, timeout=900, kernel_name="python3",
+                   resources={"metadata": {"path": str(tmp_path)}}).execute()  # fmt: skip
+    text = "\n".join(
+        o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
+    )
+    assert "active constraints: stability, K max" in text
+    assert f"{small_result.best.speed:.4f}" in text
+    images = [o for c in nb.cells for o in c.get("outputs", []) if "image/png" in o.get("data", {})]
+    assert len(images) >= 2
