@@ -256,11 +256,14 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _add_param_options(parser: argparse.ArgumentParser) -> None:
-    """``--<field>`` for every Params field, defaulting to the paper's values."""
+def _add_param_options(parser: argparse.ArgumentParser, exclude: tuple[str, ...] = ()) -> None:
+    """``--<field>`` for every Params field not in ``exclude``, defaulting to the paper's
+    values."""
     from inerjax.params import PAPER_VALUES, PARAM_FIELDS, UNITS
 
     for name in PARAM_FIELDS:
+        if name in exclude:
+            continue
         parser.add_argument(
             f"--{name}",
             type=float,
@@ -545,7 +548,7 @@ _MAP_MIN_VALUES = 4
 
 
 def _add_sweep(subparsers) -> None:
-    from inerjax.params import PAPER_VALUES, PARAM_FIELDS, UNITS
+    from inerjax.params import PAPER_VALUES
 
     parser = subparsers.add_parser(
         "sweep",
@@ -586,16 +589,7 @@ def _add_sweep(subparsers) -> None:
         "to STOP inclusive, N >= 1) and/or values, e.g. 0:0.004:41",
     )
     _add_output_options(parser, "runs/sweep")
-    for name in PARAM_FIELDS:
-        if name in ("K", "B"):
-            continue
-        parser.add_argument(
-            f"--{name}",
-            type=float,
-            default=None,
-            metavar="VALUE",
-            help=f"{_PARAM_HELP[name]} [{UNITS[name]}] (default: {PAPER_VALUES[name]:g})",
-        )
+    _add_param_options(parser, exclude=("K", "B"))
     parser.add_argument(
         "--anchor-K",
         type=float,
@@ -793,7 +787,7 @@ _OPTIMISE_FIGURES = ("paths.png", "progress.png")
 
 
 def _add_optimise(subparsers) -> None:
-    from inerjax.params import PAPER_VALUES, PARAM_FIELDS, UNITS
+    from inerjax.params import PAPER_VALUES
 
     parser = subparsers.add_parser(
         "optimise",
@@ -842,16 +836,7 @@ def _add_optimise(subparsers) -> None:
     parser.add_argument("--map", type=int, default=13, metavar="N",
                         help="N x N continuation map of the optimum's branch for paths.png; "
                         "0 for none (default: 13)")  # fmt: skip
-    for name in PARAM_FIELDS:
-        if name in ("K", "B"):
-            continue
-        parser.add_argument(
-            f"--{name}",
-            type=float,
-            default=None,
-            metavar="VALUE",
-            help=f"{_PARAM_HELP[name]} [{UNITS[name]}] (default: {PAPER_VALUES[name]:g})",
-        )
+    _add_param_options(parser, exclude=("K", "B"))
     parser.set_defaults(handler=_run_optimise, K=None, B=None)
 
 
