@@ -8,7 +8,8 @@ inerjax does not switch JAX to float64 on import; call
 from inerjax.gait import Gait, find_gait, gait_gradients, solve_gait, status_name
 from inerjax.hybrid import STATUS_NAMES, StepInfo, initial_state, step_map
 from inerjax.params import Params, Settings, batch_params
-from inerjax.optimise import DesignProblem, optimise
+# ``optimise`` stays the module's name (inerjax.optimise.optimise is the solver).
+from inerjax.optimise import DesignProblem
 from inerjax.simulate import (
     NOT_RUN,
     Rollout,
@@ -41,7 +42,6 @@ __all__ = [
     "find_gait",
     "gait_gradients",
     "load_sweep",
-    "optimise",
     "run_sweep",
     "solve_gait",
     "status_name",
