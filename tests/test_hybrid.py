@@ -159,8 +159,10 @@ BATCH_K = [1400.0, 1466.0, 1533.0, 1600.0]
 BATCH_B = [0.0, 0.05, 0.2, 0.5]
 
 
-def assert_same_step(batch_member, single, rtol=1e-12):
-    """One member of a batched result against a single-design result."""
+def assert_same_step(batch_member, single, rtol=1e-11):
+    """One member of a batched result against a single-design result: the same
+    arithmetic up to the compiler's choices (fusion, vectorised reductions), so equal to
+    round-off as the step amplifies it (measured 3.8e-12 at most)."""
     (z_b, info_b), (z_s, info_s) = batch_member, single
     assert int(info_b.status) == int(info_s.status)
     for name, a, b in [("z_next", z_b, z_s), *zip(hybrid.StepInfo._fields, info_b, info_s)]:
@@ -253,14 +255,16 @@ def test_step_energy_balance_without_input(batched_step, burned_in):
 # -- the events: located exactly, and their times' implicit derivatives -------------------
 
 #: The independent re-integrations: a fixed number of steps over [0, t], h ~ 0.2 ms
-#: over a stance or a flight (not the step map's 1 ms grid).
+#: over a stance or a flight (not the step map's 2 ms grid).
 FINE_STEPS = 1000
 #: Event times against bisection on the re-integration [s]; measured 3.6e-14 s for
 #: lift-off and for touch-down.
 EVENT_TIME_TOL = 1e-12
 #: Forward-mode event-time derivatives against the implicit-function formula on the
-#: re-integration; measured 6e-15 (lift-off) and 9e-13 (touch-down) relative.
-IFT_RTOL = 1e-10
+#: re-integration; measured 6e-15 (lift-off) and 9e-13 (touch-down) relative with the
+#: step map at h = 1 ms, 1.7e-10 (touch-down) at the default h = 2 ms: the two
+#: integrations' own discretisation error, not the formula's.
+IFT_RTOL = 1e-9
 
 
 def _stance_flow(z, p, t):
@@ -384,7 +388,8 @@ def test_touchdown_time_derivative_is_the_implicit_function_formula(event_case, 
 
     y_f0 = _flight_initial_state(y_lo)
     (jy, ja, jpf), y_td = _flight_flow_jac(y_f0, alpha, p, info.flight_time)
-    np.testing.assert_allclose(y_td, info.touchdown_state, rtol=0, atol=1e-11)
+    # The step map's integration error at the default h = 2 ms: measured 4.2e-11.
+    np.testing.assert_allclose(y_td, info.touchdown_state, rtol=0, atol=1e-10)
     embed = np.asarray(jax.jacfwd(_flight_initial_state)(y_lo))  # (10, 6)
     dytd_dz = np.asarray(jy) @ embed @ dylo_dz + np.outer(np.asarray(ja), dalpha_dz)
     dytd_dk = np.asarray(jy) @ embed @ dylo_dk + np.asarray(ja) * dalpha_dk + np.asarray(jpf.K)

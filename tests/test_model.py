@@ -12,7 +12,7 @@ import pytest
 
 from inerjax import hybrid, model
 from inerjax.integrate import integrate
-from inerjax.params import PARAM_FIELDS, Params, batch_params
+from inerjax.params import PARAM_FIELDS, Params, Settings, batch_params
 
 RNG_SEED = 20240603
 N_STATES = 8
@@ -178,13 +178,13 @@ def test_solve_spd(states):
 # -- energy conservation without input --------------------------------------------------
 
 ENERGY_T = 0.3  # [s]
-ENERGY_STEPS = 300  # h = 1 ms, the step the hybrid simulation uses
+ENERGY_STEPS = round(ENERGY_T / Settings().h)  # the step the hybrid simulation uses
 ENERGY_CHUNKS = 3
-#: Tolerance on |E(t) - E(0)| / max(1 J, |E(0)|) over 0.3 s of RK8 at h = 1 ms.
-#: Measured: 3e-15 in stance and 1.2e-13 in flight, where the leg spring between the
-#: foot and the body, at sqrt(K (m1 + m2) / (m1 m2)) ~ 174 rad/s with B = 0, is the
-#: stiffest mode (h omega ~ 0.17); with B = 0.5 the flight drift is 4e-15.
-ENERGY_RTOL = 1e-12
+#: Tolerance on |E(t) - E(0)| / max(1 J, |E(0)|) over 0.3 s of RK8 at the default h.
+#: Measured at h = 2 ms: 3.2e-15 in stance and 5.1e-11 in flight, where the leg spring
+#: between the foot and the body, at sqrt(K (m1 + m2) / (m1 m2)) ~ 174 rad/s with B = 0,
+#: is the stiffest mode (h omega ~ 0.35); at h = 1 ms the flight drift was 1.2e-13.
+ENERGY_RTOL = 2e-10
 
 
 def _zero_gain_params():

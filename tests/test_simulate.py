@@ -30,6 +30,7 @@ from inerjax.cli import main
 from inerjax.hybrid import OK, SCUFF, STATUS_NAMES
 from inerjax.model import hip_position
 from inerjax.simulate import _simulate
+from inerjax.params import Settings
 
 STEPS = 20
 #: With K = 800 N/m the robot scuffs (the foot dips more than Settings.scuff_depth below
@@ -239,7 +240,7 @@ def test_simulate_command_writes_the_run_folder(tmp_path, capsys, rollout):
     config = json.loads((out / "config.json").read_text())
     assert config["command"] == "simulate" and config["steps"] == STEPS
     assert config["params"]["K"] == 1500.0 and config["params"]["slope"] == 0.008
-    assert config["settings"]["h"] == 1e-3
+    assert config["settings"]["h"] == Settings().h
     assert config["jax_enable_x64"] is True and config["dtype"] == "float64"
     assert config["jax_version"] == jax.__version__ and config["numpy_version"]
 

@@ -8,7 +8,10 @@ step state ``z = [th1, th2, l1, th1dot, th2dot, l1dot]`` and the Poincare map ``
 :func:`find_gait` solves it by Newton's method with the exact Jacobian ``dP/dz``
 (forward-mode AD of the step map, evaluated with the map in one pass), globalised by
 a backtracking line search on ``|P(z) - z|``. Every iteration is one evaluation of
-``(P, dP/dz)``; a member of a ``vmap`` batch that has converged or failed is frozen
+``(P, dP/dz)``, followed by chord steps that reuse that Jacobian and evaluate only
+``P`` (a tenth of the cost) while they shrink the residual; convergence is always
+decided by a full evaluation, whose exact Jacobian gives the Floquet multipliers and
+the gradients. A member of a ``vmap`` batch that has converged or failed is frozen
 and reports its own status.
 
 Gradients of the gait's outputs with respect to any ``Params`` leaf come from the
@@ -60,6 +63,9 @@ class NewtonOptions(NamedTuple):
     max_iterations: int = 40  # evaluations of (P, dP/dz), line-search trials included
     min_step: float = 1.0 / 1024  # smallest line-search fraction before "no gait"
     max_update: float = 1.0  # cap on max |dz| of a Newton update
+    chord_steps: int = 8  # map-only steps reusing a Jacobian, after each Newton evaluation
+    chord_contraction: float = 0.5  # a chord step must shrink |P(z) - z| by this factor
+    chord_tol: float = 1e-13  # chord steps go on below tol, to here: cheap digits
     warmup_steps: int = 30  # simulated steps from the paper's initial state (default guess)
 
 
@@ -76,7 +82,8 @@ class Gait(NamedTuple):
     step_status: jax.Array
     z: jax.Array
     residual: jax.Array
-    iterations: jax.Array
+    iterations: jax.Array  # evaluations of (P, dP/dz), line-search trials included
+    evaluations: jax.Array  # evaluations of P in all: iterations plus chord steps
     speed: jax.Array
     step_length: jax.Array
     step_time: jax.Array
@@ -125,9 +132,10 @@ def _usable(ev: _Eval) -> jax.Array:
     )
 
 
-def _newton_direction(ev: _Eval, max_update: float) -> jax.Array:
-    eye = jnp.eye(ev.r.shape[0], dtype=ev.r.dtype)
-    dz = jnp.linalg.solve(ev.jac - eye, -ev.r)
+def _newton_direction(ev: _Eval, max_update: float, a=None) -> jax.Array:
+    if a is None:
+        a = ev.jac - jnp.eye(ev.r.shape[0], dtype=ev.r.dtype)
+    dz = jnp.linalg.solve(a, -ev.r)
     big = jnp.max(jnp.abs(dz))
     scale = jnp.where(big > max_update, max_update / jnp.where(big > 0, big, 1.0), 1.0)
     return dz * scale
@@ -140,16 +148,89 @@ class _Newton(NamedTuple):
     dz: jax.Array
     frac: jax.Array
     it: jax.Array
+    evaluations: jax.Array
+    recheck: jax.Array  # z is a chord point (or the guess): accept its evaluation as is
     done: jax.Array
     status: jax.Array
     step_status: jax.Array
+
+
+class _Chord(NamedTuple):
+    a: jax.Array  # the approximation of dP/dz - I in use
+    z: jax.Array
+    r: jax.Array
+    norm: jax.Array
+    dz: jax.Array
+    n: jax.Array
+    improved: jax.Array
+    active: jax.Array
+
+
+def _chord(ev: _Eval, z0, dz0, p, settings: Settings, opts: NewtonOptions, active) -> _Chord:
+    """Chord steps from ``z0`` (where ``ev`` was evaluated): quasi-Newton steps that
+    start from ``ev.jac``, update it by Broyden's rank-one rule, and evaluate only the
+    map, not its Jacobian, about a tenth of the cost.
+    A step is kept while it shrinks ``|P(z) - z|`` by ``opts.chord_contraction``; the
+    chord stops at the tolerance, at the first step that does not, or after
+    ``opts.chord_steps``, and it goes on below ``opts.tol`` to ``opts.chord_tol``
+    (round-off): the fixed point's error is the residual over ``1 - |lambda|``, 30
+    times it for a multiplier of 0.97, and those digits cost a map evaluation each.
+    Near the fixed point this converges superlinearly, so a few map evaluations
+    replace each further Newton evaluation. The caller re-evaluates ``(P, dP/dz)`` at the chord's end, which is
+    where convergence is decided and the Jacobian for the Floquet multipliers and the
+    gradients is taken."""
+    state = _Chord(
+        a=ev.jac - jnp.eye(z0.shape[0], dtype=z0.dtype),
+        z=z0,
+        r=ev.r,
+        norm=jnp.linalg.norm(ev.r),
+        dz=dz0,
+        n=jnp.zeros((), jnp.int32),
+        improved=jnp.zeros((), bool),
+        active=active,
+    )
+
+    def body(c: _Chord):
+        z_try = c.z + c.dz
+        z_next, info = hybrid.step_map(z_try, p, settings)
+        r = z_next - z_try
+        norm = jnp.linalg.norm(r)
+        good = (
+            (info.status == hybrid.OK)
+            & jnp.all(jnp.isfinite(r))
+            & (norm <= opts.chord_contraction * c.norm)
+        )
+        # Broyden's rank-one update of the Jacobian along the step just taken.
+        a = c.a + jnp.outer(r - c.r - c.a @ c.dz, c.dz) / jnp.sum(c.dz**2)
+        a = jnp.where(good, a, c.a)
+        dz = _newton_direction(_Eval(r, ev.jac, info), opts.max_update, a)
+        n = c.n + 1
+        converged = jnp.max(jnp.abs(r)) <= opts.chord_tol
+        return _Chord(
+            a=a,
+            z=jnp.where(good, z_try, c.z),
+            r=jnp.where(good, r, c.r),
+            norm=jnp.where(good, norm, c.norm),
+            dz=jnp.where(good, dz, c.dz),
+            n=n,
+            improved=c.improved | good,
+            active=good & ~converged & (n < opts.chord_steps) & jnp.all(jnp.isfinite(dz)),
+        )
+
+    return jax.lax.while_loop(lambda c: c.active, body, state)
 
 
 def _newton(z0, p, settings: Settings, opts: NewtonOptions) -> _Newton:
     # Every iteration is one evaluation of (P, dP/dz) at the trial point
     # z + frac * dz; the first one evaluates the guess itself (dz = 0). Keeping a
     # single call site keeps the compiled program small.
-    shapes = jax.eval_shape(lambda z, p: _evaluate(z, p, settings), z0, p)
+    # The shapes of an evaluation, from the map alone (tracing its Jacobian for
+    # them would double the tracing time).
+    info = jax.eval_shape(lambda z, p: hybrid.step_map(z, p, settings)[1], z0, p)
+    n = z0.shape[0]
+    shapes = _Eval(
+        jax.ShapeDtypeStruct((n,), z0.dtype), jax.ShapeDtypeStruct((n, n), z0.dtype), info
+    )
     state = _Newton(
         z=z0,
         ev=jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes),
@@ -157,6 +238,8 @@ def _newton(z0, p, settings: Settings, opts: NewtonOptions) -> _Newton:
         dz=jnp.zeros_like(z0),
         frac=jnp.ones((), z0.dtype),
         it=jnp.zeros((), jnp.int32),
+        evaluations=jnp.zeros((), jnp.int32),
+        recheck=jnp.ones((), bool),
         done=jnp.zeros((), bool),
         status=jnp.full((), -1, jnp.int32),
         step_status=jnp.zeros((), jnp.int32),
@@ -166,19 +249,24 @@ def _newton(z0, p, settings: Settings, opts: NewtonOptions) -> _Newton:
         return ~s.done
 
     def body(s: _Newton):
-        first = s.it == 0
         z_try = s.z + s.frac * s.dz
         ev = _evaluate(z_try, p, settings)
         ok = _usable(ev)
         norm_try = jnp.linalg.norm(ev.r)
-        accept = ok & (first | (norm_try <= (1.0 - 1e-4 * s.frac) * s.norm))
+        # The guess and chord end points are accepted as they are (a chord point has
+        # already been checked to decrease the residual); Newton trials need the
+        # Armijo decrease of the line search.
+        accept = ok & (s.recheck | (norm_try <= (1.0 - 1e-4 * s.frac) * s.norm))
         converged = accept & (jnp.max(jnp.abs(ev.r)) <= opts.tol)
         dz_new = _newton_direction(ev, opts.max_update)
         bad_dir = accept & ~converged & ~jnp.all(jnp.isfinite(dz_new))
+        # From an accepted point, take chord steps with this Jacobian before the next
+        # evaluation of it; if they make progress, evaluate (P, dP/dz) where they end.
+        chord = _chord(ev, z_try, dz_new, p, settings, opts, accept & ~converged & ~bad_dir)
         frac = jnp.where(accept, 1.0, 0.5 * s.frac)
         # The guess itself failing, or backtracking exhausted on failing steps, is a
         # step failure; exhausted on a residual that will not decrease, no gait.
-        failed = (first & ~ok) | (~accept & ~ok & (frac < opts.min_step))
+        failed = (s.recheck & ~ok) | (~accept & ~ok & (frac < opts.min_step))
         no_gait = bad_dir | (~accept & ok & (frac < opts.min_step))
         it = s.it + 1
         status = jnp.where(
@@ -192,13 +280,17 @@ def _newton(z0, p, settings: Settings, opts: NewtonOptions) -> _Newton:
                 ),
             ),
         ).astype(jnp.int32)
+        moved = accept & chord.improved
+        dz_keep = jnp.where(jnp.isfinite(dz_new), dz_new, 0.0)
         return _Newton(
-            z=jnp.where(accept, z_try, s.z),
+            z=jnp.where(accept, jnp.where(moved, chord.z, z_try), s.z),
             ev=jax.tree_util.tree_map(lambda a, b: jnp.where(accept, a, b), ev, s.ev),
             norm=jnp.where(accept, norm_try, s.norm),
-            dz=jnp.where(accept, jnp.where(jnp.isfinite(dz_new), dz_new, 0.0), s.dz),
+            dz=jnp.where(accept, jnp.where(moved, 0.0, dz_keep), s.dz),
             frac=frac,
             it=it,
+            evaluations=s.evaluations + 1 + chord.n,
+            recheck=moved,
             done=status >= 0,
             status=status,
             step_status=jnp.where(ok, s.step_status, ev.info.status).astype(jnp.int32),
@@ -354,6 +446,7 @@ def solve_gait(
         z=vals.z,
         residual=jnp.max(jnp.abs(sol.ev.r)),
         iterations=sol.it,
+        evaluations=sol.evaluations,
         speed=vals.speed,
         step_length=vals.step_length,
         step_time=vals.step_time,

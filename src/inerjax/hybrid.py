@@ -23,7 +23,7 @@ armed) is sampled at the integration steps, not located between them; the maximu
 compression and the foot clearance are located exactly (zeros of l1dot and z1dot).
 
 Integration: both phases run in one fixed-step 8th-order Runge-Kutta loop
-(``Settings.h``, default 1 ms), and each event is located inside its last step by a
+(``Settings.h``, default 2 ms), and each event is located inside its last step by a
 safeguarded Newton iteration with an implicit-function derivative (``events``).
 
 Failures are status codes (``STATUS_NAMES``), never exceptions in traced code.

@@ -55,11 +55,13 @@ def rk_step(f: VectorField, y: jax.Array, h: jax.Array, args: Any) -> jax.Array:
     ks0 = jnp.zeros((len(B),) + y.shape, y.dtype)
 
     def stage(ks, i):
-        yi = y + h * jnp.tensordot(a[i], ks, axes=1)
+        # Weighted sums as elementwise products and reductions, not dots: they fuse
+        # with the stage update instead of becoming a small matrix product each.
+        yi = y + h * jnp.sum(a[i][:, None] * ks, axis=0)
         return ks.at[i].set(f(yi, args)), None
 
     ks, _ = jax.lax.scan(stage, ks0, jnp.arange(len(B)))
-    return y + h * jnp.tensordot(b, ks, axes=1)
+    return y + h * jnp.sum(b[:, None] * ks, axis=0)
 
 
 def integrate(f: VectorField, y0: jax.Array, t1: jax.Array, n: int, args: Any) -> jax.Array:

@@ -115,6 +115,14 @@ def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
     return jnp.stack(x)
 
 
+def _solve2(a, b: jax.Array) -> jax.Array:
+    """Solve the 2x2 system ``a x = b`` (``a`` a nested sequence of entries, ``b`` of
+    shape (2,) or (2, k)) by its explicit inverse."""
+    (a00, a01), (a10, a11) = a
+    det = a00 * a11 - a01 * a10
+    return jnp.stack([a11 * b[0] - a01 * b[1], a00 * b[1] - a10 * b[0]]) / det
+
+
 def acceleration(
     q: jax.Array, qd: jax.Array, u1: jax.Array, p: Params, stance: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -124,17 +132,42 @@ def acceleration(
     the foot is fixed (eqs 9-12): the first three rows of eq (4) give the
     accelerations of (th1, th2, l1) and the last two the constraint force, which is
     eqs (6)-(8) evaluated without forming X^-1 (the tests check that they agree).
-    Both are one 5x5 solve: in stance the foot's rows and columns of M_B are
-    replaced by the identity and its right-hand side by zero, which decouples the
-    held foot (qddot_foot = 0 exactly) from the same elimination. ``stance`` may be
-    traced, so one compiled vector field serves both phases.
-    lambda = [F_x, F_z] is the ground force on the foot [N]; F_z its normal part.
+
+    Both solves use the structure of M_B (``mass_matrix``): the body angle th2 is
+    decoupled (its row is I alone), the (th1, l1) block ``A`` is 2x2 (diagonal here),
+    and so is the foot block ``D`` (m1 + m2 times the identity). Stance solves ``A``
+    alone; flight eliminates the foot by the Schur complement ``A - C D^-1 C^T``, with
+    ``C`` the (th1, l1)-foot coupling. That is a few 2x2 inverses instead of a 5x5
+    elimination, the cost that dominates every integration step. ``stance`` may be
+    traced (both are evaluated and one selected), so one compiled vector field
+    serves both phases. lambda = [F_x, F_z] is the ground force on the foot [N];
+    F_z its normal part.
     """
     mb = mass_matrix_B(q, p)
     rhs = generalized_input(q, u1, p) - bias_forces(q, qd, p)
-    held = stance & (jnp.arange(5) >= 3)
-    a = jnp.where(held[:, None] | held[None, :], jnp.eye(5, dtype=mb.dtype), mb)
-    qdd = solve_spd(a, jnp.where(held, 0.0, rhs))
+    a = ((mb[0, 0], mb[0, 2]), (mb[2, 0], mb[2, 2]))
+    c = ((mb[0, 3], mb[0, 4]), (mb[2, 3], mb[2, 4]))
+    d = ((mb[3, 3], mb[3, 4]), (mb[4, 3], mb[4, 4]))
+    r_a, r_f = jnp.stack([rhs[0], rhs[2]]), rhs[3:]
+    th2dd = rhs[1] / mb[1, 1]
+    # Stance: the foot is held, (th1, l1) from A alone.
+    qa_stance = _solve2(a, r_a)
+    # Flight: eliminate the foot. D^-1 r_f and D^-1 C^T, then the Schur complement.
+    d_rf = _solve2(d, r_f)
+    d_ct = _solve2(d, jnp.array([[c[0][0], c[1][0]], [c[0][1], c[1][1]]]))  # D^-1 C^T
+    schur = tuple(
+        tuple(a[i][j] - (c[i][0] * d_ct[0, j] + c[i][1] * d_ct[1, j]) for j in range(2))
+        for i in range(2)
+    )
+    qa_flight = _solve2(
+        schur,
+        r_a
+        - jnp.stack([c[0][0] * d_rf[0] + c[0][1] * d_rf[1], c[1][0] * d_rf[0] + c[1][1] * d_rf[1]]),
+    )
+    qf_flight = d_rf - d_ct @ qa_flight
+    qa = jnp.where(stance, qa_stance, qa_flight)
+    qf = jnp.where(stance, 0.0, qf_flight)
+    qdd = jnp.stack([qa[0], th2dd, qa[1], qf[0], qf[1]])
     lam = jnp.where(stance, mb[3:, :3] @ qdd[:3] - rhs[3:], 0.0)
     return qdd, lam
 

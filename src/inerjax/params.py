@@ -173,7 +173,7 @@ class Settings:
     ``scuff_depth`` before that is a scuff.
     """
 
-    h: float = 1.0e-3  # fixed integration step [s]
+    h: float = 2.0e-3  # fixed integration step [s]; see the README on its accuracy
     max_phase_time: float = 3.0  # [s]
     arm_height: float = 1.0e-9  # [m]
     scuff_depth: float = 1.0e-3  # [m]
