@@ -42,11 +42,15 @@ import tempfile
 import time
 from pathlib import Path
 
-# One XLA CPU device per core, so that the batch runs on all of them (set before jax).
 _CORES = os.cpu_count() or 1
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+# ``--cpu-devices N`` splits the CPU into N XLA devices, each running its slice of the
+# batch (set before jax is imported). Off by default: on this 2-core machine a 256-design
+# batch on 2 CPU devices hung, idle, in its first execution (jax 0.10.2), while 8 and 16
+# designs ran.
+if "--cpu-devices" in sys.argv:
+    _n = sys.argv[sys.argv.index("--cpu-devices") + 1]
     os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={_CORES}"
+        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={_n}"
     ).strip()
 
 import jax  # noqa: E402
@@ -67,11 +71,12 @@ NAMES = ("K", "B")
 
 
 def design_grid(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """An n-design K x B grid over the stable region: K 1500-1600 N/m, B 0-1.5 g (the
-    K = 1500 branch folds at B = 1.81 g; the stiffer ones are stable further)."""
+    """An n-design K x B grid over the stable region of the paper design's branch:
+    K 1500-1560 N/m, B 0-1.5 g (the K = 1500 line folds at B = 1.81 g, the stiffer ones
+    are stable further; see ``inerjax sweep``)."""
     nk = int(round(np.sqrt(n)))
     nb = n // nk
-    K, B = np.meshgrid(np.linspace(1500.0, 1600.0, nk), np.linspace(0.0, 1.5e-3, nb), indexing="ij")
+    K, B = np.meshgrid(np.linspace(1500.0, 1560.0, nk), np.linspace(0.0, 1.5e-3, nb), indexing="ij")
     K, B = K.ravel(), B.ravel()
     if K.size < n:  # n not a product: repeat the last designs
         K = np.concatenate([K, K[: n - K.size]])
@@ -97,6 +102,14 @@ def _gait_and_gradient(base: Params):
 
 def _sharded(x, sharding):
     return jax.tree_util.tree_map(lambda a: jax.device_put(a, sharding), x)
+
+
+def _per_device(fn, mesh):
+    """``fn`` (a vmapped function) run by each device on its own slice of the batch
+    (``shard_map``): the devices' while loops run independently, without the
+    cross-device reduction of the loop condition that a partitioned ``jit`` inserts."""
+    spec = jax.sharding.PartitionSpec("d")
+    return jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
 
 
 def _timed_compile(fn, *args):
@@ -142,17 +155,18 @@ def bench_batch(n: int, repeat: int) -> dict:
     theta = _sharded(theta_np, shard)
     p = _sharded(batch_params(base, K=K, B=B), shard)
 
-    grad_fn = jax.vmap(_gait_and_gradient(base))
+    grad_fn = _per_device(jax.vmap(_gait_and_gradient(base)), mesh)
     at_anchor = np.broadcast_to([base.K, base.B], (n, 2)).astype(float)
     z0_batch = _sharded(np.broadcast_to(z0, (n, 6)).copy(), shard)
-    c_grad, tr_grad, co_grad = _timed_compile(grad_fn, at_anchor, z0_batch)
+    c_grad, tr_grad, co_grad = _timed_compile(grad_fn, _sharded(at_anchor, shard), z0_batch)
     # The guesses: the paper design's gait predicted along its implicit tangent
     # dz*/d(K, B) (the first run of the compiled gradient program, on the anchor).
-    dz0 = np.asarray(c_grad(_sharded(at_anchor, shard), z0_batch)[2][0])  # (6, 2)
+    # (np.asarray first: indexing the sharded output would dispatch a gather program.)
+    dz0 = np.asarray(c_grad(_sharded(at_anchor, shard), z0_batch)[2])[0]  # (6, 2)
     guesses = z0 + (theta_np - at_anchor) @ dz0.T
     guess = _sharded(guesses, shard)
 
-    gait_fn = jax.vmap(_gait_only)
+    gait_fn = _per_device(jax.vmap(_gait_only), mesh)
     c_gait, tr_gait, co_gait = _timed_compile(gait_fn, p, guess)
     g, best_gait, med_gait = _best(c_gait, p, guess, repeat=repeat)
     (g2, dspeed, _), best_grad, med_grad = _best(c_grad, theta, guess, repeat=repeat)
@@ -195,8 +209,8 @@ def bench_batch(n: int, repeat: int) -> dict:
         "gradient_program_speed_difference": float(same),
         "speed": np.asarray(g.speed).tolist(),
         "floquet_max": np.asarray(g.floquet_max).tolist(),
-        "dspeed_dK": np.asarray(dspeed[:, 0]).tolist(),
-        "dspeed_dB": np.asarray(dspeed[:, 1]).tolist(),
+        "dspeed_dK": np.asarray(dspeed)[:, 0].tolist(),
+        "dspeed_dB": np.asarray(dspeed)[:, 1].tolist(),
         "stance_steps_mean": float(np.mean(np.asarray(g.stance_time)[ok]) / Settings().h),
         "flight_steps_mean": float(np.mean(np.asarray(g.flight_time)[ok]) / Settings().h),
     }
@@ -391,6 +405,9 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--gpu-designs", type=int, default=100_000)
     ap.add_argument("--no-cold-start", action="store_true", help="skip the cold-start runs")
+    ap.add_argument(
+        "--cpu-devices", type=int, default=1, help="split the CPU into N XLA devices (see above)"
+    )
     ap.add_argument("--out", default=str(HERE / "results.json"))
     args = ap.parse_args()
     command = "python benchmarks/gait_batch.py " + " ".join(sys.argv[1:])

@@ -30,7 +30,7 @@ import) the model of the paper, eqs (1)-(21), with inerjax's conventions
   1e-9 m: the flight is integrated to the upward crossing of ``z1 = ARM_HEIGHT`` and
   then on to the downward crossing of ``z1 = 0``. A dip of the foot below
   ``-SCUFF_DEPTH`` before the arming is a "scuff" (an event of the first stage;
-  inerjax samples the dip at its 1 ms steps). Right after lift-off the foot does
+  inerjax samples the dip at its 2 ms steps). Right after lift-off the foot does
   dip, by ~1e-7 m for ~0.4 ms at the K = 1500 gait, which is why the guard is armed;
 - the impact is inelastic (eqs 14-16) with ``M_B``;
 - step_length = x1 at touch-down, step_time = stance + flight time,
@@ -38,7 +38,7 @@ import) the model of the paper, eqs (1)-(21), with inerjax's conventions
   (l1 < 0.3 l0) and phases longer than 3 s are failures, as in inerjax.
 
 Each phase is one or two calls of ``scipy.integrate.solve_ivp`` with DOP853 (the same
-8th-order Dormand-Prince pair whose 8th-order solution inerjax uses with a fixed 1 ms
+8th-order Dormand-Prince pair whose 8th-order solution inerjax uses with a fixed 2 ms
 step) and terminal events (``direction = -1`` for lift-off and touch-down), located by
 SciPy's root finder on the dense output. Tolerances: ``RTOL``, ``ATOL``.
 

@@ -494,6 +494,7 @@ def _gait_record(g, grads) -> dict[str, Any]:
         "z": [float(x) for x in np.asarray(g.z)] if ok else None,
         "residual": float(g.residual),
         "iterations": int(g.iterations),
+        "evaluations": int(g.evaluations),
         **{f: value(getattr(g, f)) for f in gait_mod.GAIT_OUTPUTS},
         "floquet": [[float(x.real), float(x.imag)] for x in floquet] if ok else None,
         "floquet_max": value(g.floquet_max),
@@ -506,7 +507,7 @@ def _print_gait(rec: dict[str, Any], params) -> None:
     print(
         f"gait: {rec['status']} (K = {float(params.K):g} N/m, B = {float(params.B):g} kg, "
         f"slope = {float(params.slope):g} rad), residual {rec['residual']:.1e} after "
-        f"{rec['iterations']} evaluations"
+        f"{rec['evaluations']} evaluations ({rec['iterations']} with the Jacobian)"
     )
     if not rec["converged"]:
         return

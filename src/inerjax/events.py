@@ -23,7 +23,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from inerjax.integrate import VectorField, rk_step
+from inerjax.integrate import VectorField, follow, rk_step
 
 ScalarFn = Callable[[jax.Array, Any], jax.Array]
 
@@ -71,7 +71,7 @@ def locate_crossing(
             tau = jnp.where(inside, newton, 0.5 * (lo + hi))
             return tau, lo, hi
 
-        tau, _, _ = jax.lax.fori_loop(0, iterations, body, (tau, lo, hi))
+        tau, _, _ = jax.lax.fori_loop(0, iterations, body, (tau, follow(lo, tau), follow(hi, tau)))
         return jnp.where(valid, tau, hi)
 
     def tangent_solve(g, rhs):
@@ -143,21 +143,22 @@ def integrate_to_event(
     """
     s_fn, d_fn = extremum
     e0 = event(y0, args)
+    # Constant fields start as dependent on y0 (``follow``): one tracing pass of the body.
     carry = _Carry(
         y=y0,
         e=e0,
         d=d_fn(y0, args),
-        k=jnp.zeros((), jnp.int32),
-        armed=e0 > arm_threshold,
-        done=~active,
-        crossed=jnp.zeros((), bool),
-        status=jnp.zeros((), jnp.int32),
+        k=follow(jnp.zeros((), jnp.int32), y0),
+        armed=follow(e0 > arm_threshold, y0),
+        done=follow(~active, y0),
+        crossed=follow(jnp.zeros((), bool), y0),
+        status=follow(jnp.zeros((), jnp.int32), y0),
         e_after=e0,
         pre_arm_min=jnp.minimum(e0, 0.0),
         ext_y=y0,
-        ext_val=jnp.asarray(jnp.inf, y0.dtype),
+        ext_val=follow(jnp.asarray(jnp.inf, y0.dtype), y0),
         ext_bracket=(e0, e0),
-        ext_found=jnp.zeros((), bool),
+        ext_found=follow(jnp.zeros((), bool), y0),
     )
 
     def cond(c: _Carry):

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 from jax.custom_derivatives import SymbolicZero
 
 from inerjax import hybrid
+from inerjax.integrate import follow
 from inerjax.params import PARAM_FIELDS, Params, Settings
 
 CONVERGED, NOT_CONVERGED, NO_GAIT, STEP_FAILURE = range(4)
@@ -185,9 +186,9 @@ def _chord(ev: _Eval, z0, dz0, p, settings: Settings, opts: NewtonOptions, activ
         r=ev.r,
         norm=jnp.linalg.norm(ev.r),
         dz=dz0,
-        n=jnp.zeros((), jnp.int32),
-        improved=jnp.zeros((), bool),
-        active=active,
+        n=follow(jnp.zeros((), jnp.int32), z0),
+        improved=follow(jnp.zeros((), bool), z0),
+        active=follow(active, z0),
     )
 
     def body(c: _Chord):
@@ -231,18 +232,20 @@ def _newton(z0, p, settings: Settings, opts: NewtonOptions) -> _Newton:
     shapes = _Eval(
         jax.ShapeDtypeStruct((n,), z0.dtype), jax.ShapeDtypeStruct((n, n), z0.dtype), info
     )
+    # Constant fields start as dependent on z0 (``follow``): one tracing pass of the body.
+    const = lambda x: follow(x, z0)  # noqa: E731
     state = _Newton(
         z=z0,
-        ev=jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes),
-        norm=jnp.asarray(jnp.inf, z0.dtype),
-        dz=jnp.zeros_like(z0),
-        frac=jnp.ones((), z0.dtype),
-        it=jnp.zeros((), jnp.int32),
-        evaluations=jnp.zeros((), jnp.int32),
-        recheck=jnp.ones((), bool),
-        done=jnp.zeros((), bool),
-        status=jnp.full((), -1, jnp.int32),
-        step_status=jnp.zeros((), jnp.int32),
+        ev=jax.tree_util.tree_map(lambda a: const(jnp.zeros(a.shape, a.dtype)), shapes),
+        norm=const(jnp.asarray(jnp.inf, z0.dtype)),
+        dz=const(jnp.zeros_like(z0)),
+        frac=const(jnp.ones((), z0.dtype)),
+        it=const(jnp.zeros((), jnp.int32)),
+        evaluations=const(jnp.zeros((), jnp.int32)),
+        recheck=const(jnp.ones((), bool)),
+        done=const(jnp.zeros((), bool)),
+        status=const(jnp.full((), -1, jnp.int32)),
+        step_status=const(jnp.zeros((), jnp.int32)),
     )
 
     def cond(s: _Newton):
@@ -430,7 +433,9 @@ def solve_gait(
 ) -> Gait:
     """The un-jitted body of :func:`find_gait` (for use inside a user's own jit)."""
     if guess is None:
-        guess = default_guess(p, settings, options.warmup_steps)
+        # No tangents through the rollout: the guess carries no derivative anyway, and
+        # tracing the rollout's jvp would only cost time.
+        guess = default_guess(jax.lax.stop_gradient(p), settings, options.warmup_steps)
     guess = jax.lax.stop_gradient(jnp.asarray(guess, jnp.result_type(float)))
     # The iterations carry no derivative: gradients come from the implicit rule.
     sol = _newton(guess, jax.lax.stop_gradient(p), settings, options)

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 
 from inerjax import control, model
 from inerjax.events import integrate_to_event, locate_crossing
-from inerjax.integrate import rk_step
+from inerjax.integrate import follow, rk_step
 from inerjax.params import Params, Settings
 
 OK, FALL, COLLAPSE, NO_LIFTOFF, NO_TOUCHDOWN, ALPHA_DOMAIN, SCUFF, INVALID_STATE = range(8)
@@ -268,15 +268,16 @@ def step_map(
     # it would otherwise run every phase to its time-out and hold a vmap batch.
     finite = jnp.all(jnp.isfinite(z))
     nan2 = jnp.full(2, jnp.nan, dtype)
+    # Constant fields start as dependent on z (``follow``): one tracing pass of the loop.
     cycle0 = _Cycle(
         y=_full_state(z),
         status=jnp.where(finite, OK, INVALID_STATE).astype(jnp.int32),
-        alpha=jnp.zeros((), dtype),
-        times=jnp.zeros(2, dtype),
-        extremum=nan2,
-        pre_arm_min=jnp.zeros(2, dtype),
-        events=jnp.zeros((2, 10), dtype),
-        phase_status=jnp.zeros(2, jnp.int32),
+        alpha=follow(jnp.zeros((), dtype), z),
+        times=follow(jnp.zeros(2, dtype), z),
+        extremum=follow(nan2, z),
+        pre_arm_min=follow(jnp.zeros(2, dtype), z),
+        events=follow(jnp.zeros((2, 10), dtype), z),
+        phase_status=follow(jnp.zeros(2, jnp.int32), z),
     )
     # Stance then flight, in a loop so that the phase integrator is compiled once.
     # The lift-off state is the flight's initial state: the foot is at rest on the
