@@ -133,10 +133,14 @@ def _usable(ev: _Eval) -> jax.Array:
     )
 
 
-def _newton_direction(ev: _Eval, max_update: float, a=None) -> jax.Array:
-    if a is None:
-        a = ev.jac - jnp.eye(ev.r.shape[0], dtype=ev.r.dtype)
-    dz = jnp.linalg.solve(a, -ev.r)
+def _minus_eye(jac: jax.Array) -> jax.Array:
+    """``dP/dz - I``, the Jacobian of the residual ``P(z) - z``."""
+    return jac - jnp.eye(jac.shape[0], dtype=jac.dtype)
+
+
+def _newton_direction(a: jax.Array, r: jax.Array, max_update: float) -> jax.Array:
+    """The step ``-a^-1 r``, scaled down to ``max |dz| <= max_update``."""
+    dz = jnp.linalg.solve(a, -r)
     big = jnp.max(jnp.abs(dz))
     scale = jnp.where(big > max_update, max_update / jnp.where(big > 0, big, 1.0), 1.0)
     return dz * scale
@@ -177,11 +181,11 @@ def _chord(ev: _Eval, z0, dz0, p, settings: Settings, opts: NewtonOptions, activ
     (round-off): the fixed point's error is the residual over ``1 - |lambda|``, 30
     times it for a multiplier of 0.97, and those digits cost a map evaluation each.
     Near the fixed point this converges superlinearly, so a few map evaluations
-    replace each further Newton evaluation. The caller re-evaluates ``(P, dP/dz)`` at the chord's end, which is
-    where convergence is decided and the Jacobian for the Floquet multipliers and the
-    gradients is taken."""
+    replace each further Newton evaluation. The caller re-evaluates ``(P, dP/dz)`` at
+    the chord's end, which is where convergence is decided and the Jacobian for the
+    Floquet multipliers and the gradients is taken."""
     state = _Chord(
-        a=ev.jac - jnp.eye(z0.shape[0], dtype=z0.dtype),
+        a=_minus_eye(ev.jac),
         z=z0,
         r=ev.r,
         norm=jnp.linalg.norm(ev.r),
@@ -204,7 +208,7 @@ def _chord(ev: _Eval, z0, dz0, p, settings: Settings, opts: NewtonOptions, activ
         # Broyden's rank-one update of the Jacobian along the step just taken.
         a = c.a + jnp.outer(r - c.r - c.a @ c.dz, c.dz) / jnp.sum(c.dz**2)
         a = jnp.where(good, a, c.a)
-        dz = _newton_direction(_Eval(r, ev.jac, info), opts.max_update, a)
+        dz = _newton_direction(a, r, opts.max_update)
         n = c.n + 1
         converged = jnp.max(jnp.abs(r)) <= opts.chord_tol
         return _Chord(
@@ -223,8 +227,8 @@ def _chord(ev: _Eval, z0, dz0, p, settings: Settings, opts: NewtonOptions, activ
 
 def _newton(z0, p, settings: Settings, opts: NewtonOptions) -> _Newton:
     # Every iteration is one evaluation of (P, dP/dz) at the trial point
-    # z + frac * dz; the first one evaluates the guess itself (dz = 0). Keeping a
-    # single call site keeps the compiled program small.
+    # z + frac * dz (the first one evaluates the guess itself, dz = 0), then the chord
+    # steps (the map alone). One call site of each keeps the compiled program small.
     # The shapes of an evaluation, from the map alone (tracing its Jacobian for
     # them would double the tracing time).
     info = jax.eval_shape(lambda z, p: hybrid.step_map(z, p, settings)[1], z0, p)
@@ -261,7 +265,7 @@ def _newton(z0, p, settings: Settings, opts: NewtonOptions) -> _Newton:
         # Armijo decrease of the line search.
         accept = ok & (s.recheck | (norm_try <= (1.0 - 1e-4 * s.frac) * s.norm))
         converged = accept & (jnp.max(jnp.abs(ev.r)) <= opts.tol)
-        dz_new = _newton_direction(ev, opts.max_update)
+        dz_new = _newton_direction(_minus_eye(ev.jac), ev.r, opts.max_update)
         bad_dir = accept & ~converged & ~jnp.all(jnp.isfinite(dz_new))
         # From an accepted point, take chord steps with this Jacobian before the next
         # evaluation of it; if they make progress, evaluate (P, dP/dz) where they end.
