@@ -131,6 +131,28 @@ def _best(fn, *args, repeat):
     return out, min(times), float(np.median(times))
 
 
+def _split(args, chunk: int, shard) -> list:
+    """Host (NumPy) arguments cut into chunks of ``chunk`` designs, each placed on
+    the devices before the clock starts."""
+    n = jax.tree_util.tree_leaves(args)[0].shape[0]
+    return [
+        _sharded(jax.tree_util.tree_map(lambda a, k=k: np.asarray(a)[k : k + chunk], args), shard)
+        for k in range(0, n, chunk)
+    ]
+
+
+def _chunked(compiled):
+    """``compiled`` run on every chunk of arguments (a list from ``_split``) in turn,
+    the results joined on the host."""
+
+    def run(chunks):
+        outs = jax.block_until_ready([compiled(*args) for args in chunks])
+        join = lambda *xs: np.concatenate([np.asarray(x) for x in xs])  # noqa: E731
+        return jax.tree_util.tree_map(join, *outs)
+
+    return run
+
+
 def _memory(compiled) -> dict:
     try:
         m = compiled.memory_analysis()
@@ -143,7 +165,11 @@ def _memory(compiled) -> dict:
         return {"error": repr(exc)}
 
 
-def bench_batch(n: int, repeat: int) -> dict:
+def bench_batch(n: int, repeat: int, chunk: int) -> dict:
+    """The batch of ``n`` designs, solved ``chunk`` designs at a time by one compiled
+    program (``n`` a multiple of ``chunk``)."""
+    if n % chunk:
+        raise SystemExit(f"--designs ({n}) must be a multiple of --chunk ({chunk})")
     devices = jax.devices()
     mesh = jax.sharding.Mesh(np.array(devices), ("d",))
     shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("d"))
@@ -152,24 +178,23 @@ def bench_batch(n: int, repeat: int) -> dict:
     z0 = np.asarray(anchor.z)
     K, B = design_grid(n)
     theta_np = np.stack([K, B], axis=1)
-    theta = _sharded(theta_np, shard)
-    p = _sharded(batch_params(base, K=K, B=B), shard)
 
     grad_fn = _per_device(jax.vmap(_gait_and_gradient(base)), mesh)
-    at_anchor = np.broadcast_to([base.K, base.B], (n, 2)).astype(float)
-    z0_batch = _sharded(np.broadcast_to(z0, (n, 6)).copy(), shard)
-    c_grad, tr_grad, co_grad = _timed_compile(grad_fn, _sharded(at_anchor, shard), z0_batch)
+    at_anchor = np.broadcast_to([base.K, base.B], (chunk, 2)).astype(float)
+    z0_chunk = _sharded(np.broadcast_to(z0, (chunk, 6)).copy(), shard)
+    c_grad, tr_grad, co_grad = _timed_compile(grad_fn, _sharded(at_anchor, shard), z0_chunk)
     # The guesses: the paper design's gait predicted along its implicit tangent
     # dz*/d(K, B) (the first run of the compiled gradient program, on the anchor).
     # (np.asarray first: indexing the sharded output would dispatch a gather program.)
-    dz0 = np.asarray(c_grad(_sharded(at_anchor, shard), z0_batch)[2])[0]  # (6, 2)
-    guesses = z0 + (theta_np - at_anchor) @ dz0.T
-    guess = _sharded(guesses, shard)
+    dz0 = np.asarray(c_grad(_sharded(at_anchor, shard), z0_chunk)[2])[0]  # (6, 2)
+    guesses = z0 + (theta_np - np.asarray([base.K, base.B])) @ dz0.T
+    gait_chunks = _split((batch_params(base, K=K, B=B), guesses), chunk, shard)
+    grad_chunks = _split((theta_np, guesses), chunk, shard)
 
     gait_fn = _per_device(jax.vmap(_gait_only), mesh)
-    c_gait, tr_gait, co_gait = _timed_compile(gait_fn, p, guess)
-    g, best_gait, med_gait = _best(c_gait, p, guess, repeat=repeat)
-    (g2, dspeed, _), best_grad, med_grad = _best(c_grad, theta, guess, repeat=repeat)
+    c_gait, tr_gait, co_gait = _timed_compile(gait_fn, *gait_chunks[0])
+    g, best_gait, med_gait = _best(_chunked(c_gait), gait_chunks, repeat=repeat)
+    (g2, dspeed, _), best_grad, med_grad = _best(_chunked(c_grad), grad_chunks, repeat=repeat)
 
     status = np.asarray(g.status)
     ok = status == 0
@@ -177,6 +202,7 @@ def bench_batch(n: int, repeat: int) -> dict:
     same = np.nanmax(np.abs(np.asarray(g2.speed) - np.asarray(g.speed)))
     return {
         "designs": n,
+        "chunk": chunk,
         "devices": [d.device_kind for d in devices],
         "anchor": z0.tolist(),
         "anchor_tangent": dz0.tolist(),
@@ -401,6 +427,9 @@ def _mb(mem: dict) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--designs", type=int, default=256)
+    ap.add_argument(
+        "--chunk", type=int, default=64, help="designs per call of the compiled batch program"
+    )
     ap.add_argument("--scipy-sample", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--gpu-designs", type=int, default=100_000)
@@ -420,14 +449,14 @@ def main() -> None:
     }
     log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
     log(f"inerjax batch of {args.designs} designs on {len(jax.devices())} device(s) ...")
-    results["batch"] = bench_batch(args.designs, args.repeat)
+    results["batch"] = bench_batch(args.designs, args.repeat, args.chunk)
     log("step map and its Jacobian ...")
     results["map"] = bench_map(args.designs, np.asarray(results["batch"]["anchor"]), args.repeat)
     log(f"scipy reference on {args.scipy_sample} of the designs ...")
     results["scipy"] = bench_scipy(results["batch"], args.scipy_sample)
     if jax.devices()[0].platform == "gpu":
         log(f"GPU batch of {args.gpu_designs} designs ...")
-        results["gpu"] = bench_batch(args.gpu_designs, 1)
+        results["gpu"] = bench_batch(args.gpu_designs, 1, args.gpu_designs)
         for key in ("K", "B", "speed", "floquet_max", "dspeed_dK", "dspeed_dB"):
             results["gpu"].pop(key)
     if not args.no_cold_start:

@@ -160,6 +160,9 @@ def test_cli_gait_json(capsys, grads):
     assert rec["grad"]["speed"]["K"] == pytest.approx(gk[1], rel=1e-9)
     assert rec["grad"]["speed"]["B"] == pytest.approx(gb[1], rel=1e-9)
     assert set(rec["grad"]) == {"speed", "step_length", "step_time", "floquet_max"}
+    # a rerun reads the traced program back from the cache (inerjax.exported): same record
+    assert main(["gait", "--K", str(DESIGNS_K[1]), "--B", str(DESIGNS_B[1]), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == rec
     # a bad value is one clear line on stderr and exit status 2
     assert main(["gait", "--K", "-3"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -252,6 +252,39 @@ def test_step_energy_balance_without_input(batched_step, burned_in):
         np.testing.assert_allclose(e1, e0 - info.impact_loss[i] + descent, rtol=0, atol=1e-11)
 
 
+def _scipy_reference():
+    """benchmarks/scipy_reference.py: the model written again in NumPy/SciPy, without
+    inerjax (solve_ivp DOP853 with event functions), loaded from its file under its
+    own module name."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "scipy_reference.py"
+    spec = importlib.util.spec_from_file_location("inerjax_scipy_reference", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_step_matches_independent_scipy_reference(batched_step, burned_in):
+    """One step of the paper design and of DESIGN, from the burned-in state and from
+    the paper's initial state, against the independent SciPy implementation at
+    rtol 1e-12, atol 1e-14. Measured (h = 2 ms): state within 2.0e-11, step time,
+    step length and stance time within 3.5e-12 relative."""
+    ref = _scipy_reference()
+    starts = [np.asarray(burned_in), np.asarray(hybrid.initial_state())]
+    designs = [Params(), DESIGN]
+    cases = [(z, p) for z in starts for p in designs]
+    z_next, info = run_batch(batched_step, [z for z, _ in cases], [p for _, p in cases])
+    assert np.all(info.status == hybrid.OK)
+    for i, (z, p) in enumerate(cases):
+        zr, ir = ref.step_map(z, ref.params(K=float(p.K), B=float(p.B)), rtol=1e-12, atol=1e-14)
+        assert ir["status"] == "ok"
+        np.testing.assert_allclose(z_next[i], zr, rtol=0, atol=2e-10)
+        for name in ("step_time", "step_length", "stance_time"):
+            np.testing.assert_allclose(getattr(info, name)[i], ir[name], rtol=3e-11)
+
+
 # -- the events: located exactly, and their times' implicit derivatives -------------------
 
 #: The independent re-integrations: a fixed number of steps over [0, t], h ~ 0.2 ms

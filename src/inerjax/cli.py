@@ -529,11 +529,27 @@ def _print_gait(rec: dict[str, Any], params) -> None:
         )
 
 
+def _gait_program(theta):
+    """The gait of the design with ``Params`` vector ``theta`` and the gradients of
+    ``GRADIENT_OUTPUTS`` in (K, B): arrays in, arrays out (for ``inerjax.exported``)."""
+    from inerjax.gait import NewtonOptions, _gait_gradients
+    from inerjax.params import Params, Settings
+
+    g, jac = _gait_gradients(
+        Params.from_vector(theta), None, ("K", "B"), Settings(), NewtonOptions()
+    )
+    return (*g, jac)
+
+
 def _run_gait(args: argparse.Namespace) -> int:
-    from inerjax.gait import gait_gradients
+    from inerjax import exported
+    from inerjax.gait import GRADIENT_OUTPUTS, Gait
 
     params = _params_from_args(args)
-    g, grads = gait_gradients(params, names=("K", "B"))
+    # The traced program is kept on disk with the compiled one: a rerun skips both.
+    out = exported.call("gait", _gait_program, params.as_vector())
+    g, jac = Gait(*out[:-1]), out[-1]
+    grads = {o: {"K": jac[i, 0], "B": jac[i, 1]} for i, o in enumerate(GRADIENT_OUTPUTS)}
     rec = _gait_record(g, grads)
     if args.json:
         print(json.dumps(rec))

@@ -6,13 +6,13 @@ step state ``z = [th1, th2, l1, th1dot, th2dot, l1dot]`` and the Poincare map ``
 :func:`inerjax.hybrid.step_map`. A 1-periodic gait is a root of ``P(z) - z``.
 
 :func:`find_gait` solves it by Newton's method with the exact Jacobian ``dP/dz``
-(forward-mode AD of the step map, evaluated with the map in one pass), globalised by
-a backtracking line search on ``|P(z) - z|``. Every iteration is one evaluation of
-``(P, dP/dz)``, followed by chord steps that reuse that Jacobian and evaluate only
-``P`` (a tenth of the cost) while they shrink the residual; convergence is always
-decided by a full evaluation, whose exact Jacobian gives the Floquet multipliers and
-the gradients. A member of a ``vmap`` batch that has converged or failed is frozen
-and reports its own status.
+(forward-mode AD of the step map, evaluated with the map in one pass). Every
+iteration is one evaluation of ``(P, dP/dz)``, followed by a search that evaluates
+only ``P`` (a quarter of the cost): the Newton step with a backtracking line search
+on ``|P(z) - z|``, then Broyden (chord) steps from that Jacobian while they shrink
+the residual. Convergence is always decided by a full evaluation, whose exact
+Jacobian gives the Floquet multipliers and the gradients. A member of a ``vmap``
+batch that has converged or failed is frozen and reports its own status.
 
 Gradients of the gait's outputs with respect to any ``Params`` leaf come from the
 implicit function theorem at the fixed point, ``dz*/dp = (I - P_z)^-1 P_p``, never
@@ -61,10 +61,10 @@ class NewtonOptions(NamedTuple):
     """Settings of the fixed-point solve (static)."""
 
     tol: float = 1e-10  # converged when max |P(z) - z| <= tol
-    max_iterations: int = 40  # evaluations of (P, dP/dz), line-search trials included
+    max_iterations: int = 40  # evaluations of (P, dP/dz)
     min_step: float = 1.0 / 1024  # smallest line-search fraction before "no gait"
     max_update: float = 1.0  # cap on max |dz| of a Newton update
-    chord_steps: int = 8  # map-only steps reusing a Jacobian, after each Newton evaluation
+    chord_steps: int = 8  # Broyden steps (map only) after each Newton step
     chord_contraction: float = 0.5  # a chord step must shrink |P(z) - z| by this factor
     chord_tol: float = 1e-13  # chord steps go on below tol, to here: cheap digits
     warmup_steps: int = 30  # simulated steps from the paper's initial state (default guess)
@@ -83,8 +83,8 @@ class Gait(NamedTuple):
     step_status: jax.Array
     z: jax.Array
     residual: jax.Array
-    iterations: jax.Array  # evaluations of (P, dP/dz), line-search trials included
-    evaluations: jax.Array  # evaluations of P in all: iterations plus chord steps
+    iterations: jax.Array  # evaluations of (P, dP/dz)
+    evaluations: jax.Array  # evaluations of P in all: iterations plus map-only ones
     speed: jax.Array
     step_length: jax.Array
     step_time: jax.Array
@@ -147,88 +147,102 @@ def _newton_direction(a: jax.Array, r: jax.Array, max_update: float) -> jax.Arra
 
 
 class _Newton(NamedTuple):
-    z: jax.Array
-    ev: _Eval
-    norm: jax.Array  # |P(z) - z| at z (inf before the first evaluation)
-    dz: jax.Array
-    frac: jax.Array
+    z: jax.Array  # the current point: the guess, then the end of each search
+    ev: _Eval  # (P, dP/dz) at z
     it: jax.Array
     evaluations: jax.Array
-    recheck: jax.Array  # z is a chord point (or the guess): accept its evaluation as is
     done: jax.Array
     status: jax.Array
     step_status: jax.Array
 
 
-class _Chord(NamedTuple):
+class _Search(NamedTuple):
     a: jax.Array  # the approximation of dP/dz - I in use
-    z: jax.Array
-    r: jax.Array
+    z: jax.Array  # the last accepted point
+    r: jax.Array  # P(z) - z there
     norm: jax.Array
-    dz: jax.Array
-    n: jax.Array
-    improved: jax.Array
+    dz: jax.Array  # the direction of the next trial, z + frac * dz
+    frac: jax.Array
+    n: jax.Array  # map evaluations
+    steps: jax.Array  # accepted steps
+    trial_ok: jax.Array  # the last trial's map evaluation was usable
     active: jax.Array
 
 
-def _chord(ev: _Eval, z0, dz0, p, settings: Settings, opts: NewtonOptions, active) -> _Chord:
-    """Chord steps from ``z0`` (where ``ev`` was evaluated): quasi-Newton steps that
-    start from ``ev.jac``, update it by Broyden's rank-one rule, and evaluate only the
-    map, not its Jacobian, about a tenth of the cost.
-    A step is kept while it shrinks ``|P(z) - z|`` by ``opts.chord_contraction``; the
-    chord stops at the tolerance, at the first step that does not, or after
-    ``opts.chord_steps``, and it goes on below ``opts.tol`` to ``opts.chord_tol``
-    (round-off): the fixed point's error is the residual over ``1 - |lambda|``, 30
-    times it for a multiplier of 0.97, and those digits cost a map evaluation each.
-    Near the fixed point this converges superlinearly, so a few map evaluations
-    replace each further Newton evaluation. The caller re-evaluates ``(P, dP/dz)`` at
-    the chord's end, which is where convergence is decided and the Jacobian for the
-    Floquet multipliers and the gradients is taken."""
-    state = _Chord(
+def _search(ev: _Eval, z0, dz0, p, settings: Settings, opts: NewtonOptions, active) -> _Search:
+    """From ``z0``, where ``ev = (P, dP/dz)`` was evaluated, the steps that need only
+    the map, a quarter of the cost of the map with its Jacobian:
+
+    - the Newton step ``dz0``, globalised by backtracking (halving ``frac``) until
+      ``|P(z) - z|`` shows the Armijo decrease, down to ``opts.min_step``;
+    - then quasi-Newton (chord) steps that update the Jacobian by Broyden's rank-one
+      rule. Each must shrink ``|P(z) - z|`` by ``opts.chord_contraction``; the search
+      stops at the first that does not, after ``opts.chord_steps`` of them, or at
+      ``opts.chord_tol``. It goes on below ``opts.tol`` to ``opts.chord_tol``
+      (round-off): the fixed point's error is the residual over ``1 - |lambda|``, 30
+      times it for a multiplier of 0.97, and those digits cost a map evaluation each.
+
+    Near the fixed point this converges superlinearly. The caller evaluates
+    ``(P, dP/dz)`` where the search ends: that is where convergence is decided and the
+    Jacobian for the Floquet multipliers and the gradients is taken. Keeping the line
+    search's trials map-only matters in a ``vmap`` batch, whose loops run as long as
+    their slowest member: one design's backtracking then costs map evaluations, not
+    evaluations of the Jacobian for the whole batch."""
+    state = _Search(
         a=_minus_eye(ev.jac),
         z=z0,
         r=ev.r,
         norm=jnp.linalg.norm(ev.r),
         dz=dz0,
+        frac=follow(jnp.ones((), z0.dtype), z0),
         n=follow(jnp.zeros((), jnp.int32), z0),
-        improved=follow(jnp.zeros((), bool), z0),
+        steps=follow(jnp.zeros((), jnp.int32), z0),
+        trial_ok=follow(jnp.ones((), bool), z0),
         active=follow(active, z0),
     )
 
-    def body(c: _Chord):
-        z_try = c.z + c.dz
+    def body(c: _Search):
+        step = c.frac * c.dz
+        z_try = c.z + step
         z_next, info = hybrid.step_map(z_try, p, settings)
         r = z_next - z_try
         norm = jnp.linalg.norm(r)
-        good = (
-            (info.status == hybrid.OK)
-            & jnp.all(jnp.isfinite(r))
-            & (norm <= opts.chord_contraction * c.norm)
-        )
+        ok = (info.status == hybrid.OK) & jnp.all(jnp.isfinite(r))
+        newton = c.steps == 0  # still on the Newton direction of the fresh Jacobian
+        bound = jnp.where(newton, 1.0 - 1e-4 * c.frac, opts.chord_contraction)
+        good = ok & (norm <= bound * c.norm)
         # Broyden's rank-one update of the Jacobian along the step just taken.
-        a = c.a + jnp.outer(r - c.r - c.a @ c.dz, c.dz) / jnp.sum(c.dz**2)
+        a = c.a + jnp.outer(r - c.r - c.a @ step, step) / jnp.sum(step**2)
         a = jnp.where(good, a, c.a)
         dz = _newton_direction(a, r, opts.max_update)
-        n = c.n + 1
+        steps = c.steps + good
         converged = jnp.max(jnp.abs(r)) <= opts.chord_tol
-        return _Chord(
+        frac = jnp.where(good, 1.0, 0.5 * c.frac)
+        go_on = jnp.where(
+            good,
+            ~converged & (steps <= opts.chord_steps) & jnp.all(jnp.isfinite(dz)),
+            newton & (frac >= opts.min_step),  # backtrack the Newton step
+        )
+        return _Search(
             a=a,
             z=jnp.where(good, z_try, c.z),
             r=jnp.where(good, r, c.r),
             norm=jnp.where(good, norm, c.norm),
             dz=jnp.where(good, dz, c.dz),
-            n=n,
-            improved=c.improved | good,
-            active=good & ~converged & (n < opts.chord_steps) & jnp.all(jnp.isfinite(dz)),
+            frac=frac,
+            n=c.n + 1,
+            steps=steps,
+            trial_ok=ok,
+            active=go_on,
         )
 
     return jax.lax.while_loop(lambda c: c.active, body, state)
 
 
 def _newton(z0, p, settings: Settings, opts: NewtonOptions) -> _Newton:
-    # Every iteration is one evaluation of (P, dP/dz) at the trial point
-    # z + frac * dz (the first one evaluates the guess itself, dz = 0), then the chord
-    # steps (the map alone). One call site of each keeps the compiled program small.
+    # Every iteration is one evaluation of (P, dP/dz), at the guess and then where
+    # the previous search ended, followed by a search that evaluates only the map.
+    # One call site of each keeps the compiled program small.
     # The shapes of an evaluation, from the map alone (tracing its Jacobian for
     # them would double the tracing time).
     info = jax.eval_shape(lambda z, p: hybrid.step_map(z, p, settings)[1], z0, p)
@@ -241,40 +255,27 @@ def _newton(z0, p, settings: Settings, opts: NewtonOptions) -> _Newton:
     state = _Newton(
         z=z0,
         ev=jax.tree_util.tree_map(lambda a: const(jnp.zeros(a.shape, a.dtype)), shapes),
-        norm=const(jnp.asarray(jnp.inf, z0.dtype)),
-        dz=const(jnp.zeros_like(z0)),
-        frac=const(jnp.ones((), z0.dtype)),
         it=const(jnp.zeros((), jnp.int32)),
         evaluations=const(jnp.zeros((), jnp.int32)),
-        recheck=const(jnp.ones((), bool)),
         done=const(jnp.zeros((), bool)),
         status=const(jnp.full((), -1, jnp.int32)),
         step_status=const(jnp.zeros((), jnp.int32)),
     )
 
-    def cond(s: _Newton):
-        return ~s.done
-
     def body(s: _Newton):
-        z_try = s.z + s.frac * s.dz
-        ev = _evaluate(z_try, p, settings)
+        ev = _evaluate(s.z, p, settings)
         ok = _usable(ev)
-        norm_try = jnp.linalg.norm(ev.r)
-        # The guess and chord end points are accepted as they are (a chord point has
-        # already been checked to decrease the residual); Newton trials need the
-        # Armijo decrease of the line search.
-        accept = ok & (s.recheck | (norm_try <= (1.0 - 1e-4 * s.frac) * s.norm))
-        converged = accept & (jnp.max(jnp.abs(ev.r)) <= opts.tol)
-        dz_new = _newton_direction(_minus_eye(ev.jac), ev.r, opts.max_update)
-        bad_dir = accept & ~converged & ~jnp.all(jnp.isfinite(dz_new))
-        # From an accepted point, take chord steps with this Jacobian before the next
-        # evaluation of it; if they make progress, evaluate (P, dP/dz) where they end.
-        chord = _chord(ev, z_try, dz_new, p, settings, opts, accept & ~converged & ~bad_dir)
-        frac = jnp.where(accept, 1.0, 0.5 * s.frac)
-        # The guess itself failing, or backtracking exhausted on failing steps, is a
-        # step failure; exhausted on a residual that will not decrease, no gait.
-        failed = (s.recheck & ~ok) | (~accept & ~ok & (frac < opts.min_step))
-        no_gait = bad_dir | (~accept & ok & (frac < opts.min_step))
+        converged = ok & (jnp.max(jnp.abs(ev.r)) <= opts.tol)
+        dz = _newton_direction(_minus_eye(ev.jac), ev.r, opts.max_update)
+        bad_dir = ok & ~converged & ~jnp.all(jnp.isfinite(dz))
+        search = _search(ev, s.z, dz, p, settings, opts, ok & ~converged & ~bad_dir)
+        moved = search.steps > 0
+        # A point that cannot be evaluated (the guess, or a Jacobian that is not
+        # finite), or backtracking exhausted on failing steps, is a step failure;
+        # exhausted on a residual that will not decrease, or no Newton direction,
+        # no gait.
+        failed = ~ok | (~converged & ~bad_dir & ~moved & ~search.trial_ok)
+        no_gait = bad_dir | (ok & ~converged & ~moved & search.trial_ok)
         it = s.it + 1
         status = jnp.where(
             converged,
@@ -287,23 +288,17 @@ def _newton(z0, p, settings: Settings, opts: NewtonOptions) -> _Newton:
                 ),
             ),
         ).astype(jnp.int32)
-        moved = accept & chord.improved
-        dz_keep = jnp.where(jnp.isfinite(dz_new), dz_new, 0.0)
         return _Newton(
-            z=jnp.where(accept, jnp.where(moved, chord.z, z_try), s.z),
-            ev=jax.tree_util.tree_map(lambda a, b: jnp.where(accept, a, b), ev, s.ev),
-            norm=jnp.where(accept, norm_try, s.norm),
-            dz=jnp.where(accept, jnp.where(moved, 0.0, dz_keep), s.dz),
-            frac=frac,
+            z=jnp.where(moved, search.z, s.z),
+            ev=ev,
             it=it,
-            evaluations=s.evaluations + 1 + chord.n,
-            recheck=moved,
+            evaluations=s.evaluations + 1 + search.n,
             done=status >= 0,
             status=status,
             step_status=jnp.where(ok, s.step_status, ev.info.status).astype(jnp.int32),
         )
 
-    return jax.lax.while_loop(cond, body, state)
+    return jax.lax.while_loop(lambda s: ~s.done, body, state)
 
 
 # -- implicit differentiation ---------------------------------------------------------
