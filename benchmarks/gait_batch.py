@@ -1,15 +1,18 @@
 """inerjax against the SciPy approach, side by side, in one run.
 
-    python benchmarks/gait_batch.py [--designs 256] [--scipy-sample 8] [--repeat 3]
+    python benchmarks/gait_batch.py [--designs 256] [--chunk 16] [--scipy-sample 8] [--repeat 3]
 
 Measures on this machine, and prints as a table (also written to
 ``benchmarks/results.json``):
 
 - a batch of ``--designs`` designs (a K x B grid over the stable region) solved to
   periodic gaits (max |P(z) - z| <= 1e-10) with their Floquet multipliers, by one
-  ``jit(vmap(...))`` program sharded over the local devices: the time per design,
-  warm (compile excluded), and the trace and compile times on their own; the same
-  with the implicit gradients of speed in K and B (the gradient's cost);
+  ``jit(vmap(...))`` program for ``--chunk`` designs, called chunk after chunk and
+  sharded over the local devices: the time per design, warm (compile excluded), and
+  the trace and compile times on their own; the same with the implicit gradients of
+  speed in K and B (the gradient's cost). Chunks, because a vmapped solve runs as long
+  as its slowest member: on this CPU 16 designs a call take 26 ms a design, 256 in one
+  call 63 ms;
 - the same designs, a sample of ``--scipy-sample`` spread over the grid, the way one
   writes it without inerjax (``benchmarks/scipy_reference.py``: ``solve_ivp`` DOP853
   at rtol 1e-10 with event functions, the impact map in NumPy, Newton with
@@ -428,7 +431,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--designs", type=int, default=256)
     ap.add_argument(
-        "--chunk", type=int, default=64, help="designs per call of the compiled batch program"
+        "--chunk", type=int, default=16, help="designs per call of the compiled batch program"
     )
     ap.add_argument("--scipy-sample", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=3)

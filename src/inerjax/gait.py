@@ -114,17 +114,18 @@ def status_name(status, step_status=hybrid.OK) -> str:
 class _Eval(NamedTuple):
     r: jax.Array  # P(z) - z
     jac: jax.Array  # dP/dz
+    jout: jax.Array  # d(GAIT_OUTPUTS)/dz, for the implicit gradients at the fixed point
     info: hybrid.StepInfo
 
 
 def _evaluate(z, p, settings) -> _Eval:
     def f(z):
         z_next, info = hybrid.step_map(z, p, settings)
-        return z_next, (z_next, info)
+        return (z_next, _outputs(info)), (z_next, info)
 
     # jacfwd with the value as aux: the map and its 6 tangents in one forward pass.
-    jac, (z_next, info) = jax.jacfwd(f, has_aux=True)(z)
-    return _Eval(z_next - z, jac, info)
+    (jac, jout), (z_next, info) = jax.jacfwd(f, has_aux=True)(z)
+    return _Eval(z_next - z, jac, jout, info)
 
 
 def _usable(ev: _Eval) -> jax.Array:
@@ -248,7 +249,10 @@ def _newton(z0, p, settings: Settings, opts: NewtonOptions) -> _Newton:
     info = jax.eval_shape(lambda z, p: hybrid.step_map(z, p, settings)[1], z0, p)
     n = z0.shape[0]
     shapes = _Eval(
-        jax.ShapeDtypeStruct((n,), z0.dtype), jax.ShapeDtypeStruct((n, n), z0.dtype), info
+        jax.ShapeDtypeStruct((n,), z0.dtype),
+        jax.ShapeDtypeStruct((n, n), z0.dtype),
+        jax.ShapeDtypeStruct((len(GAIT_OUTPUTS), n), z0.dtype),
+        info,
     )
     # Constant fields start as dependent on z0 (``follow``): one tracing pass of the body.
     const = lambda x: follow(x, z0)  # noqa: E731
@@ -336,16 +340,18 @@ def _with_leaves(p: Params, names, theta) -> Params:
     )
 
 
-def _sensitivities(z, jac, p: Params, names, settings: Settings):
+def _sensitivities(z, jac, jout, p: Params, names, settings: Settings):
     """d(values)/d(theta) for the Params leaves ``names``, at the fixed point z, where
-    ``jac = P_z``.
+    ``jac = P_z`` and ``jout`` is the outputs' derivative in z (both from the solve's
+    last evaluation, at z itself).
 
     Returns (dz* (6, n), d outputs (len(GAIT_OUTPUTS), n), d floquet_max (n,)). A
-    first-order pass gives P_p and the outputs' derivatives, hence the implicit tangent
-    dz*; a second-order pass differentiates ``P_z v`` (``v`` the dominant eigenvector)
-    along each tangent for the Floquet derivative. The passes are separate so that,
-    under ``jit``, a caller who does not use ``floquet_max``'s derivative does not
-    compile or run the second-order one (it is dead code).
+    first-order pass in the parameters alone (n tangents, not 6 + n) gives P_p and the
+    outputs' partials, hence the implicit tangent dz*; a second-order pass
+    differentiates ``P_z v`` (``v`` the dominant eigenvector) along each tangent for
+    the Floquet derivative. The passes are separate so that, under ``jit``, a caller
+    who does not use ``floquet_max``'s derivative does not compile or run the
+    second-order one (it is dead code).
     """
     theta0 = jnp.stack([jnp.asarray(getattr(p, name), z.dtype) for name in names])
     x0 = jnp.concatenate([z, theta0])
@@ -354,11 +360,10 @@ def _sensitivities(z, jac, p: Params, names, settings: Settings):
         z_next, info = hybrid.step_map(x[:6], _with_leaves(p, names, x[6:]), settings)
         return z_next, _outputs(info)
 
-    jz, jo = jax.jacfwd(f)(x0)  # (6, 6+n), (n_out, 6+n)
-    pz, pp = jz[:, :6], jz[:, 6:]
+    pp, jo_p = jax.jacfwd(lambda theta: f(jnp.concatenate([z, theta])))(theta0)  # (6, n)
     eye = jnp.eye(6, dtype=z.dtype)
-    dz = jnp.linalg.solve(eye - pz, pp)  # (6, n)
-    dout = jo[:, :6] @ dz + jo[:, 6:]
+    dz = jnp.linalg.solve(eye - jac, pp)  # (6, n)
+    dout = jout @ dz + jo_p
 
     # Dominant Floquet multiplier: right eigenvector v of A = P_z, left w (A^T w = lam w).
     lams, vs = jnp.linalg.eig(jac)
@@ -384,17 +389,17 @@ def _sensitivities(z, jac, p: Params, names, settings: Settings):
 
 def _make_values_fn(settings: Settings):
     @jax.custom_jvp
-    def values(p: Params, z, info, jac, ok):
+    def values(p: Params, z, info, jac, jout, ok):
         return _values(z, info, jac, ok)
 
     def values_jvp(primals, tangents):
-        p, z, info, jac, ok = primals
+        p, z, info, jac, jout, ok = primals
         dp = tangents[0]
         out = _values(z, info, jac, ok)
         names = [n for n in PARAM_FIELDS if not isinstance(getattr(dp, n), SymbolicZero)]
         if not names:
             return out, jax.tree_util.tree_map(jnp.zeros_like, out)
-        dz, dout, drho = _sensitivities(jax.lax.stop_gradient(z), jac, p, names, settings)
+        dz, dout, drho = _sensitivities(jax.lax.stop_gradient(z), jac, jout, p, names, settings)
         # NaN coefficients where there is no gait: the tangent (jvp) and the cotangent
         # (grad, the transpose) are then both NaN, "not available", for that design.
         nan_mask = jnp.where(ok, 1.0, jnp.nan)
@@ -439,8 +444,8 @@ def solve_gait(
     # The iterations carry no derivative: gradients come from the implicit rule.
     sol = _newton(guess, jax.lax.stop_gradient(p), settings, options)
     ok = sol.status == CONVERGED
-    z, info, jac = jax.lax.stop_gradient((sol.z, sol.ev.info, sol.ev.jac))
-    vals = _make_values_fn(settings)(p, z, info, jac, ok)
+    z, info, jac, jout = jax.lax.stop_gradient((sol.z, sol.ev.info, sol.ev.jac, sol.ev.jout))
+    vals = _make_values_fn(settings)(p, z, info, jac, jout, ok)
     floquet = jnp.linalg.eigvals(jac)
     nan = jnp.asarray(jnp.nan, z.dtype)
     floquet = jnp.where(ok, floquet, nan + 0j)
