@@ -529,27 +529,30 @@ def _print_gait(rec: dict[str, Any], params) -> None:
         )
 
 
+#: The Params leaves whose gradients ``inerjax gait`` reports.
+_GAIT_GRADIENT_NAMES = ("K", "B")
+
+
 def _gait_program(theta):
     """The gait of the design with ``Params`` vector ``theta`` and the gradients of
-    ``GRADIENT_OUTPUTS`` in (K, B): arrays in, arrays out (for ``inerjax.exported``)."""
+    ``GRADIENT_OUTPUTS`` in ``_GAIT_GRADIENT_NAMES``: arrays in, arrays out (for
+    ``inerjax.exported``)."""
     from inerjax.gait import NewtonOptions, _gait_gradients
     from inerjax.params import Params, Settings
 
-    g, jac = _gait_gradients(
-        Params.from_vector(theta), None, ("K", "B"), Settings(), NewtonOptions()
-    )
+    p = Params.from_vector(theta)
+    g, jac = _gait_gradients(p, None, _GAIT_GRADIENT_NAMES, Settings(), NewtonOptions())
     return (*g, jac)
 
 
 def _run_gait(args: argparse.Namespace) -> int:
     from inerjax import exported
-    from inerjax.gait import GRADIENT_OUTPUTS, Gait
+    from inerjax.gait import Gait, gradients_by_name
 
     params = _params_from_args(args)
     # The traced program is kept on disk with the compiled one: a rerun skips both.
     out = exported.call("gait", _gait_program, params.as_vector())
-    g, jac = Gait(*out[:-1]), out[-1]
-    grads = {o: {"K": jac[i, 0], "B": jac[i, 1]} for i, o in enumerate(GRADIENT_OUTPUTS)}
+    g, grads = Gait(*out[:-1]), gradients_by_name(out[-1], _GAIT_GRADIENT_NAMES)
     rec = _gait_record(g, grads)
     if args.json:
         print(json.dumps(rec))

@@ -12,6 +12,7 @@ inerjax traces afresh). A file that cannot be read is traced again and replaced.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import warnings
@@ -21,18 +22,14 @@ from typing import Callable, Sequence
 import jax
 from jax import export
 
-_SOURCE_HASH: str | None = None
 
-
+@functools.cache
 def _source_hash() -> str:
-    global _SOURCE_HASH
-    if _SOURCE_HASH is None:
-        h = hashlib.sha256()
-        for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
-            h.update(path.name.encode())
-            h.update(path.read_bytes())
-        _SOURCE_HASH = h.hexdigest()
-    return _SOURCE_HASH
+    h = hashlib.sha256()
+    for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
 
 
 def _key(name: str, args: Sequence[jax.Array]) -> str:

@@ -521,8 +521,13 @@ def gait_gradients(
     if unknown:
         raise ValueError(f"unknown Params field(s) {unknown}; choose from {PARAM_FIELDS}")
     g, jac = _gait_gradients_jit(p, guess, names=names, settings=settings, options=options)
-    grads = {
+    return g, gradients_by_name(jac, names)
+
+
+def gradients_by_name(jac, names) -> dict[str, dict[str, jax.Array]]:
+    """The (len(GRADIENT_OUTPUTS), len(names)) Jacobian of ``_gait_gradients`` as
+    ``grads[output][name]``."""
+    return {
         out: {name: jac[i, j] for j, name in enumerate(names)}
         for i, out in enumerate(GRADIENT_OUTPUTS)
     }
-    return g, grads
