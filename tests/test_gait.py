@@ -1,9 +1,12 @@
-"""Periodic gaits: fixed-point residuals, implicit gradients against central finite
-differences of the whole solve, vmap/grad consistency, Floquet multipliers against a
-finite-difference Jacobian of the Poincare map, statuses, and no recompilation.
+"""Periodic gaits: fixed-point residuals, implicit gradients against finite
+differences of the whole solve, the traced path (vmap of grad) against the engine,
+Floquet multipliers against a finite-difference Jacobian of the Poincare map,
+statuses, and that new values reuse the engine's one program.
 
-Compilation dominates: each transformed solver is compiled once per module and
-reused through module-scoped fixtures; the designs are solved in batches.
+Compilation dominates: the concrete calls all go through the gait engine's one
+program (compiled once, shared with the other modules through the persistent cache);
+the traced path (solve_gait under jit/vmap/grad) compiles its own and is in the slow
+tier.
 """
 
 import jax
@@ -11,12 +14,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from inerjax import gait, hybrid
+from inerjax import engine, gait, hybrid
 from inerjax.params import Params, batch_params
 
 # Designs on the paper's branch, B > 0 among them (B at gram scale, see issue 4).
 DESIGNS_K = np.array([1500.0, 1520.0, 1560.0])
 DESIGNS_B = np.array([0.0, 0.002, 0.001])
+# What K = 100 N/m gives (measured: the soft leg cannot hold the body up, the hip drops
+# below the fall height in the first steps).
+EXPECTED_K100 = "step failure: fall"
 
 
 def _speed(K, B):
@@ -24,24 +30,18 @@ def _speed(K, B):
 
 
 @pytest.fixture(scope="module")
-def batched_gait():
-    return jax.jit(jax.vmap(lambda K, B: gait.solve_gait(Params(K=K, B=B))))
+def solved():
+    return gait.find_gait(batch_params(K=DESIGNS_K, B=DESIGNS_B))
 
 
 @pytest.fixture(scope="module")
-def solved(batched_gait):
-    return batched_gait(jnp.asarray(DESIGNS_K), jnp.asarray(DESIGNS_B))
+def gradients():
+    return gait.gait_gradients(batch_params(K=DESIGNS_K, B=DESIGNS_B))[1]
 
 
 @pytest.fixture(scope="module")
-def vmap_grad():
-    return jax.jit(jax.vmap(jax.grad(_speed, argnums=(0, 1))))
-
-
-@pytest.fixture(scope="module")
-def grads(vmap_grad):
-    gk, gb = vmap_grad(jnp.asarray(DESIGNS_K), jnp.asarray(DESIGNS_B))
-    return np.asarray(gk), np.asarray(gb)
+def grads(gradients):
+    return np.asarray(gradients["speed"]["K"]), np.asarray(gradients["speed"]["B"])
 
 
 def test_paper_gait_converges_and_is_stable(solved):
@@ -60,36 +60,38 @@ def test_paper_gait_converges_and_is_stable(solved):
     )
 
 
-def test_speed_gradients_match_central_differences(batched_gait, grads):
-    gk, gb = grads
-    # Central differences of the whole solve (residual 1e-10 or better), with steps
+def test_gradients_match_finite_differences(gradients):
+    # Finite differences of the whole solve (residual 1e-10 or better), with steps
     # where truncation (~eps^2) and solve noise (~1e-13 / eps) are both below 1e-7
-    # relative. At B = 0 the trial B - eps is slightly negative: a traced value, not
-    # validated, and the model is smooth through it (M_B33 = m2 + B stays > 0).
+    # relative: central in K, second-order one-sided in B (B = 0 is a design, and a
+    # concrete B < 0 is refused).
     eps_k, eps_b = 1e-2, 2e-6
     n = len(DESIGNS_K)
     K = np.concatenate([DESIGNS_K + eps_k, DESIGNS_K - eps_k, DESIGNS_K, DESIGNS_K])
-    B = np.concatenate([DESIGNS_B, DESIGNS_B, DESIGNS_B + eps_b, DESIGNS_B - eps_b])
-    g = batched_gait(jnp.asarray(K), jnp.asarray(B))
+    B = np.concatenate([DESIGNS_B, DESIGNS_B, DESIGNS_B + eps_b, DESIGNS_B + 2 * eps_b])
+    g = gait.find_gait(batch_params(K=K, B=B))
     assert np.all(np.asarray(g.status) == gait.CONVERGED)
-    s = np.asarray(g.speed).reshape(4, n)
-    np.testing.assert_allclose(gk, (s[0] - s[1]) / (2 * eps_k), rtol=1e-5)
-    np.testing.assert_allclose(gb, (s[2] - s[3]) / (2 * eps_b), rtol=1e-5)
+    base = gait.find_gait(batch_params(K=DESIGNS_K, B=DESIGNS_B))
+    for out, rtol in (("speed", 1e-5), ("step_length", 1e-5), ("floquet_max", 1e-5)):
+        s = np.asarray(getattr(g, out)).reshape(4, n)
+        s0 = np.asarray(getattr(base, out))
+        np.testing.assert_allclose(gradients[out]["K"], (s[0] - s[1]) / (2 * eps_k), rtol=rtol)
+        fd_b = (-3 * s0 + 4 * s[2] - s[3]) / (2 * eps_b)
+        np.testing.assert_allclose(gradients[out]["B"], fd_b, rtol=rtol)
 
 
-def test_vmap_of_grad_equals_grad_design_by_design(grads):
+@pytest.mark.slow  # compiles the traced solve with its custom_jvp (about 2 minutes)
+def test_vmap_of_grad_equals_the_engine(grads):
     gk, gb = grads
-    # Design by design, in forward mode (the jitted gait_gradients, also what the CLI
-    # uses), against the batched reverse-mode gradients.
-    for i, (K, B) in enumerate(zip(DESIGNS_K, DESIGNS_B)):
-        _, g = gait.gait_gradients(Params(K=K, B=B))
-        np.testing.assert_allclose(float(g["speed"]["K"]), gk[i], rtol=1e-9)
-        np.testing.assert_allclose(float(g["speed"]["B"]), gb[i], rtol=1e-9)
-    # grad of a batched (vmapped) objective gives the same per-design gradients.
-    total = jax.jit(jax.grad(lambda K, B: jnp.sum(jax.vmap(_speed)(K, B)), argnums=(0, 1)))
-    tk, tb = total(jnp.asarray(DESIGNS_K), jnp.asarray(DESIGNS_B))
+    # The traced path (solve_gait's implicit custom_jvp, reverse mode, under vmap) against
+    # the engine's forward-mode implicit tangents, design by design.
+    vmap_grad = jax.jit(jax.vmap(jax.grad(_speed, argnums=(0, 1))))
+    tk, tb = vmap_grad(jnp.asarray(DESIGNS_K), jnp.asarray(DESIGNS_B))
     np.testing.assert_allclose(np.asarray(tk), gk, rtol=1e-9)
     np.testing.assert_allclose(np.asarray(tb), gb, rtol=1e-9)
+    # A design without a gait: its gradient is "not available" (NaN), not a number.
+    nk, _ = vmap_grad(jnp.asarray([DESIGNS_K[0], 100.0]), jnp.asarray([0.0, 0.0]))
+    assert np.isfinite(float(nk[0])) and np.isnan(float(nk[1]))
 
 
 def test_floquet_multipliers_match_finite_difference_jacobian(solved):
@@ -108,39 +110,49 @@ def test_floquet_multipliers_match_finite_difference_jacobian(solved):
     assert abs(float(solved.floquet_max[0]) - np.max(np.abs(fd))) < 1e-6
 
 
-def test_design_without_gait_reports_status_without_spoiling_neighbours(
-    batched_gait, solved, vmap_grad
-):
-    # K = 100 N/m cannot carry the robot: the leg collapses or the body falls.
-    K = jnp.asarray([DESIGNS_K[0], 100.0, DESIGNS_K[1]])
-    B = jnp.asarray([DESIGNS_B[0], 0.0, DESIGNS_B[1]])
-    g = batched_gait(K, B)
+def test_design_without_gait_reports_status_without_spoiling_neighbours(solved, grads):
+    # K = 100 N/m cannot carry the robot.
+    K = np.asarray([DESIGNS_K[0], 100.0, DESIGNS_K[1]])
+    B = np.asarray([DESIGNS_B[0], 0.0, DESIGNS_B[1]])
+    g, gr = gait.gait_gradients(batch_params(K=K, B=B))
     status = np.asarray(g.status)
-    assert status[1] != gait.CONVERGED
-    name = gait.status_name(status[1], np.asarray(g.step_status)[1])
-    assert name.startswith(("step failure", "no gait", "not converged"))
+    assert gait.status_name(status[1], np.asarray(g.step_status)[1]) == EXPECTED_K100
     assert np.isnan(float(g.speed[1]))
     assert not bool(g.stable[1])
     for i, j in ((0, 0), (2, 1)):
         assert status[i] == gait.CONVERGED
         np.testing.assert_allclose(float(g.speed[i]), float(solved.speed[j]), rtol=1e-12)
-    # its gradient is "not available" (NaN), its neighbours' are finite
-    gk, _ = vmap_grad(K, B)
-    gk = np.asarray(gk)
+    # its gradient is "not available" (NaN), its neighbours' are finite and unchanged
+    gk = np.asarray(gr["speed"]["K"])
     assert np.isnan(gk[1]) and np.all(np.isfinite(gk[[0, 2]]))
+    np.testing.assert_allclose(gk[[0, 2]], grads[0][[0, 1]], rtol=1e-12)
 
 
-def test_gait_gradients_and_no_recompile(solved, grads):
-    # gait_gradients was compiled by the test above; new values must not recompile.
-    size = gait._gait_gradients_jit._cache_size()
+def test_invalid_parameters_in_a_traced_batch_have_their_own_status():
+    # Concrete values are refused by Params; inside a traced batch they cannot be, and
+    # a NaN or negative mass gets "invalid parameter", not a physical failure.
+    vec = jnp.stack([Params().as_vector()] * 3)
+    vec = vec.at[1, 3].set(jnp.nan).at[2, 0].set(-1.0)  # K = NaN; m1 = -1
+    z0 = jnp.tile(hybrid.initial_state(jnp.float64), (3, 1))
+    sol = jax.jit(jax.vmap(lambda v, z: engine.solve_design(Params.from_vector(v), z, True)))(
+        vec, z0
+    )
+    status = np.asarray(sol.gait.status)
+    assert status[0] == gait.CONVERGED
+    assert list(status[1:]) == [gait.INVALID, gait.INVALID]
+    assert gait.status_name(gait.INVALID) == "invalid parameter"
+
+
+def test_new_values_reuse_the_one_program(solved, grads):
+    # find_gait and gait_gradients built the engine's programs above; new values and
+    # other entry points (the optimiser's probe) must not build them again.
+    before = engine.builds()
     g2, gr2 = gait.gait_gradients(Params(K=1530.0, B=0.0015))
-    assert gait._gait_gradients_jit._cache_size() == size
-    assert int(g2.status) == gait.CONVERGED
-    assert all(np.isfinite(float(v)) for per in gr2.values() for v in per.values())
-    size = gait._find_gait._cache_size()
     gait.find_gait(Params(K=1510.0))
     gait.find_gait(Params(K=1520.0, B=0.001))
-    assert gait._find_gait._cache_size() <= size + 1
+    assert engine.builds() == before
+    assert int(g2.status) == gait.CONVERGED
+    assert all(np.isfinite(float(v)) for per in gr2.values() for v in per.values())
     with pytest.raises(ValueError, match="unknown Params field"):
         gait.gait_gradients(Params(), names=("Q",))
 

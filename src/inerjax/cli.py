@@ -10,8 +10,8 @@ way: one line on stderr and exit status 2. To add a subcommand, write the pair a
 from __future__ import annotations
 
 import argparse
-import csv
 import json
+import re
 import sys
 from collections.abc import Callable, Sequence
 from importlib import metadata
@@ -20,14 +20,31 @@ from typing import Any, NoReturn
 
 import jax
 
+from inerjax import rundir
+
 EXIT_USAGE = 2
 """Exit status for a bad argument or invalid parameters (as argparse uses)."""
 
 EXIT_FAILURE = 1
 
 
+#: What argparse must read as a negative number (a value), not as an option: as well as
+#: "-5" and "-0.5", exponents ("-1e5"), infinity and NaN ("-inf"; the validation then
+#: refuses what is bad, with its reason).
+_NEGATIVE_NUMBER = re.compile(
+    r"^-(?:(?:\d+\.?\d*|\.\d+)(?:e[+-]?\d+)?|inf|infinity|nan)$", re.IGNORECASE
+)
+
+
 class _ArgumentParser(argparse.ArgumentParser):
-    """argparse, but an error is one line on stderr (no usage block) and exit status 2."""
+    """argparse, but an error is one line on stderr (no usage block) and exit status 2,
+    and every negative number is a value."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # argparse's own pattern takes "-inf" and "-1e5" for options ("expected one
+        # argument"); subparsers are built with this class, so they share the fix.
+        self._negative_number_matcher = _NEGATIVE_NUMBER
 
     def error(self, message: str) -> NoReturn:
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
@@ -39,14 +56,18 @@ def _fail(message: str, status: int = EXIT_USAGE) -> int:
 
 
 def _guarded(handler: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
-    """Run a subcommand; a ``ValueError`` (parameter validation) becomes one stderr line
-    and exit status 2, a failure to write the run folder status 1."""
+    """Run a subcommand; a ``ValueError`` (parameter validation, a job too large) or a
+    run folder that cannot be used becomes one stderr line and exit status 2, a failure
+    to write status 1."""
     try:
         return handler(args)
-    except ValueError as err:
+    except (ValueError, rundir.RunFolderError) as err:
         return _fail(str(err))
+    except rundir.WriteError as err:
+        return _fail(str(err), EXIT_FAILURE)
     except OSError as err:
-        return _fail(f"{err.strerror or err}: {err.filename}", EXIT_FAILURE)
+        where = f": {err.filename}" if err.filename else ""
+        return _fail(f"{err.strerror or err}{where}", EXIT_FAILURE)
 
 
 def _version() -> str:
@@ -54,10 +75,6 @@ def _version() -> str:
         return metadata.version("inerjax")
     except metadata.PackageNotFoundError:
         return "unknown"
-
-
-def _write_json(path: Path, obj: Any) -> None:
-    path.write_text(json.dumps(obj, indent=2) + "\n")
 
 
 def _run_config(args: argparse.Namespace, **extra: Any) -> dict[str, Any]:
@@ -89,6 +106,38 @@ def _add_output_options(parser: argparse.ArgumentParser, default_out: str) -> No
     )
 
 
+def _add_force_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="run even a job estimated to take more than 24 h or more memory than the "
+        "machine has (refused otherwise)",
+    )
+
+
+def _run_folder(args: argparse.Namespace, names: Sequence[str]) -> rundir.RunFolder | None:
+    """The run folder (``--out``), created and checked before any computation (a folder
+    that cannot be written is an error, exit status 2); None with ``--no-write``."""
+    return None if args.no_write else rundir.RunFolder(args.out, names)
+
+
+def _save_run(folder: rundir.RunFolder | None, stage, expected=None):
+    """Write the run's files (``stage(folder)`` stages them); return the names written
+    and the error, if any (then some or none were written: the error says which)."""
+    if folder is None:
+        return [], None
+    try:
+        return folder.save(stage, expected), None
+    except rundir.WriteError as err:
+        return err.written, err
+
+
+def _finish(error: rundir.WriteError | None) -> int:
+    """The exit status after the result has been printed: 1 (and the error's one line)
+    if the run folder could not be written."""
+    return 0 if error is None else _fail(str(error), EXIT_FAILURE)
+
+
 # -- translational (Section IV, Figs 5 and 6) --------------------------------------------------
 
 _TRANSLATIONAL_DEFAULTS = {"M1": 5.0, "K1": 1500.0, "B1": 0.0, "D1": 0.0}
@@ -109,6 +158,7 @@ def _add_translational(subparsers) -> None:
         ),
     )
     _add_output_options(parser, "runs/translational")
+    _add_force_option(parser)
     parser.add_argument("--t-end", type=float, default=1.5, help="end time [s] (default: 1.5)")
     parser.add_argument(
         "--dt", type=float, default=1e-3, help="sampling interval [s] (default: 0.001)"
@@ -162,18 +212,23 @@ def _print_table(results: dict[str, list[dict[str, Any]]]) -> None:
         print()
 
 
-def _write_trajectories(path: Path, analysis) -> None:
+_TRANSLATIONAL_FILES = ("fig5.png", "fig6.png", "config.json", "results.json", "trajectories.csv")
+
+
+def _trajectory_table(analysis):
+    """trajectories.csv: the header and the rows (one a sample), as strings."""
     rows = (*analysis.conditions, *analysis.sweep)
-    with path.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["t_s", *(f"z_m[{r.name}]" for r in rows)])
-        for i, t in enumerate(analysis.t):
-            # "+ 0.0" turns the -0.0 of z(0) = offset * 0 into 0.
-            writer.writerow([f"{t:.6g}", *(f"{float(r.z[i]) + 0.0:.17g}" for r in rows)])
+    header = ["t_s", *(f"z_m[{r.name}]" for r in rows)]
+    # "+ 0.0" turns the -0.0 of z(0) = offset * 0 into 0.
+    lines = (
+        [f"{t:.6g}", *(f"{float(r.z[i]) + 0.0:.17g}" for r in rows)]
+        for i, t in enumerate(analysis.t)
+    )
+    return header, lines
 
 
 def _run_translational(args: argparse.Namespace) -> int:
-    from inerjax import plots
+    from inerjax import budget, plots
     from inerjax import translational as tr
 
     conditions = dict(tr.PAPER_CONDITIONS)
@@ -181,6 +236,9 @@ def _run_translational(args: argparse.Namespace) -> int:
     if any(v is not None for v in custom.values()):
         values = {k: (_TRANSLATIONAL_DEFAULTS[k] if v is None else v) for k, v in custom.items()}
         conditions["custom"] = tr.translational_params(**values)
+    samples = tr.time_samples(args.t_end, args.dt, args.substeps)
+    budget.check("translational", budget.translational_estimate(samples), args.force)
+    folder = _run_folder(args, _TRANSLATIONAL_FILES)
     analysis = tr.analyse_translational(
         t_end=args.t_end, dt=args.dt, conditions=conditions, substeps=args.substeps
     )
@@ -188,21 +246,22 @@ def _run_translational(args: argparse.Namespace) -> int:
         "conditions": [_condition_record(r) for r in analysis.conditions],
         "sweep": [_condition_record(r) for r in analysis.sweep],
     }
-    if not args.no_write:
-        out: Path = args.out
-        out.mkdir(parents=True, exist_ok=True)
-        plots.plot_translational_conditions(analysis, out / "fig5.png")
-        plots.plot_translational_sweep(analysis, out / "fig6.png")
-        _write_json(out / "config.json", _run_config(args, command="translational"))
-        _write_json(out / "results.json", results)
-        _write_trajectories(out / "trajectories.csv", analysis)
+
+    def stage(run: rundir.RunFolder) -> None:
+        run.write_with("fig5.png", lambda p: plots.plot_translational_conditions(analysis, p))
+        run.write_with("fig6.png", lambda p: plots.plot_translational_sweep(analysis, p))
+        run.json("config.json", _run_config(args, command="translational"))
+        run.json("results.json", results)
+        run.csv("trajectories.csv", *_trajectory_table(analysis))
+
+    written, error = _save_run(folder, stage)
     if args.json:
         print(json.dumps(results))
     else:
         _print_table(results)
-        if not args.no_write:
-            print(f"wrote {args.out}/: fig5.png fig6.png config.json results.json trajectories.csv")
-    return 0
+        if written and error is None:
+            print(f"wrote {args.out}/: {' '.join(written)}")
+    return _finish(error)
 
 
 # -- simulate (Sections II-III and V) ----------------------------------------------------------
@@ -296,10 +355,14 @@ def _add_simulate(subparsers) -> None:
             "kept, the failure is reported (status, failed_at_step) and the figures show "
             "the last completed steps. Exit status: 0 when the simulation ran, whether or "
             "not the robot kept running (read 'status' in the output); 2 for a bad "
-            "argument or invalid parameters; 1 if the run folder cannot be written."
+            "argument, invalid parameters, a run folder that cannot be used or a job "
+            "estimated over 24 h or the machine's memory (--force runs it); 1 if writing "
+            "the run folder failed (the result is printed all the same). Runs of more than "
+            "1000 steps report their progress on stderr."
         ),
     )
     _add_output_options(parser, "runs/simulate")
+    _add_force_option(parser)
     parser.add_argument(
         "--steps",
         type=_positive_int,
@@ -337,36 +400,56 @@ def _step_rows(info, count: int) -> list[dict[str, Any]]:
     ]
 
 
-def _write_steps_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    with path.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["step", "status", *_STEP_COLUMNS])
-        for row in rows:
-            writer.writerow([row["step"], row["status"], *(repr(row[c]) for c in _STEP_COLUMNS)])
+_SIMULATE_FILES = ("config.json", "steps.csv")
+_SIMULATE_FIGURES = ("trajectory.png", "speed.png", "animation.gif")
 
 
-def _simulate_figures(out: Path, rollout, params, rows, completed: int, last: int, n: int):
+def _steps_table(rows: list[dict[str, Any]]):
+    """steps.csv: the header and the rows (one a step; repr keeps every digit)."""
+    header = ["step", "status", *_STEP_COLUMNS]
+    return header, ([r["step"], r["status"], *(repr(r[c]) for c in _STEP_COLUMNS)] for r in rows)
+
+
+def _simulate_figures(run: rundir.RunFolder, traj, params, rows, completed: int, n: int):
+    """Stage trajectory.png, speed.png and animation.gif: ``traj``, the time histories of
+    the last completed steps, and the speed of every completed step."""
     from inerjax import plots
     from inerjax.params import PARAM_FIELDS, Params
-    from inerjax.simulate import rollout_trajectory
 
-    shown = min(last, completed)
+    shown = int(traj.t.shape[0])
     first = completed - shown
-    traj = rollout_trajectory(rollout, params, first=first, count=shown)
     span = f"step {first + 1}" if shown == 1 else f"steps {first + 1}-{completed}"
-    plots.plot_step_trajectory(
-        traj, params, out / "trajectory.png", title=f"Running model: {span} of {n}"
+    title = f"Running model: {span} of {n}"
+    run.write_with(
+        "trajectory.png", lambda p: plots.plot_step_trajectory(traj, params, p, title=title)
     )
     paper = all(float(getattr(params, f)) == float(getattr(Params(), f)) for f in PARAM_FIELDS)
     speeds = [row["speed"] for row in rows[:completed]]
-    plots.plot_speed(
-        speeds,
-        out / "speed.png",
-        reference=_PAPER_SPEED if paper else None,
-        title=f"Running speed per step ({completed} of {n} steps completed)",
+    run.write_with(
+        "speed.png",
+        lambda p: plots.plot_speed(
+            speeds,
+            p,
+            reference=_PAPER_SPEED if paper else None,
+            title=f"Running speed per step ({completed} of {n} steps completed)",
+        ),
     )
-    plots.animate_steps(traj, params, out / "animation.gif")
-    return ["trajectory.png", "speed.png", "animation.gif"]
+    run.write_with("animation.gif", lambda p: plots.animate_steps(traj, params, p))
+
+
+def _simulate_progress(t0: float):
+    import time
+
+    def progress(done: int, steps: int) -> None:
+        elapsed = time.perf_counter() - t0
+        left = elapsed * (steps - done) / done if done else float("nan")
+        print(
+            f"simulate: {done:,} of {steps:,} steps [{elapsed:.0f} s, about {left:.0f} s left]",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return progress
 
 
 def _print_simulate_summary(summary: dict[str, Any], rows, params, written, out) -> None:
@@ -402,17 +485,23 @@ def _print_simulate_summary(summary: dict[str, Any], rows, params, written, out)
 
 def _run_simulate(args: argparse.Namespace) -> int:
     import dataclasses
+    import time
 
     import numpy as np
 
+    from inerjax import budget
     from inerjax.hybrid import OK
     from inerjax.params import PARAM_FIELDS, UNITS, Settings
-    from inerjax.simulate import simulate, status_name
+    from inerjax.simulate import PROGRESS_CHUNK, rollout_trajectory, simulate, status_name
 
     params = _params_from_args(args)
     settings = Settings()
-    rollout = simulate(params, steps=args.steps, settings=settings)
     n = args.steps
+    budget.check("simulate", budget.simulate_estimate(n), args.force)
+    folder = _run_folder(args, (*_SIMULATE_FILES, *_SIMULATE_FIGURES))
+    # A long run goes in chunks, with a progress line after each on stderr.
+    progress = _simulate_progress(time.perf_counter()) if n > PROGRESS_CHUNK else None
+    rollout = simulate(params, steps=n, settings=settings, progress=progress)
     completed = int(rollout.completed)
     status = int(rollout.status)
     failed = status != OK
@@ -428,10 +517,12 @@ def _run_simulate(args: argparse.Namespace) -> int:
             else None
         ),
     }
-    written: list[str] = []
-    if not args.no_write:
-        out: Path = args.out
-        out.mkdir(parents=True, exist_ok=True)
+    traj = None
+    if folder is not None and completed:
+        shown = min(args.last, completed)
+        traj = rollout_trajectory(rollout, params, first=completed - shown, count=shown)
+
+    def stage(run: rundir.RunFolder) -> None:
         config = _run_config(
             args,
             command="simulate",
@@ -444,18 +535,20 @@ def _run_simulate(args: argparse.Namespace) -> int:
             steps_csv_units={"step": "1-based", "status": "name", **_STEP_COLUMNS},
             result=summary,
         )
-        _write_json(out / "config.json", config)
-        _write_steps_csv(out / "steps.csv", rows)
-        written = ["config.json", "steps.csv"]
-        if completed:
-            written += _simulate_figures(out, rollout, params, rows, completed, args.last, n)
+        run.json("config.json", config)
+        run.csv("steps.csv", *_steps_table(rows))
+        if traj is not None:
+            _simulate_figures(run, traj, params, rows, completed, n)
+
+    expected = (*_SIMULATE_FILES, *(_SIMULATE_FIGURES if completed else ()))
+    written, error = _save_run(folder, stage, expected)
     if args.json:
         print(json.dumps(summary))
     else:
-        _print_simulate_summary(summary, rows, params, written, args.out)
-        if not args.no_write and not completed:
+        _print_simulate_summary(summary, rows, params, written if error is None else [], args.out)
+        if folder is not None and not completed:
             print("no step completed: trajectory.png, speed.png and animation.gif not drawn")
-    return 0
+    return _finish(error)
 
 
 # -- gait (periodic gaits) ----------------------------------------------------------------------
@@ -529,30 +622,13 @@ def _print_gait(rec: dict[str, Any], params) -> None:
         )
 
 
-#: The Params leaves whose gradients ``inerjax gait`` reports.
-_GAIT_GRADIENT_NAMES = ("K", "B")
-
-
-def _gait_program(theta):
-    """The gait of the design with ``Params`` vector ``theta`` and the gradients of
-    ``GRADIENT_OUTPUTS`` in ``_GAIT_GRADIENT_NAMES``: arrays in, arrays out (for
-    ``inerjax.exported``)."""
-    from inerjax.gait import NewtonOptions, _gait_gradients
-    from inerjax.params import Params, Settings
-
-    p = Params.from_vector(theta)
-    g, jac = _gait_gradients(p, None, _GAIT_GRADIENT_NAMES, Settings(), NewtonOptions())
-    return (*g, jac)
-
-
 def _run_gait(args: argparse.Namespace) -> int:
-    from inerjax import exported
-    from inerjax.gait import Gait, gradients_by_name
+    from inerjax.gait import gait_gradients
 
     params = _params_from_args(args)
-    # The traced program is kept on disk with the compiled one: a rerun skips both.
-    out = exported.call("gait", _gait_program, params.as_vector())
-    g, grads = Gait(*out[:-1]), gradients_by_name(out[-1], _GAIT_GRADIENT_NAMES)
+    # The gait engine's shared program (traced program on disk, compiled one in the
+    # XLA cache: a rerun skips both; sweep and optimise read the same ones).
+    g, grads = gait_gradients(params)
     rec = _gait_record(g, grads)
     if args.json:
         print(json.dumps(rec))
@@ -589,8 +665,9 @@ def _add_sweep(subparsers) -> None:
             "The state is saved after every B column: rerunning the same command resumes "
             "a killed sweep; different arguments into the same --out are refused. "
             "Exit status 0 when the sweep ran (failed designs are results), 2 for a bad "
-            "argument or a folder holding another sweep, 1 if the folder cannot be written, "
-            "130 when interrupted."
+            "argument, a folder holding another sweep or that cannot be used, or a job "
+            "estimated over 24 h or the machine's memory (--force runs it); 1 if writing "
+            "the folder failed (the result is printed all the same), 130 when interrupted."
         ),
     )
     parser.add_argument(
@@ -609,6 +686,7 @@ def _add_sweep(subparsers) -> None:
         "to STOP inclusive, N >= 1) and/or values, e.g. 0:0.004:41",
     )
     _add_output_options(parser, "runs/sweep")
+    _add_force_option(parser)
     _add_param_options(parser, exclude=("K", "B"))
     parser.add_argument(
         "--anchor-K",
@@ -675,19 +753,28 @@ def _sweep_progress(info: dict[str, Any]) -> None:
     )
 
 
-def _sweep_figures(result, out: Path) -> list[str]:
+_SWEEP_FIGURES = ("speed.png", "step_length.png", "step_time.png", "floquet_max.png")
+_SWEEP_FILES = ("config.json", "sweep.csv", "boundary.csv", "state/", *_SWEEP_FIGURES,
+                "speed_map.png")  # fmt: skip
+
+
+def _sweep_figure_names(result) -> list[str]:
+    names = list(_SWEEP_FIGURES)
+    if len(result.K) >= _MAP_MIN_VALUES and len(result.B) >= _MAP_MIN_VALUES:
+        names.append("speed_map.png")
+    return names
+
+
+def _sweep_figures(run: rundir.RunFolder, result) -> None:
     from inerjax import plots
 
-    written = []
     for quantity in ("speed", "step_length", "step_time"):
-        plots.plot_sweep_quantity(result, quantity, out / f"{quantity}.png")
-        written.append(f"{quantity}.png")
-    plots.plot_sweep_floquet(result, out / "floquet_max.png")
-    written.append("floquet_max.png")
-    if len(result.K) >= _MAP_MIN_VALUES and len(result.B) >= _MAP_MIN_VALUES:
-        plots.plot_sweep_map(result, out / "speed_map.png")
-        written.append("speed_map.png")
-    return written
+        run.write_with(
+            f"{quantity}.png", lambda p, q=quantity: plots.plot_sweep_quantity(result, q, p)
+        )
+    run.write_with("floquet_max.png", lambda p: plots.plot_sweep_floquet(result, p))
+    if "speed_map.png" in _sweep_figure_names(result):
+        run.write_with("speed_map.png", lambda p: plots.plot_sweep_map(result, p))
 
 
 def _sweep_summary(result) -> dict[str, Any]:
@@ -731,7 +818,7 @@ def _print_sweep(result, summary: dict[str, Any]) -> None:
 def _run_sweep(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from inerjax import sweep
+    from inerjax import budget, sweep
     from inerjax.params import PARAM_FIELDS
 
     if args.distributed:
@@ -740,6 +827,10 @@ def _run_sweep(args: argparse.Namespace) -> int:
             num_processes=args.num_processes,
             process_id=args.process_id,
         )
+    # The grid's size from the tokens, before building it: an absurd grid is refused
+    # before its arrays exist; then the continuation's step rule on the built grid.
+    sizes = (budget.grid_count(args.K), budget.grid_count(args.B))
+    budget.check("sweep", budget.sweep_estimate(*sizes, chunk=args.chunk), args.force, quiet=True)
     K = sweep.parse_grid(args.K, "K")
     B = sweep.parse_grid(args.B, "B")
     params = tuple(
@@ -757,7 +848,13 @@ def _run_sweep(args: argparse.Namespace) -> int:
         resolution=args.resolution,
         chunk=args.chunk,
     )
+    estimate = budget.sweep_estimate(
+        spec.K, spec.B, spec.anchor_K, spec.max_dK, spec.step_B, spec.chunk
+    )
+    budget.check("sweep", estimate, args.force)
     out: Path | None = None if args.no_write else args.out
+    writer = out is not None and jax.process_index() == 0
+    folder = rundir.RunFolder(out, _SWEEP_FILES) if writer else None
     devices = jax.devices()
     config = _run_config(
         args,
@@ -782,28 +879,37 @@ def _run_sweep(args: argparse.Namespace) -> int:
         )
         return 130
     summary = _sweep_summary(result)
-    written: list[str] = []
-    if out is not None and jax.process_index() == 0:
-        written = ["config.json", "sweep.csv", "boundary.csv"]
-        if not args.no_figures:
-            written += _sweep_figures(result, out)
+    figures = [] if args.no_figures else _sweep_figure_names(result)
+
+    def stage(run: rundir.RunFolder) -> None:
+        # run_sweep wrote config.json (the spec), the state, sweep.csv and boundary.csv.
         config = json.loads((out / "config.json").read_text())
         config["result"] = {k: v for k, v in summary.items() if k != "boundary"}
         # One entry per invocation: a resumed sweep keeps the timings of the earlier runs.
         config.setdefault("runs", []).append(result.stats)
-        _write_json(out / "config.json", config)
+        run.json("config.json", config)
+        if not args.no_figures:
+            _sweep_figures(run, result)
+
+    saved, error = _save_run(folder, stage, ["config.json", *figures])
+    by_sweep = ["sweep.csv", "boundary.csv"]
+    if error is not None:
+        error = error.also_written([*by_sweep, "state/"])
+    written = [] if folder is None or error else ["config.json", *by_sweep, *saved[1:]]
     if args.json:
         print(json.dumps(summary))
     else:
         _print_sweep(result, summary)
         if written:
             print(f"wrote {out}/: {' '.join(written)}")
-    return 0
+    return _finish(error)
 
 
 # -- optimise (design optimisation of K and B) ---------------------------------------------------
 
 _OPTIMISE_FIGURES = ("paths.png", "progress.png")
+_OPTIMISE_FILES = ("config.json", "result.json", "history.csv", "grid.csv", "branch_map.csv",
+                   *_OPTIMISE_FIGURES)  # fmt: skip
 
 
 def _add_optimise(subparsers) -> None:
@@ -829,11 +935,13 @@ def _add_optimise(subparsers) -> None:
             "initial state. Writes config.json, result.json, history.csv (every evaluated "
             "design of every start, with z*), grid.csv, branch_map.csv, paths.png and "
             "progress.png; one progress line per iteration on stderr. Exit status 0 when it "
-            "ran (read 'found' in result.json), 2 for a bad argument, 1 if the folder cannot "
-            "be written."
+            "ran (read 'found' in result.json), 2 for a bad argument, a folder that cannot "
+            "be used or a job estimated over 24 h or the machine's memory (--force runs "
+            "it), 1 if writing the folder failed (the result is printed all the same)."
         ),
     )
     _add_output_options(parser, "runs/optimise")
+    _add_force_option(parser)
     parser.add_argument("--K0", type=float, default=PAPER_VALUES["K"], metavar="K",
                         help="start: spring constant [N/m] (default: 1500)")  # fmt: skip
     parser.add_argument("--B0", type=float, default=PAPER_VALUES["B"], metavar="B",
@@ -887,14 +995,14 @@ def _optimise_progress(steps: int, t0: float):
     return progress
 
 
-def _write_records(path: Path, rows: list[dict[str, Any]]) -> None:
-    with path.open("w", newline="") as f:
-        if not rows:
-            return
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+def _records_table(rows: list[dict[str, Any]]):
+    """A CSV table of records (the first one's keys as the header; floats by repr, so
+    every digit is kept); no header and no rows for no records."""
+    if not rows:
+        return None, []
+    header = list(rows[0])
+    fmt = lambda v: repr(v) if isinstance(v, float) else v
+    return header, ([fmt(row.get(k, "")) for k in header] for row in rows)
 
 
 def _grid_records(grid) -> list[dict[str, Any]]:
@@ -959,8 +1067,8 @@ def _run_optimise(args: argparse.Namespace) -> int:
     import dataclasses
     import time
 
+    from inerjax import budget, plots
     from inerjax import optimise as opt
-    from inerjax import plots
     from inerjax.params import PARAM_FIELDS
 
     if args.grid < 0 or args.map < 0:
@@ -975,7 +1083,12 @@ def _run_optimise(args: argparse.Namespace) -> int:
         max_compression=args.max_compression,
         base=params,
     )
+    # Refused before the starts are built; the estimate printed once they are valid.
+    estimate = budget.optimise_estimate(args.starts, args.steps, args.grid, args.map)
+    budget.check("optimise", estimate, args.force, quiet=True)
     starts = opt.default_starts(problem, args.starts, args.K0, args.B0)
+    budget.check("optimise", estimate, args.force)
+    folder = _run_folder(args, _OPTIMISE_FILES)
     settings = opt.OptimiserSettings(steps=args.steps)
     probe = opt.model_probe(problem, args.starts)
     timing: dict[str, float] = {}
@@ -1006,10 +1119,8 @@ def _run_optimise(args: argparse.Namespace) -> int:
     summary = opt.summarise(result, grid=grid, reevaluation=reevaluation, branch=branch)
     timing["total"] = time.perf_counter() - t0
     summary["timing_s"] = timing
-    written: list[str] = []
-    if not args.no_write:
-        out: Path = args.out
-        out.mkdir(parents=True, exist_ok=True)
+
+    def stage(run: rundir.RunFolder) -> None:
         config = _run_config(
             args,
             command="optimise",
@@ -1020,24 +1131,29 @@ def _run_optimise(args: argparse.Namespace) -> int:
             settings=dataclasses.asdict(problem.settings),
             constraint_scales=dict(zip(opt.CONSTRAINTS, opt.CONSTRAINT_SCALES)),
         )
-        _write_json(out / "config.json", config)
-        _write_json(out / "result.json", summary)
-        _write_records(out / "history.csv", opt.history_records(result))
-        written = ["config.json", "result.json", "history.csv"]
+        run.json("config.json", config)
+        run.json("result.json", summary)
+        run.csv("history.csv", *_records_table(opt.history_records(result)))
         if grid is not None:
-            _write_records(out / "grid.csv", _grid_records(grid))
-            written.append("grid.csv")
+            run.csv("grid.csv", *_records_table(_grid_records(grid)))
         if branch is not None:
-            _write_records(out / "branch_map.csv", _grid_records(branch))
-            written.append("branch_map.csv")
-        plots.plot_optimisation_paths(result, out / "paths.png", branch=branch, grid=grid)
-        plots.plot_optimisation_progress(result, out / "progress.png")
-        written += list(_OPTIMISE_FIGURES)
+            run.csv("branch_map.csv", *_records_table(_grid_records(branch)))
+        run.write_with(
+            "paths.png",
+            lambda p: plots.plot_optimisation_paths(result, p, branch=branch, grid=grid),
+        )
+        run.write_with("progress.png", lambda p: plots.plot_optimisation_progress(result, p))
+
+    expected = ["config.json", "result.json", "history.csv"]
+    expected += ["grid.csv"] if grid is not None else []
+    expected += ["branch_map.csv"] if branch is not None else []
+    expected += list(_OPTIMISE_FIGURES)
+    written, error = _save_run(folder, stage, expected)
     if args.json:
         print(json.dumps(summary))
     else:
-        _print_optimise(summary, written, args.out)
-    return 0
+        _print_optimise(summary, written if error is None else [], args.out)
+    return _finish(error)
 
 
 # -- entry point --------------------------------------------------------------------------------
@@ -1060,13 +1176,18 @@ def build_parser() -> argparse.ArgumentParser:
 def _enable_compilation_cache() -> None:
     """Keep compiled programs on disk (``$INERJAX_CACHE_DIR``, default
     ``~/.cache/inerjax/jax``; set it empty to disable), so that a second run of a
-    command skips most of JAX's compilation."""
+    command skips most of JAX's compilation; an entry that fails to load is removed,
+    so that this run's compilation writes it again (:mod:`inerjax.xla_cache`)."""
     import os
+
+    from inerjax import xla_cache
 
     path = os.environ.get("INERJAX_CACHE_DIR", str(Path.home() / ".cache" / "inerjax" / "jax"))
     if path and not jax.config.jax_compilation_cache_dir:
         jax.config.update("jax_compilation_cache_dir", path)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    if jax.config.jax_compilation_cache_dir:
+        xla_cache.install_repair()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,20 +1,21 @@
 """Traced programs kept on disk (``jax.export``), so that a rerun of a command in a new
 process skips tracing as the persistent compilation cache skips XLA.
 
-A command's first run traces its program (for ``inerjax gait`` about 20 s, longer than
-running it) and XLA compiles it; JAX's persistent compilation cache keeps only the
-compiled part. :func:`call` also keeps the traced part: the program's StableHLO, from
-``jax.export``, under ``<cache dir>/exported``. The file's name is a hash of
-everything the program depends on: the name given, the shapes and dtypes of the
-arguments, the jax version, float64, and the source of this package (any edit of
-inerjax traces afresh). A file that cannot be read is traced again and replaced.
-"""
+A first run traces the gait engine's programs (about 20 s, longer than running them)
+and XLA compiles them; JAX's persistent compilation cache keeps only the compiled part.
+:func:`load_or_export` (used by :mod:`inerjax.engine`) and :func:`call` also keep the
+traced part: the program's StableHLO, from ``jax.export``, under
+``<cache dir>/exported``. The file's name is a hash of everything the program depends
+on: the name given, the shapes and dtypes of the arguments, the jax version, float64,
+and the source of the modules the program is made of (``TRACED_MODULES``: an edit of
+any of them traces afresh). A file that cannot be read is traced again and replaced."""
 
 from __future__ import annotations
 
 import functools
 import hashlib
 import os
+import uuid
 import warnings
 from pathlib import Path
 from typing import Callable, Sequence
@@ -23,12 +24,28 @@ import jax
 from jax import export
 
 
+#: The modules a traced gait program is made of: an edit of any of them traces afresh
+#: (the command line, plots, sweeps and the optimiser are not part of the program).
+TRACED_MODULES = (
+    "control.py",
+    "engine.py",
+    "events.py",
+    "exported.py",
+    "gait.py",
+    "hybrid.py",
+    "integrate.py",
+    "model.py",
+    "params.py",
+)
+
+
 @functools.cache
 def _source_hash() -> str:
     h = hashlib.sha256()
-    for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
-        h.update(path.name.encode())
-        h.update(path.read_bytes())
+    folder = Path(__file__).resolve().parent
+    for name in TRACED_MODULES:
+        h.update(name.encode())
+        h.update((folder / name).read_bytes())
     return h.hexdigest()
 
 
@@ -52,28 +69,47 @@ def cache_dir() -> Path | None:
     return Path(base) / "exported" if base else None
 
 
+def _path(name: str, args) -> Path | None:
+    folder = cache_dir()
+    return None if folder is None else folder / f"{name}-{_key(name, args)}.jaxexport"
+
+
+def is_cached(name: str, *args) -> bool:
+    """Whether the traced program ``name`` for these argument shapes is on disk."""
+    path = _path(name, args)
+    return path is not None and path.exists()
+
+
+def load_or_export(name: str, fn: Callable, *args) -> tuple[export.Exported, bool]:
+    """The traced program of ``jax.jit(fn)`` for ``args`` (arrays or
+    ``jax.ShapeDtypeStruct``), read from the disk cache or traced and written there;
+    and whether it was traced. A file that cannot be read is traced again and replaced.
+    Needs a cache dir (``cache_dir()``)."""
+    path = _path(name, args)
+    if path is None:
+        raise ValueError("no compilation cache dir is set")
+    if path.exists():
+        try:
+            return export.deserialize(bytearray(path.read_bytes())), False
+        except Exception:  # a truncated or foreign file: trace again
+            pass
+    exp = export.export(jax.jit(fn))(*args)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+        tmp.write_bytes(exp.serialize())
+        os.replace(tmp, path)  # atomic: a concurrent reader sees all or nothing
+    except (OSError, ImportError) as exc:  # a read-only cache, or no flatbuffers
+        warnings.warn(f"traced program not cached ({exc})", stacklevel=2)
+    return exp, True
+
+
 def call(name: str, fn: Callable, *args: jax.Array):
     """``jax.jit(fn)(*args)``, with the traced program read from (or written to) the
     disk cache. ``fn`` takes and returns arrays (a flat tuple); ``name`` names the
     program, with its static configuration if it has any."""
     args = tuple(jax.numpy.asarray(a) for a in args)
-    folder = cache_dir()
-    if folder is None:
+    if cache_dir() is None:
         return jax.jit(fn)(*args)
-    path = folder / f"{name}-{_key(name, args)}.jaxexport"
-    exp = None
-    if path.exists():
-        try:
-            exp = export.deserialize(bytearray(path.read_bytes()))
-        except Exception:  # a truncated or foreign file: trace again
-            exp = None
-    if exp is None:
-        exp = export.export(jax.jit(fn))(*args)
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".{os.getpid()}.tmp")
-            tmp.write_bytes(exp.serialize())
-            os.replace(tmp, path)  # atomic: a concurrent reader sees all or nothing
-        except (OSError, ImportError) as exc:  # a read-only cache, or no flatbuffers
-            warnings.warn(f"traced program not cached ({exc})", stacklevel=2)
+    exp, _ = load_or_export(name, fn, *args)
     return exp.call(*args)

@@ -61,8 +61,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from inerjax import gait
-from inerjax.params import PARAM_FIELDS, Params, Settings
+from inerjax import continuation, engine, gait
+from inerjax.params import Params, Settings, batch_params
 
 #: The outputs whose gradients the optimiser uses, in this order.
 OBJECTIVE_OUTPUTS = ("speed", "floquet_max", "max_compression")
@@ -80,96 +80,6 @@ ACCEPTED = "accepted"
 UNSTABLE = "unstable (floquet_max >= 1)"
 BRANCH_JUMP = "branch jump"
 NO_GRADIENT = "gradient not finite"
-
-
-# -- the compiled evaluation of a batch of designs ------------------------------------
-
-
-class Evaluation(NamedTuple):
-    """Gaits of a batch of designs with the derivatives the optimiser needs.
-
-    ``jac[:, i, j]`` is d OBJECTIVE_OUTPUTS[i] / d (K, B)[j] in SI units
-    ((m/s)/(N/m), (m/s)/kg, ...), ``dz[:, :, j]`` the implicit tangent dz*/d(K, B)[j]
-    of the fixed point. NaN where there is no gait.
-    """
-
-    gait: gait.Gait
-    jac: jax.Array  # (n, 3, 2)
-    dz: jax.Array  # (n, 6, 2)
-
-
-def _design(base: Params, theta) -> Params:
-    leaves = [
-        theta[0] if n == "K" else theta[1] if n == "B" else getattr(base, n) for n in PARAM_FIELDS
-    ]
-    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(base), leaves)
-
-
-def _evaluate_one(theta, guess, base, settings, options) -> Evaluation:
-    def outputs(th):
-        g = gait.solve_gait(_design(base, th), guess, settings, options)
-        values = jnp.stack([getattr(g, name) for name in OBJECTIVE_OUTPUTS])
-        return jnp.concatenate([values, g.z]), g
-
-    # Forward mode over the two design variables: the implicit rule of solve_gait gives
-    # the outputs' and the fixed point's derivatives in one pass (has_aux: the Gait).
-    jac, g = jax.jacfwd(outputs, has_aux=True)(theta)
-    return Evaluation(g, jac[:3], jac[3:])
-
-
-def _evaluate_batch(theta, guess, fresh, base, settings, options) -> Evaluation:
-    # Members marked ``fresh`` start from find_gait's default guess (a rollout from the
-    # paper's initial state). The cond's predicate is one scalar for the whole batch,
-    # so a call with warm starts only skips the rollouts.
-    def rollouts():
-        z = jax.vmap(
-            lambda th: gait.default_guess(_design(base, th), settings, options.warmup_steps)
-        )(theta)
-        return jnp.where(fresh[:, None], z, guess)
-
-    guess = jax.lax.cond(jnp.any(fresh), rollouts, lambda: guess)
-    return jax.vmap(_evaluate_one, in_axes=(0, 0, None, None, None))(
-        theta, guess, base, settings, options
-    )
-
-
-_evaluate_jit = jax.jit(_evaluate_batch, static_argnames=("settings", "options"))
-
-
-def evaluate_designs(
-    K,
-    B,
-    guess=None,
-    fresh=None,
-    base: Params | None = None,
-    settings: Settings = Settings(),
-    options: gait.NewtonOptions = gait.NewtonOptions(),
-) -> Evaluation:
-    """Gaits of the designs ``(K[i], B[i])`` (the other fields from ``base``) with the
-    gradients of speed, floquet_max and max_compression and the implicit tangent of the
-    fixed point, in one compiled, vmapped program (one compilation per batch size).
-
-    ``guess`` (n, 6) are warm starts; members with ``fresh[i]`` are solved from
-    find_gait's default guess instead (default: all of them when ``guess`` is None,
-    none otherwise), exactly as ``find_gait(p)`` solves them.
-    """
-    base = Params() if base is None else base
-    K = np.atleast_1d(np.asarray(K, float))
-    B = np.atleast_1d(np.asarray(B, float))
-    n = K.shape[0]
-    if guess is None:
-        guess = np.zeros((n, 6))
-        fresh = np.ones(n, bool) if fresh is None else fresh
-    fresh = np.zeros(n, bool) if fresh is None else np.broadcast_to(np.asarray(fresh, bool), (n,))
-    theta = jnp.asarray(np.stack([K, B], 1))
-    return _evaluate_jit(
-        theta,
-        jnp.asarray(guess, float),
-        jnp.asarray(fresh),
-        base,
-        settings=settings,
-        options=options,
-    )
 
 
 # -- the problem -----------------------------------------------------------------------
@@ -263,7 +173,8 @@ def default_starts(problem: DesignProblem, n: int, K0: float, B0: float) -> np.n
             f"the start K0 = {K0:g} N/m, B0 = {B0:g} kg is outside K_range {problem.K_range} "
             f"x B_range {problem.B_range}"
         )
-    others = problem.from_box(halton(n - 1) * problem.free)
+    # reshape: halton(0) is an empty (0,) array, which would not broadcast with free.
+    others = problem.from_box(halton(n - 1).reshape(n - 1, 2) * problem.free)
     return np.concatenate([start, others])[:n]
 
 
@@ -286,43 +197,34 @@ class Probe(NamedTuple):
 ProbeFn = Callable[[np.ndarray, np.ndarray, np.ndarray], Probe]
 
 
-def model_probe(problem: DesignProblem, batch_size: int) -> ProbeFn:
-    """The running model's probe: ``evaluate_designs`` padded to ``batch_size``
-    designs, so every call of any length reuses the one compiled program."""
-
-    def chunk(theta, guess, fresh) -> Evaluation:
-        # One batch, padded with copies of its last design to ``batch_size``.
-        m = theta.shape[0]
-        pad = lambda a: np.concatenate([a, np.repeat(a[-1:], batch_size - m, 0)])  # noqa: E731
-        ev = evaluate_designs(
-            pad(theta[:, 0]),
-            pad(theta[:, 1]),
-            pad(guess),
-            pad(fresh),
-            base=problem.base,
-            settings=problem.settings,
-            options=problem.newton,
-        )
-        return jax.tree_util.tree_map(lambda a: np.asarray(a)[:m], ev)
+def model_probe(problem: DesignProblem, batch_size: int = engine.DEFAULT_BATCH) -> ProbeFn:
+    """The running model's probe: the gait engine (:func:`inerjax.engine.solve`, the one
+    compiled program that every entry point shares) with the implicit derivatives of
+    ``OBJECTIVE_OUTPUTS`` and of the fixed point in (K, B), ``batch_size`` designs a
+    device a call (the default is the program every other caller uses)."""
+    rows = [engine.DERIVATIVE_OUTPUTS.index(o) for o in OBJECTIVE_OUTPUTS]
 
     def probe(theta, guess, fresh) -> Probe:
         theta = np.asarray(theta, float)
-        guess = np.asarray(guess, float)
-        fresh = np.asarray(fresh, bool)
-        chunks = [
-            chunk(theta[i : i + batch_size], guess[i : i + batch_size], fresh[i : i + batch_size])
-            for i in range(0, theta.shape[0], batch_size)
-        ]
-        ev = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *chunks)
-        g = ev.gait
+        p = batch_params(problem.base, K=theta[:, 0], B=theta[:, 1])
+        sol = engine.solve(
+            p,
+            np.asarray(guess, float),
+            np.asarray(fresh, bool),
+            names=VARIABLES,
+            settings=problem.settings,
+            options=problem.newton,
+            batch=batch_size,
+        )
+        g = sol.gait
         status = np.asarray(g.status, int)
         return Probe(
             status=status,
             reason=[gait.status_name(s, t) for s, t in zip(status, g.step_status)],
             values=np.stack([np.asarray(getattr(g, o), float) for o in OBJECTIVE_OUTPUTS], 1),
-            jac=np.asarray(ev.jac, float),
+            jac=sol.doutputs[:, rows, :],
             z=np.asarray(g.z, float),
-            dz=np.asarray(ev.dz, float),
+            dz=sol.dz,
             extra={
                 "step_length": np.asarray(g.step_length, float),
                 "step_time": np.asarray(g.step_time, float),
@@ -330,6 +232,7 @@ def model_probe(problem: DesignProblem, batch_size: int) -> ProbeFn:
                 "flight_time": np.asarray(g.flight_time, float),
                 "residual": np.asarray(g.residual, float),
                 "newton_iterations": np.asarray(g.iterations, int),
+                "fold_indicator": continuation.fold_indicator(g.floquet),
             },
         )
 
@@ -559,7 +462,11 @@ def _row(start, k, accepted, reason, theta, probe, i, g, plan, frac, err, ferr) 
     )
 
 
-def _rejection_reason(probe: Probe, i: int, stable, finite, jump) -> str:
+def _branch_test(settings: OptimiserSettings) -> continuation.BranchTest:
+    return continuation.BranchTest(settings.jump_tolerance, settings.floquet_tolerance)
+
+
+def _rejection_reason(probe: Probe, i: int, stable, finite, jump, why: str = "") -> str:
     if probe.status[i] != gait.CONVERGED:
         return probe.reason[i]
     if not stable:
@@ -567,7 +474,7 @@ def _rejection_reason(probe: Probe, i: int, stable, finite, jump) -> str:
     if not finite:
         return NO_GRADIENT
     if jump:
-        return BRANCH_JUMP
+        return f"{BRANCH_JUMP}: {why}" if why else BRANCH_JUMP
     return ACCEPTED
 
 
@@ -628,6 +535,8 @@ def optimise(
     donor_x = np.full((n, 2), np.nan)  # and that start's iterate at the time
     donor_z = np.full((n, 6), np.nan)
     donor_dz = np.full((n, 6, 2), np.nan)
+    det_acc = np.full(n, np.nan)  # the fold indicator det(I - P_z) of the accepted iterate
+    donor_det = np.full(n, np.nan)  # and of the donor's
 
     for k in range(settings.steps + 1):
         active = status == "running"
@@ -647,8 +556,23 @@ def optimise(
             f_pred = base_f + np.einsum("nj,nj->n", dfloquet_dx, trial - x)
             ferr = np.where(fresh | ~has, 0.0, np.abs(pr.values[:, 1] - f_pred))
         ferr = np.where(np.isfinite(ferr), ferr, np.inf)
-        jump = (err > settings.jump_tolerance) | (ferr > settings.floquet_tolerance)
-        reasons = [_rejection_reason(pr, i, stable[i], finite[i], jump[i]) for i in range(n)]
+        # The one branch test of the continuation (with its fold check), against the
+        # prediction from the accepted iterate (or from the donor start).
+        det = pr.extra.get("fold_indicator", np.full(n, np.nan))
+        same, why = continuation.same_branch(
+            _branch_test(settings),
+            pr.status,
+            pr.z,
+            np.where(fresh[:, None], pr.z, guess),
+            det,
+            np.where(fresh, np.nan, np.where(has, det_acc, donor_det)),
+            pr.values[:, 1],
+            np.where(fresh | ~has, np.nan, f_pred),
+        )
+        jump = ~same
+        reasons = [
+            _rejection_reason(pr, i, stable[i], finite[i], jump[i], why[i]) for i in range(n)
+        ]
         ok = np.array([r == ACCEPTED for r in reasons]) & active
         g = problem.constraints(pr.values)
 
@@ -665,6 +589,7 @@ def optimise(
         z = np.where(ok[:, None], pr.z, z)
         dz_dx = np.where(ok[:, None, None], pr.dz * problem.span * free, dz_dx)
         floquet = np.where(ok, pr.values[:, 1], floquet)
+        det_acc = np.where(ok, det, det_acc)
         dfloquet_dx = np.where(ok[:, None], pr.jac[:, 1, :] * problem.span * free, dfloquet_dx)
         up, state = opt_step(jnp.asarray(resid), state, jnp.asarray(x), jnp.asarray(ok))
         up = np.asarray(up)
@@ -720,6 +645,7 @@ def optimise(
                     continue
                 donor[i] = donors[np.argmin(np.max(np.abs(x[donors] - trial[i]), axis=1))]
                 donor_x[i], donor_z[i], donor_dz[i] = x[donor[i]], z[donor[i]], dz_dx[donor[i]]
+                donor_det[i] = det_acc[donor[i]]
                 target = trial[i]
             else:
                 halvings[i] += 1
@@ -858,29 +784,38 @@ def branch_map(
         for j in range(shape[1])
     ]
     start = min(dist)[1]
-    # queue entries: node, guess, predicted floquet (NaN: no prediction)
-    queue = [(start, np.asarray(seed_z, float), np.nan)]
+    # queue entries: node, guess, predicted floquet and the fold indicator of the node
+    # continued from (NaN: no prediction)
+    queue = [(start, np.asarray(seed_z, float), np.nan, np.nan)]
     pending = {start}  # nodes in the queue
     tried = set()  # (node, neighbour it was continued from)
     jac_x = {}
     while queue:
         batch, queue = queue[:batch_size], queue[batch_size:]
-        theta = np.array([[K[i], B[j]] for (i, j), _, _ in batch])
-        guesses = np.array([gz for _, gz, _ in batch])
+        theta = np.array([[K[i], B[j]] for (i, j), *_ in batch])
+        guesses = np.array([gz for _, gz, _, _ in batch])
         pr = probe(theta, guesses, np.zeros(len(batch), bool))
-        pending -= {node for node, _, _ in batch}
-        for m, ((i, j), gz, f_pred) in enumerate(batch):
+        pending -= {node for node, *_ in batch}
+        det = pr.extra.get("fold_indicator", np.full(len(batch), np.nan))
+        same, why = continuation.same_branch(
+            _branch_test(settings),
+            pr.status,
+            pr.z,
+            guesses,
+            det,
+            np.array([d for *_, d in batch]),
+            pr.values[:, 1],
+            np.array([f for _, _, f, _ in batch]),
+        )
+        for m, ((i, j), _, _, _) in enumerate(batch):
             status[i, j] = pr.status[m]
             values[i, j] = pr.values[m]
             z[i, j] = pr.z[m]
-            with np.errstate(invalid="ignore"):
-                err = float(np.max(np.abs(pr.z[m] - gz)))
-                ferr = abs(float(pr.values[m, 1]) - f_pred) if np.isfinite(f_pred) else 0.0
-            jump = not (err <= settings.jump_tolerance and ferr <= settings.floquet_tolerance)
             stable = bool(pr.values[m, 1] < 1.0)
             reason[i, j] = _rejection_reason(
-                pr, m, stable, bool(np.all(np.isfinite(pr.jac[m]))), jump and (i, j) != start
-            )
+                pr, m, stable, bool(np.all(np.isfinite(pr.jac[m]))),
+                not same[m] and (i, j) != start, why[m],
+            )  # fmt: skip
             if reason[i, j] != ACCEPTED:
                 continue
             reason[i, j] = "converged"
@@ -898,7 +833,9 @@ def branch_map(
                 pending.add((a, b))
                 dx = node_x(a, b) - node_x(i, j)
                 dzx, dfx = jac_x[(i, j)]
-                queue.append(((a, b), pr.z[m] + dzx @ dx, float(pr.values[m, 1] + dfx @ dx)))
+                queue.append(
+                    ((a, b), pr.z[m] + dzx @ dx, float(pr.values[m, 1] + dfx @ dx), det[m])
+                )
     values = np.where(on_branch[..., None], values, np.nan)
     return GridResult(
         K=K,

@@ -3,9 +3,9 @@ numerical settings of the hybrid integration.
 
 ``Params`` is an immutable pytree whose every field is an array leaf, so ``jit``,
 ``vmap`` and ``grad`` see each value and nothing recompiles when one changes.
-Values given as Python or NumPy numbers are validated when ``Params`` is built;
-traced values (inside ``jit``/``vmap``/``grad``) are not, since they cannot be
-inspected.
+Values given as Python or NumPy numbers or concrete JAX arrays are validated whenever
+a ``Params`` is built (the constructor, ``replace``, ``from_vector``); traced values
+(inside ``jit``/``vmap``/``grad``) are not, since they cannot be inspected.
 
 ``Settings`` holds the numerical and failure thresholds. It is static (hashable,
 Python floats): changing it recompiles, as changing a solver would.
@@ -71,6 +71,20 @@ UNITS = {
 _POSITIVE = ("m1", "m2", "l0", "K", "I", "g")
 
 
+FLOAT64_MESSAGE = (
+    "inerjax needs float64: call jax.config.update('jax_enable_x64', True) before using it "
+    "(the inerjax command does this itself)"
+)
+
+
+def require_float64() -> None:
+    """Raise ``RuntimeError`` unless float64 is on (``jax_enable_x64``). The physics is
+    computed in float64; in float32 the event location, the fixed-point solve and the
+    gradients silently lose their accuracy, so the library's entry points refuse."""
+    if not jax.config.jax_enable_x64:
+        raise RuntimeError(FLOAT64_MESSAGE)
+
+
 def _is_concrete(x: Any) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
@@ -129,7 +143,13 @@ class Params:
 
     @classmethod
     def from_vector(cls, v: jax.Array) -> Params:
-        return _unflatten(None, tuple(v[i] for i in range(len(PARAM_FIELDS))))
+        """The inverse of :meth:`as_vector`: ``v[i]`` is the field ``PARAM_FIELDS[i]``.
+        Concrete values are validated as the constructor validates them; traced ones
+        (inside ``jit``/``vmap``/``grad``) cannot be and are taken as they are."""
+        leaves = tuple(v[i] for i in range(len(PARAM_FIELDS)))
+        if _is_concrete(v):
+            return cls(*leaves)
+        return _unflatten(None, leaves)
 
 
 def _flatten(p: Params):

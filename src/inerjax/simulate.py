@@ -4,10 +4,12 @@ the time history of a step for figures.
 :func:`simulate` iterates :func:`inerjax.hybrid.step_map` in one jitted ``lax.scan``
 (the paper's Section V runs 150 steps from :func:`inerjax.hybrid.initial_state`). Once a
 step fails, the later steps are not run: a ``lax.cond`` skips them and marks them
-``NOT_RUN``, and the steps before are kept. :func:`step_trajectory` re-integrates one
-step's stance and flight on a fine grid of equal Runge-Kutta steps, with the phase times
-and the leg target alpha found by the step map, so its end points are the step map's
-lift-off and touch-down states.
+``NOT_RUN``, and the steps before are kept; given a ``progress`` callback, a long
+rollout runs as equal chunks of that scan, reporting after each (the same steps, the
+same results). :func:`step_trajectory` re-integrates one step's stance and flight on a
+fine grid of equal Runge-Kutta steps, with the phase times and the leg target alpha
+found by the step map, so its end points are the step map's lift-off and touch-down
+states. All of it needs float64 (:func:`inerjax.params.require_float64`).
 
 Everything here is a pure function of ``(state, params)``; ``steps``, ``samples`` and
 ``Settings`` are static (changing them recompiles), parameter values are not.
@@ -15,6 +17,7 @@ Everything here is a pure function of ``(state, params)``; ``steps``, ``samples`
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -32,7 +35,7 @@ from inerjax.hybrid import (
 )
 from inerjax.integrate import rk_step
 from inerjax.model import hip_position
-from inerjax.params import Params, Settings
+from inerjax.params import Params, Settings, require_float64
 
 __all__ = [
     "NOT_RUN",
@@ -79,8 +82,11 @@ def _not_run_info(info_shape: StepInfo) -> StepInfo:
     return jax.tree.map(fill, info_shape)
 
 
-def _rollout(z0: jax.Array, p: Params, steps: int, settings: Settings) -> Rollout:
-    info_shape = jax.eval_shape(lambda z: step_map(z, p, settings)[1], z0)
+def _scan_steps(z_start, alive, z_ref, p: Params, steps: int, settings: Settings):
+    """``steps`` steps of the step map from ``z_start`` (``alive``: no step has failed
+    yet); ``z_ref`` is a good state fed to the skipped steps of a failed member. Returns
+    the last state and ``alive``, and per step the state before it and its StepInfo."""
+    info_shape = jax.eval_shape(lambda z: step_map(z, p, settings)[1], z_ref)
 
     def run(z):
         return step_map(z, p, settings)
@@ -91,24 +97,57 @@ def _rollout(z0: jax.Array, p: Params, steps: int, settings: Settings) -> Rollou
     def body(carry, _):
         z, alive = carry
         # Under vmap lax.cond becomes a select that runs both branches: a member that
-        # has failed is fed z0, so its discarded step costs what a live one does
+        # has failed is fed z_ref, so its discarded step costs what a live one does
         # rather than integrating NaN up to the phase timeout.
-        z_in = jnp.where(alive, z, z0)
+        z_in = jnp.where(alive, z, z_ref)
         z_next, info = jax.lax.cond(alive, run, skip, z_in)
         return (z_next, alive & (info.status == OK)), (z, info)
 
-    (z_last, _), (states, info) = jax.lax.scan(body, (z0, jnp.ones((), bool)), None, length=steps)
+    (z_last, alive), (states, info) = jax.lax.scan(body, (z_start, alive), None, length=steps)
+    return z_last, alive, states, info
+
+
+def _as_rollout(states: jax.Array, info: StepInfo) -> Rollout:
+    """The Rollout of the states ``(steps + 1, 6)`` and the StepInfo of the steps."""
     failed = info.status != OK
     first = jnp.argmax(failed)
     return Rollout(
-        states=jnp.concatenate([states, z_last[None]], axis=0),
+        states=states,
         info=info,
         completed=jnp.sum(info.status == OK),
         status=jnp.where(jnp.any(failed), info.status[first], OK).astype(info.status.dtype),
     )
 
 
+def _rollout(z0: jax.Array, p: Params, steps: int, settings: Settings) -> Rollout:
+    z_last, _, states, info = _scan_steps(z0, jnp.ones((), bool), z0, p, steps, settings)
+    return _as_rollout(jnp.concatenate([states, z_last[None]], axis=0), info)
+
+
 _simulate = jax.jit(_rollout, static_argnames=("steps", "settings"))
+_simulate_chunk = jax.jit(_scan_steps, static_argnames=("steps", "settings"))
+
+#: Steps a chunk of a rollout run with progress reports (about 6 s on a 2-core CPU).
+PROGRESS_CHUNK = 1000
+
+
+def _chunked(z0, params, steps: int, settings: Settings, progress, chunk: int) -> Rollout:
+    """The rollout in equal chunks of at most ``chunk`` steps, one compiled scan each,
+    calling ``progress(done, steps)`` after each: the same steps as one scan, so the
+    same results. The last chunk may run a few steps past ``steps``; they are dropped."""
+    count = -(-steps // chunk)
+    length = -(-steps // count)
+    z, alive = z0, jnp.ones((), bool)
+    states, infos = [], []
+    for k in range(count):
+        z, alive, s, info = _simulate_chunk(z, alive, z0, params, steps=length, settings=settings)
+        states.append(s)
+        infos.append(info)
+        jax.block_until_ready(z)  # report steps done, not steps dispatched
+        progress(min((k + 1) * length, steps), steps)
+    all_states = jnp.concatenate([*states, z[None]], axis=0)[: steps + 1]
+    info = jax.tree.map(lambda *parts: jnp.concatenate(parts, axis=0)[:steps], *infos)
+    return _as_rollout(all_states, info)
 
 
 def _as_state(z0) -> jax.Array:
@@ -125,6 +164,9 @@ def simulate(
     steps: int = 150,
     z0: jax.Array | None = None,
     settings: Settings = Settings(),
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    chunk: int = PROGRESS_CHUNK,
 ) -> Rollout:
     """Run ``steps`` steps of the step map (eqs 13-21) from the post-impact state ``z0``
     (default: the paper's initial state, Section V) with the parameters ``params``.
@@ -134,10 +176,23 @@ def simulate(
     skipped (status :data:`NOT_RUN`). For a batch of designs
     ``jax.vmap(lambda p: simulate(p, steps))``. Differentiable in forward mode
     (``jax.jacfwd``; its compilation takes minutes on a CPU).
+
+    With ``progress``, a run of more than ``chunk`` steps goes in equal chunks of at
+    most ``chunk`` steps (one compiled scan for them all) and ``progress(done, steps)``
+    is called after each; the results are those of one scan. Needs float64.
     """
+    require_float64()
     if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
         raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
-    return _simulate(_as_state(z0), params, steps=steps, settings=settings)
+    if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1:
+        raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
+    z0 = _as_state(z0)
+    if progress is not None and steps > chunk:
+        return _chunked(z0, params, steps, settings, progress, chunk)
+    rollout = _simulate(z0, params, steps=steps, settings=settings)
+    if progress is not None:
+        progress(steps, steps)
+    return rollout
 
 
 # -- the time history of a step ------------------------------------------------------------
@@ -233,6 +288,7 @@ def step_trajectory(
     :class:`Rollout`, saves running the step map again. If the step failed, the arrays
     are NaN and ``status`` says why.
     """
+    require_float64()
     if not isinstance(samples, int) or samples < 1:
         raise ValueError(f"samples must be an integer >= 1, got {samples!r}")
     dtype = jnp.result_type(float)
@@ -256,6 +312,7 @@ def rollout_trajectory(
     position x1 from the rollout's first foot point (the sums of the earlier steps'
     step times and step lengths). One vmapped, jitted integration of all the steps.
     """
+    require_float64()
     n = rollout.info.status.shape[0]
     count = n - first if count is None else count
     if not (0 <= first and count >= 1 and first + count <= n):

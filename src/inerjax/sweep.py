@@ -6,13 +6,13 @@ K line it follows one branch of periodic gaits, the one that starts at the B = 0
 of the paper's branch, by natural-parameter continuation:
 
 - the *anchor* is the gait of the design ``(anchor_K, B = 0)`` (default the paper's
-  K = 1500 N/m), found from the rollout guess of :func:`inerjax.gait.solve_gait`;
+  K = 1500 N/m), solved afresh from the rollout of the paper's initial state;
 - each K line reaches its own B = 0 gait by continuation in K from the anchor (steps
   of at most ``max_dK``), then walks up the B grid in order (and from 0 to the grid's
   first B, if that is positive);
 - every step predicts the new gait from the last one with the implicit tangent,
   ``z_guess = z* + dz*/dK dK + dz*/dB dB`` (first order, ``dz*/dp = (I - P_z)^-1 P_p``),
-  and corrects it by Newton's method (:func:`inerjax.gait.solve_gait`);
+  and corrects it by Newton's method (the gait engine, :mod:`inerjax.engine`);
 - a step is accepted when Newton converges, ``det(I - P_z)`` keeps its sign (no
   Floquet multiplier crossed +1: the gait did not jump over a fold onto another
   branch) and the correction is small (``jump_tol``). A rejected step is halved and
@@ -28,9 +28,9 @@ complex pair: Neimark-Sacker, +1). A branch that stays stable up to a fold loses
 stability at the fold (a multiplier reaches +1 there): the fold is then reported as
 the stability boundary.
 
-Every solve is one call of a single compiled program (:func:`gait_with_tangents`
-under ``jit(vmap)``) on a fixed batch of K lines (``chunk``; the last chunk padded),
-sharded over all JAX devices with :mod:`jax.sharding`. With a run folder the state
+Every solve is a call of the gait engine (:func:`inerjax.engine.solve`: the one
+compiled program that every entry point shares, padded, chunked and sharded over the
+JAX devices) on the live lines of a chunk of K lines (``chunk``). With a run folder the state
 of each chunk is saved after every B column, so a killed sweep rerun with the same
 arguments resumes where it stopped and recomputes nothing finished; a folder holding
 a sweep with other arguments is refused.
@@ -39,30 +39,33 @@ a sweep with other arguments is refused.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import math
-import os
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
+from inerjax import continuation, engine, rundir
 from inerjax import gait as gait_mod
 from inerjax.gait import NewtonOptions
-from inerjax.params import PAPER_VALUES, PARAM_FIELDS, Params, Settings, batch_params
+from inerjax.params import (
+    PAPER_VALUES,
+    PARAM_FIELDS,
+    Params,
+    Settings,
+    batch_params,
+    require_float64,
+)
 
 __all__ = [
     "SWEEP_COLUMNS",
     "BOUNDARY_COLUMNS",
     "SweepSpec",
     "SweepResult",
-    "TangentGait",
-    "gait_with_tangents",
     "parse_grid",
     "run_sweep",
     "load_sweep",
@@ -269,101 +272,34 @@ class SweepSpec:
         }
 
 
-# -- the compiled solve: a gait with its implicit tangents --------------------------------
-
-
-class TangentGait(NamedTuple):
-    """A gait and its implicit derivatives with respect to (K, B)."""
-
-    gait: gait_mod.Gait
-    dz: jax.Array  # (6, 2): dz*/dK, dz*/dB
-    dspeed: jax.Array  # (2,): dspeed/dK [(m/s)/(N/m)], dspeed/dB [(m/s)/kg]
-    dfloquet_max: jax.Array  # (2,)
-
-
-def gait_with_tangents(
-    p: Params,
-    guess: jax.Array,
-    settings: Settings = Settings(),
-    options: NewtonOptions = NewtonOptions(),
-) -> TangentGait:
-    """The gait of ``p`` from ``guess`` (:func:`inerjax.gait.solve_gait`) and, in the
-    same pass, the implicit derivatives of its fixed point, speed and ``floquet_max``
-    with respect to K and B (forward mode over the solver's implicit rule). Un-jitted."""
-    theta = jnp.stack([jnp.asarray(p.K), jnp.asarray(p.B)])
-
-    def solve(theta):
-        g = gait_mod.solve_gait(p.replace(K=theta[0], B=theta[1]), guess, settings, options)
-        return (g.z, g.speed, g.floquet_max), g
-
-    (dz, dspeed, dfloquet), g = jax.jacfwd(solve, has_aux=True)(theta)
-    return TangentGait(g, dz, dspeed, dfloquet)
-
-
-@functools.partial(jax.jit, static_argnames=("settings", "options"))
-def _solve_batch(p: Params, guess: jax.Array, settings: Settings, options: NewtonOptions):
-    return jax.vmap(lambda p, z: gait_with_tangents(p, z, settings, options))(p, guess)
-
-
-@functools.partial(jax.jit, static_argnames=("settings", "steps"))
-def _rollout_guess(p: Params, settings: Settings, steps: int):
-    return gait_mod.default_guess(p, settings, steps)
-
-
-def _to_host(x) -> np.ndarray:
-    if getattr(x, "is_fully_addressable", True):
-        return np.asarray(x)
-    from jax.experimental import multihost_utils
-
-    return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+# -- the solve: the engine's program, with the tangents in (K, B) ----------------------
 
 
 class _Solver:
-    """Solves a batch of designs (K, B) from guesses with the one compiled program,
-    padded to ``size`` and sharded over the devices. ``calls`` counts the solves."""
+    """Solves a batch of designs (K, B) from guesses (or afresh) with the engine's one
+    compiled program (:func:`inerjax.engine.solve`: padded, chunked and sharded over the
+    devices). ``calls`` counts the program's calls, ``designs`` the designs solved."""
 
-    def __init__(self, spec: SweepSpec, lines: int):
+    def __init__(self, spec: SweepSpec):
         self.spec = spec
         self.devices = jax.devices()
-        n_dev = len(self.devices)
-        self.size = int(math.ceil(min(spec.chunk, lines) / n_dev) * n_dev)
-        self.mesh = jax.sharding.Mesh(np.asarray(self.devices), ("designs",))
-        self.sharding = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("designs"))
+        self.size = engine.programs(engine.DEFAULT_NAMES, spec.settings).size
         self.calls = 0
         self.designs = 0
 
-    def _put(self, x: np.ndarray):
-        # make_array_from_callback works with one process and with jax.distributed
-        # alike: each process supplies the shards of its own devices.
-        return jax.make_array_from_callback(x.shape, self.sharding, lambda idx: x[idx])
-
-    def __call__(self, K: np.ndarray, B: np.ndarray, guess: np.ndarray) -> dict[str, np.ndarray]:
+    def __call__(self, K: np.ndarray, B: np.ndarray, guess, fresh=None) -> dict[str, np.ndarray]:
         n = K.shape[0]
-        out: list[dict[str, np.ndarray]] = []
-        for start in range(0, n, self.size):
-            sl = slice(start, min(start + self.size, n))
-            out.append(self._call(K[sl], B[sl], guess[sl]))
-        return {k: np.concatenate([o[k] for o in out]) for k in out[0]}
-
-    def _call(self, K, B, guess) -> dict[str, np.ndarray]:
-        n = K.shape[0]
-        pad = self.size - n
-        K = np.concatenate([K, np.repeat(K[-1:], pad)])
-        B = np.concatenate([B, np.repeat(B[-1:], pad)])
-        guess = np.concatenate([guess, np.repeat(guess[-1:], pad, axis=0)])
         p = batch_params(self.spec.base, K=K, B=B)
-        p = jax.tree_util.tree_map(lambda a: self._put(np.asarray(a)), p)
-        tg = _solve_batch(p, self._put(guess), self.spec.settings, self.spec.options)
-        self.calls += 1
+        sol = engine.solve(p, guess, fresh, settings=self.spec.settings, options=self.spec.options)
+        self.calls += -(-n // self.size)
         self.designs += n
-        g = tg.gait
-        host = {name: _to_host(getattr(g, name))[:n] for name in gait_mod.Gait._fields}
-        host["dz"] = _to_host(tg.dz)[:n]
-        host["dspeed"] = _to_host(tg.dspeed)[:n]
-        host["dfloquet_max"] = _to_host(tg.dfloquet_max)[:n]
+        host = dict(sol.gait._asdict())
+        host["dz"] = sol.dz
+        host["dspeed"] = sol.doutputs[:, engine.DERIVATIVE_OUTPUTS.index("speed")]
+        host["dfloquet_max"] = sol.doutputs[:, engine.DERIVATIVE_OUTPUTS.index("floquet_max")]
         fl = host["floquet"]
-        host["det"] = np.real(np.prod(1.0 - fl, axis=-1))
-        host["dominant"] = fl[np.arange(n), np.argmax(np.abs(np.nan_to_num(fl)), axis=-1)]
+        host["det"] = continuation.fold_indicator(fl)
+        host["dominant"] = continuation.dominant(fl)
         return host
 
 
@@ -450,9 +386,7 @@ class _Chunk:
         a["fail_B"] = np.where(mask, B, a["fail_B"])
 
     def save(self, path: Path) -> None:
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, state_version=np.array(_STATE_VERSION), **self.a)
-        os.replace(tmp, path)
+        rundir.savez(path, state_version=np.array(_STATE_VERSION), **self.a)
 
     @classmethod
     def load(cls, path: Path, K: np.ndarray, nB: int) -> _Chunk:
@@ -473,6 +407,15 @@ def _status_text(status: int, step_status: int) -> str:
     return gait_mod.status_name(int(status), int(step_status))
 
 
+def _scatter(values: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
+    """``values`` of the ``rows`` of a batch of ``n``; the other rows NaN (0, False, "")."""
+    v = np.asarray(values)
+    fill = {"f": np.nan, "c": np.nan, "b": False, "O": ""}.get(v.dtype.kind, 0)
+    out = np.full((n, *v.shape[1:]), fill, dtype=v.dtype)
+    out[rows] = v
+    return out
+
+
 def _walk(solve: _Solver, c: _Chunk, K_t, B_t, spec: SweepSpec, track: bool) -> None:
     """Move every live line of ``c`` from its last gait to (K_t, B_t) by predictor-
     corrector steps, halving a rejected step; a line whose step falls below the
@@ -491,19 +434,19 @@ def _walk(solve: _Solver, c: _Chunk, K_t, B_t, spec: SweepSpec, track: bool) -> 
         Kt = np.where(s_try >= 1.0, K_t, K0 + s_try * dK)
         Bt = np.where(s_try >= 1.0, B_t, B0 + s_try * dB)
         Kt, Bt = np.where(active, Kt, a["K"]), np.where(active, Bt, a["B"])
-        z, dz = a["cur_z"], a["cur_dz"]
-        guess = z + dz[..., 0] * (Kt - a["K"])[:, None] + dz[..., 1] * (Bt - a["B"])[:, None]
-        # Idle members (arrived or ended) re-solve their own last gait: one iteration.
-        donor = np.flatnonzero(np.all(np.isfinite(guess), axis=1))[0]
-        bad = ~np.all(np.isfinite(guess), axis=1)
-        Kt, Bt = np.where(bad, Kt[donor], Kt), np.where(bad, Bt[donor], Bt)
-        guess = np.where(bad[:, None], guess[donor], guess)
-        sol = solve(Kt, Bt, guess)
-        converged = sol["status"] == gait_mod.CONVERGED
-        same_side = np.sign(sol["det"]) == np.sign(a["cur_det"])
-        jump = np.max(np.abs(sol["z"] - guess), axis=1)
-        small = jump <= spec.jump_tol
-        ok = active & converged & same_side & small
+        guess = continuation.predict(
+            a["cur_z"], a["cur_dz"], np.stack([Kt - a["K"], Bt - a["B"]], axis=1)
+        )
+        # Only the lines still on their way are solved (idle ones cost nothing).
+        live = np.flatnonzero(active)
+        sub = solve(Kt[live], Bt[live], guess[live])
+        sol = {k: _scatter(v, live, c.n) for k, v in sub.items()}
+        on_branch, why_live = continuation.same_branch(
+            continuation.BranchTest(jump_tol=spec.jump_tol),
+            sub["status"], sub["z"], guess[live], sub["det"], a["cur_det"][live],
+        )  # fmt: skip
+        ok = _scatter(on_branch, live, c.n)
+        why = _scatter(np.array(why_live, dtype=object), live, c.n)
         if track:
             _track_crossings(c, ok, Bt, sol)
         c.accept(ok, Kt, Bt, sol)
@@ -517,18 +460,11 @@ def _walk(solve: _Solver, c: _Chunk, K_t, B_t, spec: SweepSpec, track: bool) -> 
         ds = np.where(rejected, 0.5 * tried, ds)
         if tiny.any():
             reasons = np.array(
-                [_reject_reason(sol, i, jump[i], spec) for i in range(c.n)], dtype="<U400"
-            )
+                [why[i] or _status_text(sol["status"][i], sol["step_status"][i])
+                 for i in range(c.n)], dtype="<U400",
+            )  # fmt: skip
             c.end(tiny, reasons, Kt, Bt)
             active &= ~tiny
-
-
-def _reject_reason(sol, i: int, jump: float, spec: SweepSpec) -> str:
-    if sol["status"][i] != gait_mod.CONVERGED:
-        return _status_text(sol["status"][i], sol["step_status"][i])
-    if jump > spec.jump_tol:
-        return f"jump to another gait (Newton moved the guess by {jump:.3g} > {spec.jump_tol:g})"
-    return "a Floquet multiplier crossed +1 (det(I - P_z) changed sign: past a fold)"
 
 
 def _track_crossings(c: _Chunk, ok: np.ndarray, B_new, sol) -> None:
@@ -621,84 +557,35 @@ def _grid_column(solve: _Solver, c: _Chunk, col: int, spec: SweepSpec) -> None:
 
 
 def _root_solve(solve: _Solver, c: _Chunk, spec: SweepSpec) -> None:
-    """Locate every recorded crossing of floquet_max = 1 to ``spec.resolution``:
-    Newton's method on ``f(B) = floquet_max - 1`` with its implicit derivative, from
-    the bracket end with the smaller ``|f|``, safeguarded by bisection (when the
-    Newton point leaves the bracket, when ``|f|`` did not halve, or after a failed
-    solve). All crossings of the chunk go in one batch per iteration; each trial gait
-    is warm-started from the nearer bracket end with its tangent."""
+    """Locate every recorded crossing of floquet_max = 1 along B to ``spec.resolution``
+    (:func:`inerjax.continuation.locate_crossings`), all crossings of the chunk in one
+    batch per iteration."""
     a = c.a
     pairs = [(i, j) for i in range(c.n) for j in range(int(a["cross_n"][i]))]
     if not pairs:
         return
     idx = tuple(np.array(x) for x in zip(*pairs))
-    m = len(pairs)
-    rows = np.arange(m)
-    ends = a["cross_B"][idx].copy()  # (m, 2): the bracket [lo, hi]
-    f = a["cross_f"][idx].copy()  # f at the ends
-    df = a["cross_df"][idx].copy()  # df/dB at the ends
-    z = a["cross_z"][idx].copy()  # (m, 2, 6)
-    dz = a["cross_dz"][idx].copy()  # dz*/dB at the ends
     K = a["line_K"][idx[0]]
-    done = np.zeros(m, bool)
-    bisect = np.zeros(m, bool)
-    failures = np.zeros(m, int)
-    root, err = np.full(m, np.nan), np.full(m, np.nan)
-    dominant, speed = np.full(m, np.nan, complex), np.full(m, np.nan)
-    z_root = np.full((m, 6), np.nan)
-    safe = lambda d: np.where(d != 0, d, np.nan)  # noqa: E731
-    for _ in range(100):
-        e = np.argmin(np.abs(f), axis=1)
-        best = np.abs(f[rows, e])
-        newton = ends[rows, e] - f[rows, e] / safe(df[rows, e])
-        lo, hi = ends[:, 0], ends[:, 1]
-        inside = np.isfinite(newton) & (np.minimum(lo, hi) < newton) & (newton < np.maximum(lo, hi))
-        x = np.where(inside & ~bisect, newton, 0.5 * (lo + hi))
-        near = (np.abs(x - hi) < np.abs(x - lo)).astype(int)
-        guess = z[rows, near] + dz[rows, near] * (x - ends[rows, near])[:, None]
-        sol = solve(K, x, guess)
-        fx = sol["floquet_max"] - 1.0
-        dfx = sol["dfloquet_max"][:, 1]
-        good = ~done & (sol["status"] == gait_mod.CONVERGED) & np.isfinite(fx)
-        # The trial replaces the bracket end on its own side.
-        side = np.where(np.sign(fx) == np.sign(f[:, 0]), 0, 1)
-        for s in (0, 1):
-            mask = good & (side == s)
-            ends[:, s] = np.where(mask, x, ends[:, s])
-            f[:, s] = np.where(mask, fx, f[:, s])
-            df[:, s] = np.where(mask, dfx, df[:, s])
-            z[:, s] = np.where(mask[:, None], sol["z"], z[:, s])
-            dz[:, s] = np.where(mask[:, None], sol["dz"][:, :, 1], dz[:, s])
-        bisect = ~good | (np.abs(fx) > 0.5 * best)
-        failures += ~done & ~good
-        step = np.abs(fx / safe(dfx))
-        newton_done = good & (step <= 0.1 * spec.resolution)
-        width = np.abs(ends[:, 1] - ends[:, 0])
-        bracket_done = ~done & ~newton_done & ((width <= spec.resolution) | (failures >= 3))
-        root = np.where(newton_done, x - fx / safe(dfx), root)
-        err = np.where(newton_done, step, err)
-        root = np.where(bracket_done, 0.5 * (ends[:, 0] + ends[:, 1]), root)
-        err = np.where(bracket_done, 0.5 * width, err)
-        # The gait of the last trial (within the resolution of the root) describes it.
-        described = newton_done | (bracket_done & good)
-        dominant = np.where(described, sol["dominant"], dominant)
-        speed = np.where(described, sol["speed"], speed)
-        z_root = np.where(described[:, None], sol["z"], z_root)
-        done |= newton_done | bracket_done
-        if done.all():
-            break
+
+    def solve_B(B, guess):
+        sol = solve(K, B, guess)
+        return {**sol, "dfloquet_dt": sol["dfloquet_max"][:, 1], "dz_dt": sol["dz"][:, :, 1]}
+
+    found = continuation.locate_crossings(
+        solve_B, a["cross_B"][idx], a["cross_f"][idx], a["cross_df"][idx],
+        a["cross_z"][idx], a["cross_dz"][idx], spec.resolution,
+    )  # fmt: skip
     for k, (i, j) in enumerate(pairs):
-        a["root_B"][i, j] = root[k]
-        a["root_err"][i, j] = err[k]
-        a["root_dominant"][i, j] = dominant[k]
-        a["root_speed"][i, j] = speed[k]
-        a["root_z"][i, j] = z_root[k]
+        a["root_B"][i, j] = found.root[k]
+        a["root_err"][i, j] = found.error[k]
+        a["root_dominant"][i, j] = found.dominant[k]
+        a["root_speed"][i, j] = found.speed[k]
+        a["root_z"][i, j] = found.z[k]
 
 
 def _anchor(spec: SweepSpec, solve: _Solver) -> dict[str, np.ndarray]:
-    p = spec.base.replace(K=spec.anchor_K, B=0.0)
-    guess = np.asarray(_rollout_guess(p, spec.settings, spec.options.warmup_steps))
-    sol = solve(np.array([spec.anchor_K]), np.array([0.0]), guess[None])
+    # Solved afresh, as find_gait solves it: the rollout of the paper's initial state.
+    sol = solve(np.array([spec.anchor_K]), np.array([0.0]), None, np.array([True]))
     return {k: v[0] for k, v in sol.items()}
 
 
@@ -730,18 +617,6 @@ def _fmt_complex(v: complex) -> str:
     return f"{v.real:.6g}{v.imag:+.6g}j"
 
 
-def _boundary_kind(lam: complex) -> str:
-    if not np.isfinite(lam):
-        return "unknown"
-    if abs(lam.imag) > 1e-6 * max(1.0, abs(lam)):
-        return "Neimark-Sacker (complex pair)"
-    return "period doubling (multiplier -1)" if lam.real < 0 else "multiplier +1"
-
-
-#: A branch end whose last gait has a Floquet multiplier this close to +1 is a fold.
-FOLD_MULTIPLIER_TOL = 0.02
-
-
 def _boundary_rows(c: _Chunk, spec: SweepSpec) -> list[dict[str, Any]]:
     a = c.a
     rows = []
@@ -760,9 +635,7 @@ def _boundary_rows(c: _Chunk, spec: SweepSpec) -> list[dict[str, Any]]:
         ended = not on_branch[-1]
         fold = False
         if ended:
-            fl = a["cur_floquet"][i]
-            near1 = fl[np.argmin(np.abs(fl - 1.0))]
-            fold = abs(near1 - 1.0) < FOLD_MULTIPLIER_TOL
+            fold, near1 = continuation.is_fold(a["cur_floquet"][i])
             row["branch_end_B"] = float(a["B"][i])
             row["branch_failed_B"] = float(a["fail_B"][i])
             reason = str(a["reason"][i])
@@ -774,7 +647,7 @@ def _boundary_rows(c: _Chunk, spec: SweepSpec) -> list[dict[str, Any]]:
         if n_cross:
             row["B_boundary"] = float(a["root_B"][i, 0])
             row["B_boundary_error"] = float(a["root_err"][i, 0])
-            row["boundary_kind"] = _boundary_kind(a["root_dominant"][i, 0])
+            row["boundary_kind"] = continuation.bifurcation_kind(a["root_dominant"][i, 0])
             lost = a["cross_f"][i, 0, 0] < 0
             row["boundary_change"] = "loses stability" if lost else "gains stability"
             row["boundary_multiplier"] = _fmt_complex(a["root_dominant"][i, 0])
@@ -864,14 +737,9 @@ def _fmt(v: Any) -> str:
 
 def write_sweep_csv(result: SweepResult, path: str | Path) -> Path:
     """sweep.csv: one row a computed design (pending ones are left out)."""
-    import csv
-
-    path = Path(path)
     v = result.values
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(list(SWEEP_COLUMNS))
+
+    def rows():
         for i, K in enumerate(result.K):
             for j, B in enumerate(result.B):
                 status = result.status[i, j]
@@ -882,24 +750,15 @@ def write_sweep_csv(result: SweepResult, path: str | Path) -> Path:
                 it = v["iterations"][i, j]
                 row += [int(it) if np.isfinite(it) else "nan"]
                 row += list(v["z"][i, j])
-                w.writerow([_fmt(x) for x in row])
-    os.replace(tmp, path)
-    return path
+                yield [_fmt(x) for x in row]
+
+    return rundir.write_csv(Path(path), list(SWEEP_COLUMNS), rows())
 
 
 def write_boundary_csv(result: SweepResult, path: str | Path) -> Path:
     """boundary.csv: per K line, the stability boundary and the end of the branch."""
-    import csv
-
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(list(BOUNDARY_COLUMNS))
-        for row in result.boundary:
-            w.writerow([_fmt(row.get(c, "")) for c in BOUNDARY_COLUMNS])
-    os.replace(tmp, path)
-    return path
+    rows = ([_fmt(row.get(c, "")) for c in BOUNDARY_COLUMNS] for row in result.boundary)
+    return rundir.write_csv(Path(path), list(BOUNDARY_COLUMNS), rows)
 
 
 def read_csv(path: str | Path) -> list[dict[str, str]]:
@@ -1016,10 +875,7 @@ def run_sweep(
     (``ValueError``). ``progress`` is called with a dict (``done``, ``total``,
     ``rate`` designs/s, ``eta`` s, ``message``) after every column. Needs float64.
     """
-    if not jax.config.jax_enable_x64:
-        raise RuntimeError(
-            "inerjax.sweep needs float64: call jax.config.update('jax_enable_x64', True) first"
-        )
+    require_float64()
     writer = jax.process_index() == 0
     record = spec.record()
     nK, nB = len(spec.K), len(spec.B)
@@ -1032,14 +888,13 @@ def run_sweep(
             _state_dir(out).mkdir(parents=True, exist_ok=True)
             old = json.loads((out / "config.json").read_text()) if _has_state(out) else {}
             cfg = {**old, **(config or {}), "command": "sweep", "sweep": record}
-            tmp = out / "config.json.tmp"
-            tmp.write_text(json.dumps(cfg, indent=2) + "\n")
-            os.replace(tmp, out / "config.json")  # other processes may be reading it
+            # Atomic, under a name of this process: other processes may be reading it.
+            rundir.write_json(out / "config.json", cfg)
     else:
         chunks = [None] * len(lines)
 
     t0 = time.perf_counter()
-    solver = _Solver(spec, max(len(k) for k in lines))
+    solver = _Solver(spec)
     total = nK * nB
     report = _Progress(progress, chunks, lines, total)
     done_before = report.done()
@@ -1056,9 +911,7 @@ def run_sweep(
                        "solver: minutes on a small CPU)")  # fmt: skip
                 state["anchor"] = _anchor(spec, solver)
                 if path is not None and writer:
-                    tmp = path.with_name("anchor.tmp.npz")
-                    np.savez(tmp, **state["anchor"])
-                    os.replace(tmp, path)
+                    rundir.savez(path, **state["anchor"])
         return state["anchor"]
 
     def save(ci: int, c: _Chunk) -> None:

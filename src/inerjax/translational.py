@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from inerjax.integrate import rk_step
+from inerjax.params import require_float64
 
 __all__ = [
     "PAPER_B1_SWEEP",
@@ -54,6 +55,7 @@ __all__ = [
     "closed_form",
     "integrate_numerically",
     "translational_params",
+    "time_samples",
     "validate_translational_params",
     "vector_field",
 ]
@@ -151,7 +153,8 @@ def characteristics(params: TranslationalParams) -> TranslationalCharacteristics
     """Natural and damped frequency and period, damping ratio, amplitude and static
     offset of eq (23): ``M_I = M1 + B1``, ``omega_n^2 = K1/M_I``,
     ``2 zeta omega_n = D1/M_I``, ``omega_d = omega_n sqrt(1 - zeta^2)``,
-    ``F/omega_n^2 = M1 g/K1``. Vectorises over array fields."""
+    ``F/omega_n^2 = M1 g/K1``. Vectorises over array fields. Needs float64."""
+    require_float64()
     M1, K1, B1, D1, g = (jnp.asarray(x) for x in params)
     inertia = M1 + B1
     omega_n = jnp.sqrt(K1 / inertia)
@@ -172,7 +175,7 @@ def characteristics(params: TranslationalParams) -> TranslationalCharacteristics
 def closed_form(params: TranslationalParams, t: jax.Array) -> jax.Array:
     """z(t) [m] of eq (26), first line, for 0 <= zeta < 1; with D1 = 0 it is eq (27),
     ``z = -(M1 g/K1)(1 - cos(omega_n t))``. Broadcasts over ``t`` [s] (and over array
-    fields of ``params``)."""
+    fields of ``params``). Needs float64."""
     c = characteristics(params)
     t = jnp.asarray(t)
     decay = jnp.exp(-c.zeta * c.omega_n * t)
@@ -198,7 +201,8 @@ def integrate_numerically(
     from rest at ``z = 0``, ``t = 0`` with the 8th-order fixed-step Runge-Kutta scheme of
     :mod:`inerjax.integrate`, ``substeps`` equal steps between consecutive samples (keep
     those steps well below the period; at 1 ms sampling the default is accurate to
-    ~1e-14 m). Use float64."""
+    ~1e-14 m). Needs float64."""
+    require_float64()
     t = jnp.asarray(t)
     y0 = jnp.zeros(2, dtype=jnp.result_type(t.dtype, float))
     # Intervals from t = 0 to t[0], then between samples; a zero-length one is a no-op.
@@ -296,6 +300,20 @@ def _evaluate(
     )
 
 
+def time_samples(t_end: float, dt: float, substeps: int = 4) -> int:
+    """The number of samples of the grid ``0, dt, ..., t_end`` [s] that
+    :func:`analyse_translational` evaluates; ``ValueError`` for a bad grid."""
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise ValueError(f"t_end must be > 0, got {t_end!r}")
+    if not (math.isfinite(dt) and 0 < dt <= t_end):
+        raise ValueError(f"dt must be in (0, t_end], got {dt!r}")
+    if int(substeps) < 1:
+        raise ValueError(f"substeps must be >= 1, got {substeps!r}")
+    if not math.isfinite(t_end / dt):
+        raise ValueError(f"t_end / dt must be finite, got {t_end!r} / {dt!r}")
+    return round(t_end / dt) + 1
+
+
 def analyse_translational(
     t_end: float = 1.5,
     dt: float = 1e-3,
@@ -304,14 +322,9 @@ def analyse_translational(
     substeps: int = 4,
 ) -> TranslationalAnalysis:
     """Evaluate the closed form and the numerical integral of each condition on the grid
-    ``0, dt, ..., t_end`` [s] (one vmapped, jitted call per group)."""
-    if not (math.isfinite(t_end) and t_end > 0):
-        raise ValueError(f"t_end must be > 0, got {t_end!r}")
-    if not (math.isfinite(dt) and 0 < dt <= t_end):
-        raise ValueError(f"dt must be in (0, t_end], got {dt!r}")
-    if int(substeps) < 1:
-        raise ValueError(f"substeps must be >= 1, got {substeps!r}")
-    n = round(t_end / dt) + 1
+    ``0, dt, ..., t_end`` [s] (one vmapped, jitted call per group). Needs float64."""
+    require_float64()
+    n = time_samples(t_end, dt, substeps)
     t = jnp.linspace(0.0, t_end, n)
     return TranslationalAnalysis(
         t=np.asarray(t),

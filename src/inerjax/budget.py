@@ -1,0 +1,295 @@
+"""Work estimates: how long a job would take and how much memory it would hold, before
+it starts, so that a job that cannot finish is refused at once rather than after hours.
+
+Each estimate is the job's count of units (designs solved, simulated steps, samples)
+times a measured cost a unit, plus the memory of its arrays and records. The costs are
+constants measured on this project's machine (a 2-core Intel Xeon, no GPU, jax 0.10.2,
+float64); each says where it comes from. They are estimates: good to a factor of about
+two, which is what a guard against jobs of 70 hours or 40 GB needs.
+
+:func:`check` refuses (:class:`JobTooLarge`, a ``ValueError``: exit status 2 on the
+command line) a job over :data:`TIME_LIMIT_S` or over the machine's memory unless
+forced, and prints the estimate of every long job (over :data:`LONG_JOB_S`) on stderr.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from collections.abc import Sequence
+from typing import NamedTuple, TextIO
+
+import numpy as np
+
+__all__ = [
+    "Estimate",
+    "JobTooLarge",
+    "check",
+    "grid_count",
+    "machine_memory",
+    "optimise_estimate",
+    "simulate_estimate",
+    "sweep_estimate",
+    "translational_estimate",
+]
+
+#: Jobs estimated to take longer are refused unless forced [s].
+TIME_LIMIT_S = 24 * 3600.0
+
+#: Jobs estimated to take longer print their estimate on stderr first [s].
+LONG_JOB_S = 60.0
+
+# -- measured costs (this project's machine: 2-core Xeon, jax 0.10.2, float64) ---------
+
+#: One design's batched gait solve with its implicit gradients [s]: README, Benchmarks,
+#: "inerjax gait + Floquet + d speed/d(K, B), per design" 27.4 ms at 16 designs a call
+#: (33.9 ms at 32, the sweep's default chunk), rounded to 30 ms. A sweep's continuation
+#: step is one such solve from a predicted guess.
+GAIT_SOLVE_S = 0.030
+
+#: One simulated step of ``inerjax simulate`` (the step map in one ``lax.scan``) [s]:
+#: measured here, 400 steps of the paper's design in 2.36 s once compiled (5.9 ms a
+#: step); ``inerjax simulate --steps 3000`` took 11 s more than ``--steps 20`` (3.7 ms).
+SIMULATE_STEP_S = 0.006
+
+#: Memory a simulated step holds [bytes]: the step's rows (states, StepInfo, the
+#: record written to steps.csv). Measured: peak RSS of ``inerjax simulate --steps
+#: 3000`` exceeded that of ``--steps 20`` by 11.7 MB, 3.9 KB a step.
+SIMULATE_STEP_BYTES = 4096
+
+#: One sample of ``inerjax translational`` (9 conditions, closed form, integration,
+#: trajectories.csv and two figures) [s] and [bytes]: measured, ``--t-end 150`` against
+#: ``--t-end 1.5`` (148,500 more samples): 3.0 s and 90 MB more.
+TRANSLATIONAL_SAMPLE_S = 2.0e-5
+TRANSLATIONAL_SAMPLE_BYTES = 650
+
+#: ``inerjax optimise``, per design and call [s]: README, Design optimisation, the
+#: default job on this machine: the optimisation 35 s for 24 calls of 4 designs (0.36 s
+#: a design evaluated), the 7 x 7 grid solved from the paper's initial state in about
+#: 50 s (1.0 s a design), the 13 x 13 branch map by continuation in about 50 s (0.3 s).
+OPTIMISE_EVALUATION_S = 0.36
+OPTIMISE_GRID_DESIGN_S = 1.0
+OPTIMISE_MAP_DESIGN_S = 0.3
+
+#: The least a sweep's batched call costs, however few its designs [s]: README, Sweeps,
+#: the 3 x 41 sweep's 63 batched solves of 3 designs took 45 s (0.7 s a call; the
+#: sweep's program also computes the tangents and the Floquet derivative).
+SWEEP_MIN_CALL_S = 0.7
+
+#: Memory of the optimiser [bytes]: a design of the batched call (README, Benchmarks:
+#: 1.2 MB of XLA buffers for 16 designs of the gait program, 75 KB a design; the
+#: optimiser's program holds more tangents), a row of history.csv (about 45 fields as a
+#: Python record and its CSV line) and a grid or map point (7 fields).
+OPTIMISE_BATCH_DESIGN_BYTES = 150_000
+OPTIMISE_HISTORY_ROW_BYTES = 6_000
+OPTIMISE_GRID_POINT_BYTES = 1_500
+
+#: Memory a sweep's design holds [bytes]: the chunk state (``sweep._GRID_FIELDS``: 268
+#: bytes of numbers and a 1,600-byte status string a design) and about as much again in
+#: the assembled result and its sweep.csv row.
+SWEEP_DESIGN_BYTES = 4_000
+
+#: The process itself, JAX and the compiled programs [bytes]: peak RSS measured of
+#: ``inerjax simulate --steps 20`` (600 MB) and of the gait benchmark (1.8 GB, README).
+PROCESS_BYTES = {"simulate": 650e6, "translational": 350e6, "sweep": 2e9, "optimise": 2e9}
+
+
+class JobTooLarge(ValueError):
+    """A job refused by :func:`check`: the message gives the estimate and the limit."""
+
+
+class Estimate(NamedTuple):
+    """A job's size: ``what`` it does (e.g. "10,004,569 designs"), ``seconds`` on this
+    machine (``at_least``: a lower bound), and the ``bytes`` of memory it holds."""
+
+    what: str
+    seconds: float
+    bytes: float
+    at_least: bool = False
+
+    def describe(self) -> str:
+        how = "at least" if self.at_least else "about"
+        return (
+            f"{self.what}, {how} {format_duration(self.seconds)} on this machine and "
+            f"{format_bytes(self.bytes)} of memory"
+        )
+
+
+def format_duration(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "forever"
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 90 * 60:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 100 * 3600:
+        return f"{seconds / 3600:.0f} h"
+    days = seconds / 86400
+    return f"{days:,.0f} days" if days < 1e6 else f"{days:.1e} days"
+
+
+def format_bytes(n: float) -> str:
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if n >= size:
+            value = n / size
+            return f"{value:,.0f} {unit}" if value >= 10 else f"{value:.1f} {unit}"
+    return f"{n / 1e3:.0f} KB"
+
+
+def machine_memory() -> int | None:
+    """The machine's physical memory [bytes] (``os.sysconf``, else ``/proc/meminfo``),
+    or None where neither tells."""
+    try:
+        pages, size = os.sysconf("SC_PHYS_PAGES"), os.sysconf("SC_PAGE_SIZE")
+        if pages > 0 and size > 0:
+            return int(pages) * int(size)
+    except (AttributeError, OSError, ValueError):
+        pass
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemTotal:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check(
+    command: str,
+    estimate: Estimate,
+    force: bool = False,
+    stream: TextIO | None = None,
+    memory: int | None = None,
+    quiet: bool = False,
+) -> None:
+    """Refuse (:class:`JobTooLarge`) a job estimated to take more than
+    :data:`TIME_LIMIT_S` or more memory than the machine has (``memory``, default
+    :func:`machine_memory`), unless ``force``; print the estimate of a long job
+    (over :data:`LONG_JOB_S`, or forced past a limit) on ``stream`` (stderr), unless
+    ``quiet`` (a first, rough check before a finer one)."""
+    stream = sys.stderr if stream is None else stream
+    memory = machine_memory() if memory is None else memory
+    over = []
+    if estimate.seconds > TIME_LIMIT_S:
+        over.append(f"more than the {format_duration(TIME_LIMIT_S)} limit")
+    if memory is not None and estimate.bytes > memory:
+        over.append(f"more memory than this machine's {format_bytes(memory)}")
+    if over and not force:
+        raise JobTooLarge(
+            f"{command}: {estimate.describe()}: {' and '.join(over)}; refused "
+            "(a smaller job, or --force to run it anyway)"
+        )
+    if not quiet and (over or estimate.seconds > LONG_JOB_S):
+        forced = f" ({' and '.join(over)}: run because of --force)" if over else ""
+        print(f"{command}: estimate: {estimate.describe()}{forced}", file=stream, flush=True)
+
+
+# -- the estimates ------------------------------------------------------------------------
+
+
+def grid_count(tokens: str | Sequence[str | float]) -> int:
+    """How many values the grid tokens of :func:`inerjax.sweep.parse_grid` give (a
+    number, or ``START:STOP:N``), counted without building them; a malformed token
+    counts as one value (``parse_grid`` reports it)."""
+    if isinstance(tokens, str | float | int):
+        tokens = [tokens]
+    count = 0
+    for token in tokens:
+        if isinstance(token, str) and token.count(":") == 2:
+            try:
+                count += max(int(token.split(":")[2]), 1)
+            except ValueError:
+                count += 1
+        else:
+            count += 1
+    return count
+
+
+def _steps(distance, step) -> np.ndarray:
+    # As the continuation counts them: ceil(need), at least one a move.
+    return np.maximum(np.ceil(np.abs(distance) / step - 1e-9), 1.0)
+
+
+def sweep_estimate(
+    K: Sequence[float] | int,
+    B: Sequence[float] | int,
+    anchor_K: float = 1500.0,
+    max_dK: float = 10.0,
+    step_B: float | None = None,
+    chunk: int = 32,
+) -> Estimate:
+    """A sweep over the grid ``K x B`` (values, or only their counts: then each design
+    counts one solve). With values, the continuation's step rule gives the solves: per
+    chunk of ``chunk`` K lines, one batched call for each step of the longest line's walk
+    in K at B = 0 from ``anchor_K`` (``|K - anchor_K| / max_dK`` steps), then of the walk
+    in B up to each B value (``dB / step_B`` steps; ``step_B`` defaults to the grid's
+    smallest spacing), each call solving the chunk's batch. That is the fewest solves
+    the sweep can take (rejected steps near folds and the boundary solves add to it: the
+    README's 15 x 31 study takes 10 minutes, estimated at least 29 s), so the estimate
+    is a lower bound."""
+    if isinstance(K, int) or isinstance(B, int):
+        nK = K if isinstance(K, int) else len(K)
+        nB = B if isinstance(B, int) else len(B)
+        batch = max(min(int(chunk), nK), 1)
+        calls = math.ceil(nK / batch) * float(nB)
+    else:
+        Kv, Bv = np.asarray(K, float), np.asarray(B, float)
+        nK, nB = Kv.size, Bv.size
+        if step_B is None:
+            step_B = float(np.min(np.diff(Bv))) if nB > 1 else 1e-4
+        b_calls = float(np.sum(_steps(np.diff(Bv), step_B))) if nB > 1 else 0.0
+        if Bv.size and Bv[0] > 0:
+            b_calls += float(_steps(Bv[0], step_B))
+        batch = max(min(int(chunk), nK), 1)
+        k_walk = np.where(Kv == anchor_K, 0.0, _steps(Kv - anchor_K, max_dK))
+        calls = 1.0  # the anchor
+        for i in range(0, nK, batch):
+            calls += float(np.max(k_walk[i : i + batch])) + b_calls
+    designs = float(nK) * float(nB)
+    solves = calls * batch
+    what = f"{int(designs):,} designs ({nK:,} K x {nB:,} B), {solves:,.0f} gait solves"
+    seconds = calls * max(SWEEP_MIN_CALL_S, batch * GAIT_SOLVE_S)
+    memory = PROCESS_BYTES["sweep"] + designs * SWEEP_DESIGN_BYTES
+    return Estimate(what, seconds, memory, at_least=True)
+
+
+def optimise_estimate(starts: int, steps: int, grid: int, map_n: int) -> Estimate:
+    """``inerjax optimise``: ``starts`` designs for up to ``steps`` trial steps each
+    (``steps + 1`` batched calls), a ``grid x grid`` comparison grid and a
+    ``map_n x map_n`` branch map."""
+    evaluations = float(starts) * (float(steps) + 1.0)
+    grid_points, map_points = float(grid) ** 2, float(map_n) ** 2
+    seconds = (
+        evaluations * OPTIMISE_EVALUATION_S
+        + grid_points * OPTIMISE_GRID_DESIGN_S
+        + map_points * OPTIMISE_MAP_DESIGN_S
+    )
+    memory = (
+        PROCESS_BYTES["optimise"]
+        + float(starts) * OPTIMISE_BATCH_DESIGN_BYTES
+        + evaluations * OPTIMISE_HISTORY_ROW_BYTES
+        + (grid_points + map_points) * OPTIMISE_GRID_POINT_BYTES
+    )
+    parts = [f"{starts:,} starts x {steps + 1:,} calls"]
+    if grid:
+        parts.append(f"a {grid:,} x {grid:,} grid")
+    if map_n:
+        parts.append(f"a {map_n:,} x {map_n:,} map")
+    what = f"{int(evaluations + grid_points + map_points):,} designs ({', '.join(parts)})"
+    return Estimate(what, seconds, memory)
+
+
+def simulate_estimate(steps: int) -> Estimate:
+    """``inerjax simulate --steps N``."""
+    seconds = float(steps) * SIMULATE_STEP_S
+    memory = PROCESS_BYTES["simulate"] + float(steps) * SIMULATE_STEP_BYTES
+    return Estimate(f"{steps:,} steps", seconds, memory)
+
+
+def translational_estimate(samples: int) -> Estimate:
+    """``inerjax translational`` on ``samples`` time samples."""
+    seconds = float(samples) * TRANSLATIONAL_SAMPLE_S
+    memory = PROCESS_BYTES["translational"] + float(samples) * TRANSLATIONAL_SAMPLE_BYTES
+    return Estimate(f"{samples:,} time samples", seconds, memory)

@@ -1,0 +1,256 @@
+"""Run folders: the one writer of every file a command or a sweep puts in a run folder.
+
+Every file is written atomically: first to a temporary name in its own folder,
+``.<stem>.<pid>.<token>.tmp<suffix>`` (unique per process and per write, so concurrent
+writers never collide; the suffix is kept, so matplotlib and NumPy see the format), then
+renamed over its name with ``os.replace``. A reader sees the old file or the new one,
+whole, never a torn one; two runs writing the same file: the last rename wins, and the
+file is one of them, whole.
+
+:class:`RunFolder` writes a command's files together. It is built before any
+computation (:func:`prepare`: the folder is created and a file written and removed in
+it, and none of the run's names may be a folder), so a folder that cannot be written is
+an error (:class:`RunFolderError`) before anything is computed. :meth:`RunFolder.save`
+then writes every file to its temporary name and renames them all only when all have
+been written: a failure while writing leaves none of them (and the folder as it was),
+and a failure while renaming (rare: the folder changed under the run) says which files
+were written and which were not (:class:`WriteError`).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import secrets
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "RunFolder",
+    "RunFolderError",
+    "WriteError",
+    "prepare",
+    "savez",
+    "temporary_path",
+    "write_bytes",
+    "write_csv",
+    "write_json",
+    "write_text",
+    "write_with",
+]
+
+
+class RunFolderError(Exception):
+    """The run folder cannot be created or written (found before computing)."""
+
+
+class WriteError(OSError):
+    """Writing a run's files failed: ``written`` and ``not_written`` name them."""
+
+    def __init__(self, folder: Path, written: Sequence[str], not_written: Sequence[str],
+                 reason: str):  # fmt: skip
+        self.folder, self.reason = Path(folder), reason
+        self.written, self.not_written = list(written), list(not_written)
+        super().__init__(
+            f"could not write the run folder {self.folder}/ ({reason}); "
+            f"written: {' '.join(self.written) or 'none'}; "
+            f"not written: {' '.join(self.not_written) or 'none'}"
+        )
+
+    def also_written(self, names: Sequence[str]) -> WriteError:
+        """The same error, with ``names`` (written before, by other means) as written."""
+        return WriteError(self.folder, [*names, *self.written], self.not_written, self.reason)
+
+
+def _reason(err: BaseException) -> str:
+    if isinstance(err, OSError) and err.strerror:
+        name = f": {err.filename}" if err.filename else ""
+        return f"{err.strerror}{name}"
+    return str(err) or type(err).__name__
+
+
+def temporary_path(path: str | Path) -> Path:
+    """A fresh temporary name for ``path`` in the same folder (same file system, so the
+    final rename is atomic), unique per process and per call."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.{os.getpid()}.{secrets.token_hex(4)}.tmp{path.suffix}")
+
+
+def _sync(path: Path) -> None:
+    # The data reach the disk before the rename makes them the file: a crash leaves the
+    # old file or the new one, not an empty one.
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_with(path: str | Path, write: Callable[[Path], Any]) -> Path:
+    """Atomically write ``path`` by ``write(tmp)``, which writes the file ``tmp`` (for
+    writers that take a file name, such as matplotlib's ``savefig``)."""
+    path = Path(path)
+    tmp = temporary_path(path)
+    try:
+        write(tmp)
+        _sync(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_bytes(path: str | Path, data: bytes) -> Path:
+    return write_with(path, lambda tmp: tmp.write_bytes(data))
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    return write_with(path, lambda tmp: tmp.write_text(text))
+
+
+def _json_text(obj: Any) -> str:
+    return json.dumps(obj, indent=2) + "\n"
+
+
+def write_json(path: str | Path, obj: Any) -> Path:
+    """``obj`` as indented JSON (and a final newline)."""
+    return write_text(path, _json_text(obj))
+
+
+def _csv_file(path: Path, header: Sequence[str] | None, rows: Iterable[Sequence[Any]]) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        if header:
+            writer.writerow(header)
+        writer.writerows(rows)
+
+
+def write_csv(path: str | Path, header: Sequence[str] | None, rows: Iterable[Sequence[Any]]):
+    """A CSV file: ``header`` (none if empty or None) and ``rows`` (any iterable, written
+    as it is consumed), values as given (format floats first: ``repr`` keeps every
+    digit)."""
+    return write_with(path, lambda tmp: _csv_file(tmp, header, rows))
+
+
+def savez(path: str | Path, **arrays: Any) -> Path:
+    """``numpy.savez`` to ``path`` (the name is kept as given)."""
+    import numpy as np
+
+    def write(tmp: Path) -> None:
+        with tmp.open("wb") as f:
+            np.savez(f, **arrays)
+
+    return write_with(path, write)
+
+
+def prepare(folder: str | Path, names: Iterable[str] = ()) -> Path:
+    """Create ``folder`` if missing and check that files can be written in it and that
+    none of ``names`` (the run's files; a name ending in ``/`` is a subfolder) is in the
+    way. Raises :class:`RunFolderError` with a one-line reason naming the folder."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise RunFolderError(f"cannot use {folder} as the run folder: it is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RunFolderError(f"cannot create the run folder {folder}: {_reason(err)}") from None
+    probe = temporary_path(folder / "write-check")
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        probe.unlink(missing_ok=True)
+        raise RunFolderError(f"cannot write in the run folder {folder}: {_reason(err)}") from None
+    for name in names:
+        target = folder / name.rstrip("/")
+        if name.endswith("/"):
+            if target.exists() and not target.is_dir():
+                raise RunFolderError(
+                    f"cannot use the run folder {folder}: {target} is a file where the run "
+                    "keeps a folder"
+                )
+        elif target.is_dir():
+            raise RunFolderError(
+                f"cannot use the run folder {folder}: {target} is a folder where the run "
+                f"writes its file {name}"
+            )
+    return folder
+
+
+class RunFolder:
+    """A command's run folder, checked when built (:func:`prepare`), written by
+    :meth:`save`: all of the run's files appear, or none, or the error names which did.
+
+    ``names`` are the files the run may write (checked beforehand, and named in an
+    error as not written)."""
+
+    def __init__(self, folder: str | Path, names: Iterable[str] = ()):
+        self.names = list(names)
+        self.path = prepare(folder, self.names)
+        self._staged: list[tuple[str, Path]] = []
+
+    # -- staging: each file written to its temporary name ------------------------------
+
+    def write_with(self, name: str, write: Callable[[Path], Any]) -> None:
+        """Stage ``name``, written by ``write(tmp)`` to a temporary file."""
+        tmp = temporary_path(self.path / name)
+        self._staged.append((name, tmp))
+        write(tmp)
+        _sync(tmp)
+
+    def text(self, name: str, text: str) -> None:
+        self.write_with(name, lambda tmp: tmp.write_text(text))
+
+    def json(self, name: str, obj: Any) -> None:
+        self.text(name, _json_text(obj))
+
+    def csv(self, name: str, header: Sequence[str] | None, rows: Iterable[Sequence[Any]]):
+        self.write_with(name, lambda tmp: _csv_file(tmp, header, rows))
+
+    def discard(self) -> None:
+        """Remove the staged temporary files (nothing of this run appears)."""
+        for _, tmp in self._staged:
+            tmp.unlink(missing_ok=True)
+        self._staged = []
+
+    # -- the whole run --------------------------------------------------------------------
+
+    def save(self, stage: Callable[[RunFolder], Any], expected: Iterable[str] | None = None):
+        """Run ``stage(self)``, which stages the run's files, then rename them all into
+        place; return their names in order. Raises :class:`WriteError` (with the names
+        written and not written) if writing fails; ``expected`` (default ``names``) are
+        the files the run meant to write, named as not written when staging fails."""
+        planned = list(self.names if expected is None else expected)
+        try:
+            stage(self)
+        except OSError as err:
+            names = [n for n, _ in self._staged]
+            self.discard()
+            not_written = names + [n for n in planned if n not in names]
+            raise WriteError(self.path, [], not_written, _reason(err)) from err
+        except BaseException:
+            self.discard()
+            raise
+        names = [n for n, _ in self._staged]
+        blocked = [n for n in names if (self.path / n).is_dir()]
+        if blocked:
+            self.discard()
+            reason = f"{self.path / blocked[0]} is a folder"
+            raise WriteError(self.path, [], names, reason)
+        written: list[str] = []
+        failures: list[tuple[str, BaseException]] = []
+        for name, tmp in self._staged:
+            try:
+                os.replace(tmp, self.path / name)
+                written.append(name)
+            except OSError as err:
+                tmp.unlink(missing_ok=True)
+                failures.append((name, err))
+        self._staged = []
+        if failures:
+            not_written = [n for n, _ in failures]
+            raise WriteError(self.path, written, not_written, _reason(failures[0][1]))
+        return written

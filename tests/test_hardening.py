@@ -1,0 +1,524 @@
+"""Hardening (issue 13): bad input, faults and huge jobs. Every path here stops before the
+gait solver is compiled: argument errors, run folders that cannot be written, work
+estimates, atomic writes, float64, Params validation, the compilation cache's repair.
+The rollouts use the 20-step scan of tests/test_simulate.py and a 7-step one."""
+
+import importlib
+import io
+import json
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from inerjax import Params, budget, rundir
+from inerjax import gait as gait_mod
+from inerjax import optimise as opt
+from inerjax import sweep
+from inerjax import translational as tr
+from inerjax.cli import main
+
+# The module: ``inerjax.simulate`` is also the name of the function it re-exports.
+simulate = importlib.import_module("inerjax.simulate")
+
+TRANSLATIONAL_FILES = ["fig5.png", "fig6.png", "config.json", "results.json", "trajectories.csv"]
+
+
+def _one_line(text: str) -> str:
+    lines = text.strip().splitlines()
+    assert len(lines) == 1, text
+    return lines[0]
+
+
+def _listing(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir())
+
+
+# -- 1. one start ------------------------------------------------------------------------
+
+
+def _bowl_probe(theta, guess, fresh):
+    """speed = -((K - 1600)/100)^2 - ((B - 0.002)/0.001)^2 (optimum at (1600, 2 g)),
+    floquet_max 0.5, compression 0.1: every design has a stable "gait"."""
+    K, B = theta[:, 0], theta[:, 1]
+    n = len(K)
+    values = np.stack(
+        [-(((K - 1600) / 100) ** 2) - ((B - 0.002) / 0.001) ** 2, np.full(n, 0.5), np.full(n, 0.1)],
+        1,
+    )
+    jac = np.zeros((n, 3, 2))
+    jac[:, 0, 0], jac[:, 0, 1] = -2 * (K - 1600) / 100**2, -2 * (B - 0.002) / 0.001**2
+    z = np.zeros((n, 6))
+    z[:, 0], z[:, 1] = K / 1000, B * 100
+    dz = np.zeros((n, 6, 2))
+    dz[:, 0, 0], dz[:, 1, 1] = 1e-3, 100.0
+    status = np.full(n, gait_mod.CONVERGED)
+    return opt.Probe(status, [gait_mod.status_name(s) for s in status], values, jac, z, dz, {})
+
+
+def test_one_start_is_the_given_start_and_optimises():
+    problem = opt.DesignProblem(K_range=(1400.0, 1800.0), B_range=(0.0, 0.006))
+    starts = opt.default_starts(problem, 1, 1500.0, 0.001)
+    assert starts.shape == (1, 2) and tuple(starts[0]) == (1500.0, 0.001)
+    result = opt.optimise(problem, starts, opt.OptimiserSettings(steps=60), probe=_bowl_probe)
+    assert result.best.K == pytest.approx(1600.0, abs=0.5)
+    assert result.best.B == pytest.approx(0.002, abs=5e-6)
+
+
+# -- 2 and 3. run folders: checked first, written whole ----------------------------------
+
+
+def test_a_folder_that_cannot_be_created_is_refused_before_computing(tmp_path, capsys, monkeypatch):
+    def no_computing(*args, **kwargs):
+        raise AssertionError("computed before the folder was checked")
+
+    monkeypatch.setattr(tr, "analyse_translational", no_computing)
+    monkeypatch.setattr(simulate, "simulate", no_computing)
+    blocker = tmp_path / "f"
+    blocker.write_text("x\n")
+    for argv in (
+        ["translational", "--out", str(blocker)],
+        ["translational", "--out", str(blocker / "sub")],
+        ["simulate", "--steps", "2", "--out", str(blocker)],
+    ):
+        assert main(argv) == 2, argv
+        captured = capsys.readouterr()
+        line = _one_line(captured.err)
+        assert line.startswith("inerjax: error: ") and str(blocker) in line
+        assert captured.out == ""
+    assert blocker.read_text() == "x\n"
+
+
+def test_a_folder_where_a_file_should_be_is_refused_before_computing(tmp_path, capsys, monkeypatch):
+    # The issue's reproduction: mkdir -p D/steps.csv; inerjax simulate --steps 2 --out D
+    monkeypatch.setattr(simulate, "simulate", lambda *a, **k: pytest.fail("computed"))
+    folder = tmp_path / "D"
+    (folder / "steps.csv").mkdir(parents=True)
+    assert main(["simulate", "--steps", "2", "--out", str(folder)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "steps.csv is a folder" in line and str(folder) in line
+    assert _listing(folder) == ["steps.csv"]  # no config.json left behind
+
+
+def test_optimise_checks_its_folder_before_computing(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(opt, "model_probe", lambda *a, **k: pytest.fail("computed"))
+    blocker = tmp_path / "f"
+    blocker.write_text("x\n")
+    argv = ["optimise", "--starts", "2", "--steps", "1", "--grid", "0", "--map", "0"]
+    assert main([*argv, "--out", str(blocker)]) == 2
+    assert str(blocker) in _one_line(capsys.readouterr().err)
+
+
+def test_sweep_checks_its_folder_before_computing(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(sweep, "run_sweep", lambda *a, **k: pytest.fail("computed"))
+    folder = tmp_path / "S"
+    (folder / "boundary.csv").mkdir(parents=True)
+    assert main(["sweep", "--K", "1500", "--B", "0", "--out", str(folder)]) == 2
+    assert "boundary.csv is a folder" in _one_line(capsys.readouterr().err)
+
+
+def _fake_sweep(block: Path | None = None):
+    """A stand-in for ``sweep.run_sweep`` that writes what it writes (config.json with
+    the spec, state/, sweep.csv, boundary.csv) for a grid of pending designs, without
+    solving; then puts a folder at ``block``."""
+
+    def run_sweep(spec, out=None, progress=None, config=None):
+        chunk = sweep._Chunk(np.asarray(spec.K), len(spec.B))
+        result = sweep._assemble(spec, [chunk], {}, True, {"elapsed_s": 0.0})
+        if out is not None:
+            (out / "state").mkdir(exist_ok=True)
+            chunk.save(out / "state" / "chunk_0000.npz")
+            cfg = {**(config or {}), "command": "sweep", "sweep": spec.record()}
+            rundir.write_json(out / "config.json", cfg)
+            sweep.write_sweep_csv(result, out / "sweep.csv")
+            sweep.write_boundary_csv(result, out / "boundary.csv")
+        if block is not None:
+            block.mkdir()
+        return result
+
+    return run_sweep
+
+
+def test_sweep_writes_its_config_and_figures_through_the_run_folder(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "S"
+    monkeypatch.setattr(sweep, "run_sweep", _fake_sweep())
+    argv = ["sweep", "--K", "1500", "1510", "--B", "0", "0.001", "--out", str(out)]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    assert captured.out.splitlines()[-1] == (
+        f"wrote {out}/: config.json sweep.csv boundary.csv speed.png step_length.png "
+        "step_time.png floquet_max.png"
+    )
+    config = json.loads((out / "config.json").read_text())
+    assert config["sweep"]["K"] == [1500.0, 1510.0] and config["force"] is False
+    assert config["result"]["designs"] == 4 and len(config["runs"]) == 1
+    assert not [p for p in out.rglob(".*tmp*")]
+
+    # The folder changes under the run: the summary is printed, the error says what.
+    out = tmp_path / "S2"
+    monkeypatch.setattr(sweep, "run_sweep", _fake_sweep(block=out / "step_time.png"))
+    assert main([*argv[:-1], str(out), "--json"]) == 1
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["designs"] == 4
+    line = _one_line(captured.err)
+    assert "step_time.png is a folder" in line
+    assert "written: sweep.csv boundary.csv state/; not written: config.json speed.png" in line
+
+
+def _block_after_computing(monkeypatch, module, name, target: Path):
+    """Run ``module.name`` and then put a folder where the run writes ``target``: the
+    folder changed under the run, so writing at the end fails."""
+    real = getattr(module, name)
+
+    def computed_then_blocked(*args, **kwargs):
+        value = real(*args, **kwargs)
+        target.mkdir(parents=True)
+        return value
+
+    monkeypatch.setattr(module, name, computed_then_blocked)
+
+
+def test_translational_prints_its_result_when_writing_fails(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "run"
+    _block_after_computing(monkeypatch, tr, "analyse_translational", out / "results.json")
+    assert main(["translational", "--json", "--out", str(out)]) == 1
+    captured = capsys.readouterr()
+    data = json.loads(captured.out)  # the result, computed, is not lost
+    assert [c["name"] for c in data["conditions"]] == list(tr.PAPER_CONDITIONS)
+    line = _one_line(captured.err)
+    assert "results.json is a folder" in line and "written: none" in line
+    assert "not written: " + " ".join(TRANSLATIONAL_FILES) in line
+    assert _listing(out) == ["results.json"]  # no partial run folder, no temporary file
+
+
+def test_simulate_prints_its_summary_when_writing_fails(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "run"
+    _block_after_computing(monkeypatch, simulate, "simulate", out / "speed.png")
+    assert main(["simulate", "--steps", "2", "--out", str(out)]) == 1
+    captured = capsys.readouterr()
+    assert captured.out.startswith("simulate: 2 of 2 steps completed, status: ok")
+    assert "wrote" not in captured.out
+    line = _one_line(captured.err)
+    assert "speed.png is a folder" in line and "written: none" in line
+    assert "not written: config.json steps.csv trajectory.png speed.png animation.gif" in line
+    assert _listing(out) == ["speed.png"]
+
+
+def test_a_failure_while_staging_writes_nothing(tmp_path, capsys, monkeypatch):
+    from inerjax import plots
+
+    def disk_full(result, path):
+        raise OSError(28, "No space left on device", str(path))
+
+    monkeypatch.setattr(plots, "plot_translational_sweep", disk_full)
+    out = tmp_path / "run"
+    assert main(["translational", "--out", str(out)]) == 1
+    captured = capsys.readouterr()
+    assert "Normal" in captured.out and "wrote" not in captured.out
+    line = _one_line(captured.err)
+    assert "No space left on device" in line and "written: none" in line
+    assert _listing(out) == []
+
+
+def test_a_failure_while_renaming_names_what_was_written(tmp_path, monkeypatch):
+    real = os.replace
+
+    def replace(src, dst):
+        if Path(dst).name == "b.csv":
+            raise OSError(5, "Input/output error", str(dst))
+        return real(src, dst)
+
+    folder = rundir.RunFolder(tmp_path / "run", ["a.json", "b.csv", "c.txt"])
+    monkeypatch.setattr(rundir.os, "replace", replace)
+
+    def stage(run):
+        run.json("a.json", {"x": 1})
+        run.csv("b.csv", ["k", "v"], [[1, 2.5]])
+        run.text("c.txt", "hello\n")
+
+    with pytest.raises(rundir.WriteError) as info:
+        folder.save(stage)
+    err = info.value
+    assert err.written == ["a.json", "c.txt"] and err.not_written == ["b.csv"]
+    assert "written: a.json c.txt; not written: b.csv" in str(err)
+    assert _listing(tmp_path / "run") == ["a.json", "c.txt"]  # no temporary file left
+
+
+def test_atomic_writes_use_unique_temporary_names_in_the_folder(tmp_path):
+    a, b = rundir.temporary_path(tmp_path / "x.npz"), rundir.temporary_path(tmp_path / "x.npz")
+    assert a != b and a.parent == tmp_path and a.suffix == ".npz"
+    assert f".{os.getpid()}." in a.name
+    rundir.savez(tmp_path / "x.npz", v=np.arange(3))
+    with np.load(tmp_path / "x.npz") as f:
+        np.testing.assert_array_equal(f["v"], np.arange(3))
+    rundir.write_csv(tmp_path / "t.csv", ["a", "b"], ([i, 2 * i] for i in range(3)))
+    assert (tmp_path / "t.csv").read_bytes() == b"a,b\r\n0,0\r\n1,2\r\n2,4\r\n"
+    assert _listing(tmp_path) == ["t.csv", "x.npz"]
+
+
+def test_concurrent_writers_of_one_file_leave_it_whole(tmp_path):
+    path = tmp_path / "config.json"
+    texts = [json.dumps({"writer": w, "pad": "x" * 200_000}) for w in range(4)]
+    seen, stop = set(), threading.Event()
+
+    def write(text):
+        for _ in range(20):
+            rundir.write_text(path, text)
+
+    def read():
+        while not stop.is_set():
+            if path.exists():
+                seen.add(path.read_text())
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    writers = [threading.Thread(target=write, args=(t,)) for t in texts]
+    for w in writers:
+        w.start()
+    for w in writers:
+        w.join()
+    stop.set()
+    reader.join()
+    assert seen <= set(texts) and path.read_text() in texts
+    assert _listing(tmp_path) == ["config.json"]
+
+
+def test_sweep_temporary_files_are_unique_per_process(tmp_path):
+    # The fixed temporary names of before (another process's write in progress, here a
+    # folder in the way) no longer collide with this process's writes.
+    spec = sweep.SweepSpec(K=(1500.0, 1510.0), B=(0.0, 0.001))
+    state = tmp_path / "state"
+    (state / "chunk_0000.npz.tmp.npz").mkdir(parents=True)
+    (tmp_path / "sweep.csv.tmp").mkdir()
+    (tmp_path / "boundary.csv.tmp").mkdir()
+    chunk = sweep._Chunk(np.asarray(spec.K), len(spec.B))
+    chunk.save(state / "chunk_0000.npz")
+    again = sweep._Chunk.load(state / "chunk_0000.npz", np.asarray(spec.K), len(spec.B))
+    np.testing.assert_array_equal(again.a["line_K"], spec.K)
+    result = sweep._assemble(spec, [chunk], {}, False, {})
+    sweep.write_sweep_csv(result, tmp_path / "sweep.csv")
+    sweep.write_boundary_csv(result, tmp_path / "boundary.csv")
+    header = (tmp_path / "sweep.csv").read_text().splitlines()[0]
+    assert header == ",".join(sweep.SWEEP_COLUMNS)
+    assert not [p for p in tmp_path.rglob(".*tmp*")]
+
+
+# -- 4. jobs that cannot finish ----------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragments"),
+    [
+        (["sweep", "--K", "1:2000:3163", "--B", "0:0.004:3163"],
+         ["10,004,569 designs", "more than the 24 h limit"]),
+        (["sweep", "--K", "1:2000:100000000", "--B", "0:0.004:41"],
+         ["4,100,000,000 designs", "more than the 24 h limit"]),
+        (["sweep", "--K", "1500", "1525", "1550", "--B", "0:0.004:41", "--max-dK", "1e-6"],
+         ["123 designs", "150,000,123 gait solves"]),
+        (["optimise", "--starts", "100000000"], ["100,000,000 starts"]),
+        (["optimise", "--grid", "100000"], ["a 100,000 x 100,000 grid"]),
+        (["optimise", "--map", "100000"], ["a 100,000 x 100,000 map"]),
+        (["simulate", "--steps", "100000000"], ["100,000,000 steps", "more than the 24 h"]),
+        (["translational", "--t-end", "1e7"], ["10,000,000,001 time samples"]),
+    ],
+)  # fmt: skip
+def test_jobs_that_cannot_finish_are_refused_at_once(
+    argv, fragments, tmp_path, capsys, monkeypatch
+):
+    def no_building(*args, **kwargs):
+        raise AssertionError("built or computed before the estimate")
+
+    # Refused before the grid (unless the step rule needs it), the starts or anything
+    # else is built.
+    if "--max-dK" not in argv:
+        monkeypatch.setattr(sweep, "parse_grid", no_building)
+    monkeypatch.setattr(sweep, "run_sweep", no_building)
+    monkeypatch.setattr(opt, "default_starts", no_building)
+    monkeypatch.setattr(simulate, "simulate", no_building)
+    monkeypatch.setattr(tr, "analyse_translational", no_building)
+    out = tmp_path / "run"
+    assert main([*argv, "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    line = _one_line(captured.err)
+    assert line.startswith(f"inerjax: error: {argv[0]}: ") and "on this machine" in line
+    assert "--force" in line and all(f in line for f in fragments), line
+    assert captured.out == "" and not out.exists()
+
+
+def test_force_runs_a_job_over_the_limits_and_says_so(tmp_path, capsys, monkeypatch):
+    class Ran(Exception):
+        pass
+
+    def ran(*args, **kwargs):
+        raise Ran
+
+    monkeypatch.setattr(simulate, "simulate", ran)
+    with pytest.raises(Ran):
+        main(["simulate", "--steps", "100000000", "--force", "--no-write"])
+    line = _one_line(capsys.readouterr().err)
+    assert line.startswith("simulate: estimate: 100,000,000 steps, about")
+    assert "run because of --force" in line
+
+
+def test_estimates_and_limits():
+    # A long job prints its estimate; a short one nothing; memory is a limit too.
+    stream = io.StringIO()
+    budget.check("simulate", budget.simulate_estimate(100_000), stream=stream, memory=10**11)
+    assert stream.getvalue().startswith("simulate: estimate: 100,000 steps, about 10 min on")
+    stream = io.StringIO()
+    budget.check("simulate", budget.simulate_estimate(150), stream=stream, memory=10**11)
+    assert stream.getvalue() == ""
+    with pytest.raises(budget.JobTooLarge, match="more memory than this machine's 100 MB"):
+        budget.check("simulate", budget.simulate_estimate(150), memory=10**8)
+    assert budget.machine_memory() > 10**8
+    # The grid is counted from its tokens; malformed tokens count one (parse_grid says why).
+    assert budget.grid_count(["1:2:100000000", "5", "0:1:x"]) == 100_000_002
+    # The step rule: |K - anchor| / max_dK steps in K at B = 0, then one a B column.
+    est = budget.sweep_estimate([1500.0, 1525.0, 1550.0], np.linspace(0, 0.004, 41))
+    assert est.what.startswith("123 designs (3 K x 41 B), 138 gait solves")  # (1 + 5 + 40) x 3
+    assert est.at_least and "at least" in est.describe()
+    default = budget.optimise_estimate(4, 40, 7, 13)
+    assert 60 < default.seconds < 600  # the default job: about 3 minutes after compiling
+
+
+def test_chunked_rollout_equals_one_scan_and_reports_progress():
+    p = Params()
+    for params in (p, p.replace(K=800.0)):  # one that runs, one that scuffs in step 3
+        whole = simulate.simulate(params, steps=20)
+        calls = []
+        parts = simulate.simulate(
+            params, steps=20, chunk=7, progress=lambda done, n, seen=calls: seen.append((done, n))
+        )
+        assert calls == [(7, 20), (14, 20), (20, 20)]
+        assert parts.states.shape == whole.states.shape == (21, 6)
+        np.testing.assert_array_equal(parts.states, whole.states)
+        for a, b in zip(jax.tree.leaves(parts.info), jax.tree.leaves(whole.info)):
+            np.testing.assert_array_equal(a, b)
+        assert int(parts.completed) == int(whole.completed)
+        assert int(parts.status) == int(whole.status)
+
+
+# -- 5. float64 ---------------------------------------------------------------------------
+
+
+def test_without_float64_the_library_refuses_clearly():
+    code = (
+        "import jax, inerjax\n"
+        "from inerjax import sweep, translational as tr\n"
+        "assert not jax.config.jax_enable_x64\n"
+        "calls = [lambda: inerjax.simulate(inerjax.Params(), steps=2),\n"
+        "         lambda: tr.closed_form(tr.PAPER_CONDITIONS['Normal'], 0.1),\n"
+        "         lambda: tr.analyse_translational(),\n"
+        "         lambda: sweep.run_sweep(sweep.SweepSpec(K=(1500.0,), B=(0.0,)))]\n"
+        "for call in calls:\n"
+        "    try:\n"
+        "        call()\n"
+        "    except RuntimeError as err:\n"
+        "        print(err)\n"
+        "    else:\n"
+        "        print('computed in float32')\n"
+    )
+    env = {**os.environ, "JAX_ENABLE_X64": "0"}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.strip().splitlines()
+    assert len(lines) == 4 and all(line.startswith("inerjax needs float64") for line in lines)
+    assert "jax.config.update('jax_enable_x64', True)" in lines[0]
+
+
+# -- 6. Params.from_vector -------------------------------------------------------------------
+
+
+def test_from_vector_validates_concrete_values_and_not_traced_ones():
+    v = Params().as_vector()
+    with pytest.raises(ValueError, match="K must be > 0"):
+        Params.from_vector(v.at[3].set(-5.0))
+    with pytest.raises(ValueError, match="m1 must be finite"):
+        Params.from_vector(np.full(12, np.nan))
+    p = Params.from_vector(v.at[3].set(1525.0))
+    assert float(p.K) == 1525.0 and p.K.dtype == jnp.float64
+    # Traced values cannot be validated: taken as they are (a solver marks them).
+    K = jax.jit(lambda w: Params.from_vector(w).K)(v.at[3].set(-5.0))
+    assert float(K) == -5.0
+
+
+# -- 7. the compilation cache -------------------------------------------------------------
+
+_CACHE_RUN = """
+import json, warnings
+import jax
+from inerjax import cli
+jax.config.update("jax_enable_x64", True)
+cli._enable_compilation_cache()
+import jax.numpy as jnp
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    jax.jit(lambda x: jnp.sin(x) * 2.5 + jnp.cos(x) ** 3)(jnp.ones(5)).block_until_ready()
+print(json.dumps([str(w.message) for w in caught]))
+"""
+
+
+def test_a_damaged_compilation_cache_entry_is_repaired(tmp_path):
+    env = {
+        **os.environ,
+        "JAX_COMPILATION_CACHE_DIR": str(tmp_path),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+    }
+
+    def run() -> list[str]:
+        done = subprocess.run(
+            [sys.executable, "-c", _CACHE_RUN], capture_output=True, text=True, env=env
+        )
+        assert done.returncode == 0, done.stderr
+        return json.loads(done.stdout.strip().splitlines()[-1])
+
+    assert run() == []
+    (entry,) = tmp_path.glob("jit__lambda-*-cache")
+    size = entry.stat().st_size
+    with entry.open("r+b") as f:  # truncate -s 100
+        f.truncate(100)
+    warned = run()
+    assert any("Error reading persistent compilation cache entry" in w for w in warned)
+    assert any("removed the damaged compilation cache entry" in w for w in warned)
+    assert entry.stat().st_size == size  # written again by that run's compilation
+    assert run() == []  # and read back cleanly
+
+
+# -- small: negative numbers as values ---------------------------------------------------------
+
+
+def test_negative_numbers_parse_as_values():
+    from inerjax.cli import build_parser
+
+    parser = build_parser()
+    args = parser.parse_args(["gait", "--K", "-inf", "--B", "-1e-3", "--slope", "-NaN"])
+    assert args.K == -np.inf and args.B == -1e-3 and np.isnan(args.slope)
+    args = parser.parse_args(["sweep", "--K", "1500", "-inf", "-1e3", "--B", "0"])
+    assert args.K == ["1500", "-inf", "-1e3"]
+    args = parser.parse_args(["optimise", "--K-range", "-inf", "-.5e2"])
+    assert args.K_range == [-np.inf, -50.0]
+    with pytest.raises(SystemExit):  # an option is still an option
+        parser.parse_args(["gait", "--K", "--B"])
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["simulate", "--no-write", "--K", "-inf"], "K must be finite, got -inf"),
+        (["simulate", "--no-write", "--B", "-1e-3"], "B must be >= 0, got -0.001"),
+        (["sweep", "--no-write", "--K", "1500", "-inf", "--B", "0"], "K must be finite"),
+        (["optimise", "--no-write", "--K-range", "-inf", "1500"], "K_range must be finite"),
+    ],
+)
+def test_negative_infinity_is_refused_as_a_bad_value(argv, message, capsys):
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    line = _one_line(captured.err)
+    assert message in line and "expected one argument" not in line
+    assert captured.out == ""
