@@ -3,7 +3,9 @@
     python benchmarks/step_map.py [--designs 64 256] [--repeat 3]
 
 Prints one line per batch size: per-design time of the step map, of the map with its
-forward-mode Jacobian (what each Newton iteration costs), and the compile times.
+forward-mode Jacobian in z (``jax.jacfwd`` of :func:`inerjax.hybrid.step_map`, the value
+as aux: about what each Newton evaluation of the engine costs, which adds the K and B
+columns), and the compile times.
 """
 
 from __future__ import annotations
@@ -18,7 +20,6 @@ import jax.numpy as jnp
 jax.config.update("jax_enable_x64", True)
 
 from inerjax import hybrid  # noqa: E402
-from inerjax.gait import _evaluate  # noqa: E402
 from inerjax.params import Settings, batch_params  # noqa: E402
 
 
@@ -41,7 +42,15 @@ def main() -> None:
     args = ap.parse_args()
     settings = Settings()
     step = jax.jit(jax.vmap(lambda z, p: hybrid.step_map(z, p, settings)))
-    jac = jax.jit(jax.vmap(lambda z, p: _evaluate(z, p, settings)))
+
+    def step_and_jacobian(z, p):
+        def f(x):
+            z_next, info = hybrid.step_map(x, p, settings)
+            return z_next, (z_next, info)
+
+        return jax.jacfwd(f, has_aux=True)(z)
+
+    jac = jax.jit(jax.vmap(step_and_jacobian))
     print(
         f"device: {jax.devices()[0].device_kind}, cores: {os.cpu_count()}, "
         f"load average: {os.getloadavg()[0]:.1f}, h = {settings.h} s"

@@ -21,3 +21,26 @@ jax.config.update(
     "jax_persistent_cache_min_compile_time_secs",
     float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]),
 )
+
+
+class TraceCounter:
+    """Counts the programs JAX traces (``jit`` tracing events) while it is active, by
+    function name: a second call of a jitted function with new values in the same
+    shapes must trace nothing."""
+
+    def __init__(self):
+        self.names: list[str] = []
+
+    def __call__(self, event: str, duration: float, **kwargs) -> None:
+        if event == "/jax/core/compile/jaxpr_trace_duration":
+            self.names.append(str(kwargs.get("fun_name", "")))
+
+    def __enter__(self) -> "TraceCounter":
+        jax.monitoring.register_event_duration_secs_listener(self)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        jax.monitoring.unregister_event_duration_listener(self)
+
+    def count(self, name: str) -> int:
+        return sum(n == name for n in self.names)

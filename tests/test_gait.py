@@ -128,18 +128,19 @@ def test_design_without_gait_reports_status_without_spoiling_neighbours(solved, 
     np.testing.assert_allclose(gk[[0, 2]], grads[0][[0, 1]], rtol=1e-12)
 
 
-def test_invalid_parameters_in_a_traced_batch_have_their_own_status():
-    # Concrete values are refused by Params; inside a traced batch they cannot be, and
-    # a NaN or negative mass gets "invalid parameter", not a physical failure.
-    vec = jnp.stack([Params().as_vector()] * 3)
-    vec = vec.at[1, 3].set(jnp.nan).at[2, 0].set(-1.0)  # K = NaN; m1 = -1
-    z0 = jnp.tile(hybrid.initial_state(jnp.float64), (3, 1))
-    sol = jax.jit(jax.vmap(lambda v, z: engine.solve_design(Params.from_vector(v), z, True)))(
-        vec, z0
-    )
+def test_invalid_parameters_in_a_batch_have_their_own_status(solved):
+    # Concrete Params refuse them; rows of a design matrix (traced in the program)
+    # cannot be checked on the way in, and a NaN or a negative mass gets "invalid
+    # parameter", not a physical failure, without spoiling its neighbour.
+    rows = np.stack([np.asarray(Params().as_vector())] * 3)
+    rows[1, 3] = np.nan  # K
+    rows[2, 0] = -1.0  # m1
+    sol = engine.solve_vectors(rows, floquet=False)
     status = np.asarray(sol.gait.status)
     assert status[0] == gait.CONVERGED
+    assert float(sol.gait.speed[0]) == pytest.approx(float(solved.speed[0]), rel=1e-12)
     assert list(status[1:]) == [gait.INVALID, gait.INVALID]
+    assert np.all(np.isnan(sol.gait.speed[1:])) and np.all(np.isnan(sol.dz[1:]))
     assert gait.status_name(gait.INVALID) == "invalid parameter"
 
 

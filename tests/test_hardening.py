@@ -387,6 +387,7 @@ def test_estimates_and_limits():
     assert 60 < default.seconds < 600  # the default job: about 3 minutes after compiling
 
 
+@pytest.mark.slow  # a notebook kernel, or several compiled rollouts
 def test_chunked_rollout_equals_one_scan_and_reports_progress():
     p = Params()
     for params in (p, p.replace(K=800.0)):  # one that runs, one that scuffs in step 3
@@ -415,7 +416,9 @@ def test_without_float64_the_library_refuses_clearly():
         "calls = [lambda: inerjax.simulate(inerjax.Params(), steps=2),\n"
         "         lambda: tr.closed_form(tr.PAPER_CONDITIONS['Normal'], 0.1),\n"
         "         lambda: tr.analyse_translational(),\n"
-        "         lambda: sweep.run_sweep(sweep.SweepSpec(K=(1500.0,), B=(0.0,)))]\n"
+        "         lambda: sweep.run_sweep(sweep.SweepSpec(K=(1500.0,), B=(0.0,))),\n"
+        "         lambda: inerjax.find_gait(inerjax.Params(K=1500.0, B=0.0)),\n"
+        "         lambda: inerjax.gait_gradients(inerjax.Params())]\n"
         "for call in calls:\n"
         "    try:\n"
         "        call()\n"
@@ -428,7 +431,7 @@ def test_without_float64_the_library_refuses_clearly():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert done.returncode == 0, done.stderr
     lines = done.stdout.strip().splitlines()
-    assert len(lines) == 4 and all(line.startswith("inerjax needs float64") for line in lines)
+    assert len(lines) == 6 and all(line.startswith("inerjax needs float64") for line in lines)
     assert "jax.config.update('jax_enable_x64', True)" in lines[0]
 
 

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import TraceCounter
 
 from inerjax import control, hybrid, model
 from inerjax.integrate import integrate
@@ -188,12 +189,14 @@ def test_vmap_over_designs_equals_single_designs(
     assert np.all(np.isfinite(z_next))
     # The designs differ: K and B change the step (the paper's Figs 7-15).
     assert np.ptp(info.stance_time) > 1e-3 and np.ptp(info.step_length) > 1e-3
-    for i in range(BATCH):
-        _, (_, z_single, info_single) = step_jacobian(burned_in, take(designs, i))
-        assert_same_step(take((z_next, info), i), (z_single, info_single))
-    # New values in the same shapes reuse the compiled functions.
-    assert batched_step._cache_size() == 1
-    assert step_jacobian._cache_size() == 1
+    # New values in the same shapes reuse the compiled functions: after the first
+    # design, nothing is traced again.
+    step_jacobian(burned_in, take(designs, 0))
+    with TraceCounter() as traces:
+        for i in range(BATCH):
+            _, (_, z_single, info_single) = step_jacobian(burned_in, take(designs, i))
+            assert_same_step(take((z_next, info), i), (z_single, info_single))
+    assert traces.names == []
 
 
 @jax.jit

@@ -458,13 +458,13 @@ def test_params_changes_do_not_recompile():
     f_jit = jax.jit(f)
     q, qd = jnp.asarray([0.1, 0.0, 0.7, 0.0, 0.2]), jnp.ones(5)
     values = [f_jit(q, qd, Params(K=k, B=b, slope=s)) for k, b, s in [(1500, 0, 0), (900, 2, 0.1)]]
-    assert len(traces) == 1 and f_jit._cache_size() == 1
+    assert len(traces) == 1
     assert float(values[0]) != float(values[1])
 
     batched = jax.jit(jax.vmap(f, (None, None, 0)))
     batched(q, qd, batch_params(K=[1000.0, 2000.0], B=[0.0, 0.1]))
     batched(q, qd, batch_params(K=[500.0, 700.0], m2=[3.0, 4.0]))
-    assert len(traces) == 2 and batched._cache_size() == 1
+    assert len(traces) == 2
 
 
 def test_params_is_a_pytree_of_float_leaves():

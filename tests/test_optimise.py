@@ -4,8 +4,8 @@ margin (checked against an independent root-find, a fresh re-solve from the pape
 initial state and a coarse grid), the command line, and the notebook.
 
 Compilation dominates: every real-model evaluation in this module (and in the CLI run
-and the notebook's kernel, through the persistent cache) goes through one compiled
-program, ``evaluate_designs`` on batches of ``BATCH`` designs.
+and the notebook's kernel, through the persistent cache) goes through the gait
+engine's one compiled program (:mod:`inerjax.engine`), shared with the other modules.
 """
 
 import csv
@@ -173,7 +173,18 @@ def test_real_model_optimum_beats_a_coarse_grid(small_problem, probe, small_resu
     assert small_result.best.speed >= bf[2]
     # The grid's feasible points really are feasible, and the others say why not.
     assert np.all(grid.floquet_max[grid.feasible] <= small_problem.margin)
-    assert all(str(r) for r in grid.reason[~grid.feasible])
+    # Each infeasible point is explained: no gait (its status says why), or a gait that
+    # breaks the margin or the compression limit.
+    for i, j in zip(*np.nonzero(~grid.feasible)):
+        if grid.status[i, j] == gait.CONVERGED:
+            assert (
+                grid.floquet_max[i, j] > small_problem.margin
+                or grid.max_compression[i, j] > small_problem.max_compression
+            )
+        else:
+            assert grid.reason[i, j] != "converged" and grid.reason[i, j].split(":")[0] in {
+                "no gait", "step failure", "not converged", "invalid parameter"
+            }  # fmt: skip
 
 
 def test_history_follows_the_branch(small_result):
@@ -210,7 +221,12 @@ def test_cli_writes_the_run_folder(small_result, tmp_path, capsys):
                  "paths.png", "progress.png"):  # fmt: skip
         assert (cli_run / name).stat().st_size > 0, name
     assert json.loads((cli_run / "result.json").read_text()) == summary
-    assert summary["found"] and summary["best"]["K"] <= 1550.0
+    # The reported best is the fastest feasible accepted row of the history.
+    assert summary["found"]
+    with (cli_run / "history.csv").open() as f:
+        feasible = [r for r in csv.DictReader(f) if r["feasible"] == "True"]
+    assert feasible and summary["best"]["speed"] == max(float(r["speed"]) for r in feasible)
+    assert summary["best"]["floquet_max"] <= 0.99
     assert set(summary["constraints"]) >= {"stability", "compression", "active"}
     assert summary["reevaluation"]["fresh"]["status"] == "converged"
     assert summary["grid"]["shape"] == [2, 2]
@@ -236,6 +252,7 @@ def test_cli_refuses_bad_arguments(args, message, capsys):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.slow  # a notebook kernel, or several compiled rollouts
 def test_notebook_runs_a_small_optimisation(small_result, tmp_path):
     import nbformat
     from nbclient import NotebookClient

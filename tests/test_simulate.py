@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import TraceCounter
 from PIL import Image
 
 from inerjax import (
@@ -29,7 +30,6 @@ from inerjax import (
 from inerjax.cli import main
 from inerjax.hybrid import OK, SCUFF, STATUS_NAMES
 from inerjax.model import hip_position
-from inerjax.simulate import _simulate
 from inerjax.params import Settings
 
 STEPS = 20
@@ -136,10 +136,10 @@ def test_a_failure_ends_the_rollout_and_keeps_the_steps_before(failed):
 
 
 def test_new_values_do_not_recompile(rollout, params):
-    before = _simulate._cache_size()
-    r = simulate(params.replace(K=1510.0, B=0.0, slope=0.009), steps=STEPS)
-    simulate(params, steps=STEPS, z0=rollout.states[-1])
-    assert _simulate._cache_size() == before
+    with TraceCounter() as traces:
+        r = simulate(params.replace(K=1510.0, B=0.0, slope=0.009), steps=STEPS)
+        simulate(params, steps=STEPS, z0=rollout.states[-1])
+    assert traces.names == []
     assert float(r.info.speed[0]) != float(rollout.info.speed[0])
 
 

@@ -3,11 +3,10 @@ differences, the stability boundary against a bisection on floquet_max, the fold
 ends a branch, resume after a kill, refused folders and grids, a grid where every
 design fails, sharding over four devices, and the notebook.
 
-Compilation dominates (minutes for the batched solver with its tangents on a 2-core
-CPU): every sweep here has three K lines, so that one compiled program
-(``sweep._solve_batch`` on a batch of 3) serves them all, and each sweep runs once per
-module (module-scoped fixtures). The four-device check runs in a subprocess (its own
-compilation) and is marked slow.
+Compilation dominates: every solve goes through the gait engine's one compiled program
+(:mod:`inerjax.engine`, shared with the other modules through the persistent cache),
+and each sweep runs once per module (module-scoped fixtures). The four-device check
+runs in a subprocess (its own compilation) and is marked slow.
 """
 
 import json
@@ -20,7 +19,7 @@ import jax
 import numpy as np
 import pytest
 
-from inerjax import cli, gait, sweep
+from inerjax import cli, engine, gait, sweep
 from inerjax.params import Params
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -286,7 +285,9 @@ def test_four_devices_give_the_same_results_as_one(tmp_path, small_result):
            "--out", str(out), "--no-figures"]  # fmt: skip
     subprocess.run(cmd, env=env, check=True, capture_output=True, timeout=1200)
     config = json.loads((out / "config.json").read_text())
-    assert config["devices"]["count"] == 4 and config["result"]["stats"]["batch_size"] == 4
+    # The engine's batch: DEFAULT_BATCH designs a device, sharded over the four devices.
+    assert config["devices"]["count"] == 4
+    assert config["result"]["stats"]["batch_size"] == 4 * engine.DEFAULT_BATCH
     rows = sweep.read_csv(out / "sweep.csv")
     assert [r["status"] for r in rows] == list(small_result.status.ravel())
     for column in ("speed", "step_length", "floquet_max", "dspeed_dK", "dspeed_dB"):
@@ -295,6 +296,7 @@ def test_four_devices_give_the_same_results_as_one(tmp_path, small_result):
         )
 
 
+@pytest.mark.slow  # a notebook kernel, or several compiled rollouts
 def test_notebook_walks_through_the_main_sweep(main_run, tmp_path):
     import nbformat
     from nbclient import NotebookClient

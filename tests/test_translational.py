@@ -57,8 +57,8 @@ def long_sweep():
 def test_closed_form_matches_numerical_integration(analysis):
     assert len(analysis.conditions) == 4 and len(analysis.sweep) == 4
     for r in (*analysis.conditions, *analysis.sweep):
-        assert r.max_error < 1e-8, r.name
-        assert np.max(np.abs(r.z - r.z_numerical)) == pytest.approx(r.max_error)
+        # The closed form (eq 26/27) against the 8th-order integration of eq 22.
+        assert np.max(np.abs(r.z - r.z_numerical)) < 1e-8, r.name
         assert np.max(np.abs(r.z)) > 0.06  # the motion is not trivially zero
 
 
@@ -124,7 +124,9 @@ def test_amplitudes_and_offsets(analysis):
     for r in analysis.conditions:
         c, p = r.characteristics, r.params
         assert c.amplitude == pytest.approx(p.M1 * p.g / p.K1, rel=1e-14)
-        assert c.offset == -c.amplitude < 0
+        # The offset is the static equilibrium, where the spring carries the weight
+        # (K1 z = -M1 g), whatever the inerter: it does not load the spring.
+        assert c.offset == pytest.approx(-p.M1 * p.g / p.K1, rel=1e-14)
         assert float(f"{c.amplitude:.4g}") == PAPER_AMPLITUDES[r.name]
         # z swings between 0 and 2 * offset.
         assert np.min(r.z) == pytest.approx(2 * c.offset, rel=1e-4)
@@ -271,7 +273,8 @@ def test_cli_json(capsys, tmp_path):
     for record in (*data["conditions"], *data["sweep"]):
         assert fields <= record.keys()
         assert record["max_error_vs_numerical"] < 1e-8
-        assert record["offset"] == -record["amplitude"]
+        g = 9.8  # the translational analysis's gravity
+        assert record["offset"] == pytest.approx(-record["M1"] * g / record["K1"], rel=1e-12)
     custom = data["conditions"][-1]
     assert custom["period"] == pytest.approx(2 * math.pi * math.sqrt(8.0 / 1500.0))
     assert not (tmp_path / "runs").exists()

@@ -78,7 +78,9 @@ def same_branch(
         jump = np.max(np.abs(z - guess), axis=1)
         ferr = np.zeros(n)
         if floquet_max is not None and floquet_predicted is not None:
-            ferr = np.where(np.isfinite(floquet_predicted), np.abs(floquet_max - floquet_predicted), 0)
+            ferr = np.where(
+                np.isfinite(floquet_predicted), np.abs(floquet_max - floquet_predicted), 0
+            )
         folded = np.isfinite(det_before) & (np.sign(det) != np.sign(det_before))
     jumped = ~(jump <= test.jump_tol) | ~(ferr <= test.floquet_tol)
     ok = converged & ~jumped & ~folded
@@ -97,7 +99,9 @@ def same_branch(
                 f"{test.floquet_tol:g})"
             )
         elif folded[i]:
-            reasons.append("a Floquet multiplier crossed +1 (det(I - P_z) changed sign: past a fold)")
+            reasons.append(
+                "a Floquet multiplier crossed +1 (det(I - P_z) changed sign: past a fold)"
+            )
         else:
             reasons.append(SAME_BRANCH)
     return ok, reasons

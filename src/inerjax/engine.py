@@ -48,7 +48,7 @@ import numpy as np
 
 from inerjax import exported, hybrid
 from inerjax.integrate import follow
-from inerjax.params import PARAM_FIELDS, Params, Settings, require_float64
+from inerjax.params import PAPER_VALUES, PARAM_FIELDS, Params, Settings, require_float64
 
 CONVERGED, NOT_CONVERGED, NO_GAIT, STEP_FAILURE, INVALID = range(5)
 GAIT_STATUS_NAMES = {
@@ -151,8 +151,10 @@ def with_leaves(p: Params, names: Sequence[str], theta) -> Params:
 
 
 def _theta(p: Params, names, dtype) -> jax.Array:
-    return jnp.stack([jnp.asarray(getattr(p, n), dtype) for n in names]) if names else (
-        jnp.zeros((0,), dtype)
+    return (
+        jnp.stack([jnp.asarray(getattr(p, n), dtype) for n in names])
+        if names
+        else (jnp.zeros((0,), dtype))
     )
 
 
@@ -378,7 +380,9 @@ def _newton(z0, p: Params, fresh, names, settings: Settings, opts: NewtonOptions
                 failed | unusable,
                 STEP_FAILURE,
                 jnp.where(
-                    stuck | bad_dir, NO_GAIT, jnp.where(it >= opts.max_iterations, NOT_CONVERGED, -1)
+                    stuck | bad_dir,
+                    NO_GAIT,
+                    jnp.where(it >= opts.max_iterations, NOT_CONVERGED, -1),
                 ),
             ),
         ).astype(jnp.int32)
@@ -439,6 +443,12 @@ def _gait(sol: _Newton, ok) -> Gait:
     )
 
 
+def _paper_leaves(p: Params) -> Params:
+    return jax.tree_util.tree_unflatten(
+        jax.tree_util.tree_structure(p), [PAPER_VALUES[n] for n in PARAM_FIELDS]
+    )
+
+
 def solve_design(
     p: Params,
     guess: jax.Array,
@@ -453,6 +463,11 @@ def solve_design(
     from the implicit rule). Invalid parameters (``valid_params``) give ``INVALID``."""
     p = jax.lax.stop_gradient(p)
     valid = valid_params(p)
+    # An invalid member solves the paper's design instead (a bounded cost: NaN or a
+    # negative mass could otherwise run every phase to its time-out) and reports INVALID.
+    p = jax.tree_util.tree_map(
+        lambda a, d: jnp.where(valid, a, jnp.asarray(d, a.dtype)), p, _paper_leaves(p)
+    )
     z0 = jnp.where(fresh, hybrid.initial_state(guess.dtype), guess)
     sol = _newton(jax.lax.stop_gradient(z0), p, fresh, names, settings, options)
     sol = sol._replace(status=jnp.where(valid, sol.status, INVALID).astype(jnp.int32))
@@ -601,9 +616,10 @@ class _Programs:
         if not kinds:
             return
         t0 = time.perf_counter()
-        cached = all(
-            exported.is_cached(self._name(k), *self._shapes(k)) for k in kinds
-        ) and len(self.devices) == 1
+        cached = (
+            all(exported.is_cached(self._name(k), *self._shapes(k)) for k in kinds)
+            and len(self.devices) == 1
+        )
         where = exported.cache_dir()
         report(
             "inerjax: "
@@ -616,6 +632,7 @@ class _Programs:
                 + (f"; kept in {where.parent}" if where else "; no compilation cache is set")
             )
         )
+
         def compile_(kind, lowered):
             t = time.perf_counter()
             compiled = lowered.compile()
@@ -731,9 +748,30 @@ def solve(
     ``doutputs`` is then NaN). Calls of any n reuse one compiled program a
     configuration: the designs are padded to ``batch`` a device, chunked and sharded
     over the local devices."""
+    return solve_vectors(
+        params_matrix(p), guess, fresh, names, settings, options, floquet=floquet, batch=batch
+    )
+
+
+def solve_vectors(
+    pm,
+    guess=None,
+    fresh=None,
+    names: Sequence[str] = DEFAULT_NAMES,
+    settings: Settings = Settings(),
+    options: NewtonOptions = NewtonOptions(),
+    floquet: bool = True,
+    batch: int = DEFAULT_BATCH,
+) -> Solution:
+    """:func:`solve` for designs given as rows of an (n, 12) matrix of the ``Params``
+    fields in ``PARAM_FIELDS`` order (sampled designs, say). Rows are not validated on
+    the host: a row outside the model's domain (``valid_params``: NaN, a negative mass)
+    gets the status ``INVALID``, and its neighbours are solved as usual."""
     require_float64()
     names = check_names(names)
-    pm = params_matrix(p)
+    pm = np.atleast_2d(np.asarray(pm, float))
+    if pm.ndim != 2 or pm.shape[1] != len(PARAM_FIELDS):
+        raise ValueError(f"a design matrix has {len(PARAM_FIELDS)} columns {PARAM_FIELDS}")
     n = pm.shape[0]
     if guess is None:
         guess = np.zeros((n, 6))
@@ -742,10 +780,17 @@ def solve(
     fresh = np.broadcast_to(np.asarray(False if fresh is None else fresh, bool), (n,))
     progs = programs(names, settings, int(batch))
     progs.build(floquet)
-    opts = jax.device_put(np.asarray(options, float), progs.replicated)
+    values = np.asarray(options, float)
+    opts = jax.make_array_from_callback(values.shape, progs.replicated, lambda idx: values[idx])
     parts = [
-        _solve_chunk(progs, pm[i : i + progs.size], guess[i : i + progs.size],
-                     fresh[i : i + progs.size], opts, floquet)  # fmt: skip
+        _solve_chunk(
+            progs,
+            pm[i : i + progs.size],
+            guess[i : i + progs.size],
+            fresh[i : i + progs.size],
+            opts,
+            floquet,
+        )  # fmt: skip
         for i in range(0, n, progs.size)
     ]
     cat = lambda *a: np.concatenate(a)  # noqa: E731
@@ -775,9 +820,7 @@ def _solve_chunk(progs: _Programs, pm, guess, fresh, opts, floquet: bool) -> Sol
 
 def first_design(sol: Solution) -> Solution:
     """The first design of a batch, without the batch axis."""
-    return Solution(
-        Gait(*[a[0] for a in sol.gait]), sol.names, sol.dz[0], sol.doutputs[0]
-    )
+    return Solution(Gait(*[a[0] for a in sol.gait]), sol.names, sol.dz[0], sol.doutputs[0])
 
 
 __all__ = [
@@ -798,4 +841,3 @@ __all__ = [
     "solve_design",
     "status_name",
 ]
-
