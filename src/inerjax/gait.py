@@ -25,8 +25,6 @@ returned without gradient (they are not differentiable where they collide).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -85,23 +83,14 @@ def default_guess(p: Params, settings: Settings = Settings(), steps: int = 30) -
 # -- the traceable solve, with its implicit derivative ---------------------------------
 
 
-class _Values(NamedTuple):
-    """The differentiable part of a Gait."""
-
-    z: jax.Array
-    speed: jax.Array
-    step_length: jax.Array
-    step_time: jax.Array
-    stance_time: jax.Array
-    flight_time: jax.Array
-    max_compression: jax.Array
-    floquet_max: jax.Array
+#: The Gait fields that carry the implicit derivative, in this order.
+_DIFFERENTIABLE = ("z", *GAIT_OUTPUTS, "floquet_max")
 
 
 def _make_values_fn(settings: Settings):
     @jax.custom_jvp
     def values(p: Params, g: Gait, jac):
-        return _Values(g.z, *[getattr(g, n) for n in GAIT_OUTPUTS], g.floquet_max)
+        return tuple(getattr(g, n) for n in _DIFFERENTIABLE)
 
     def values_jvp(primals, tangents):
         p, g, jac = primals
@@ -119,7 +108,7 @@ def _make_values_fn(settings: Settings):
         nan_mask = jnp.where(g.status == CONVERGED, 1.0, jnp.nan)
         t = jnp.stack([jnp.asarray(getattr(dp, n), g.z.dtype) for n in names]) * nan_mask
         tout = dout @ t
-        return out, _Values(dz @ t, *[tout[i] for i in range(len(GAIT_OUTPUTS))], drho @ t)
+        return out, (dz @ t, *[tout[i] for i in range(len(GAIT_OUTPUTS))], drho @ t)
 
     values.defjvp(values_jvp, symbolic_zeros=True)
     return values
@@ -140,7 +129,7 @@ def solve_gait(
     sol = engine.solve_design(p, z0, fresh, (), settings, options)
     g = jax.lax.stop_gradient(sol.gait)
     vals = _make_values_fn(settings)(p, g, jax.lax.stop_gradient(sol.jac))
-    return g._replace(**vals._asdict())
+    return g._replace(**dict(zip(_DIFFERENTIABLE, vals)))
 
 
 _solve_gait_jit = jax.jit(solve_gait, static_argnames=("settings", "options"))
