@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.extend
 import jax.numpy as jnp
 
 jax.config.update("jax_enable_x64", True)
@@ -39,7 +40,7 @@ def equations(jaxpr) -> int:
     n = 0
     for eqn in jaxpr.eqns:
         n += 1
-        for sub in jax.core.jaxprs_in_params(eqn.params):
+        for sub in jax.extend.core.jaxprs_in_params(eqn.params):
             n += equations(sub)
     return n
 
@@ -93,12 +94,10 @@ def main() -> None:
             p,
         ),
     ]
-    progs = engine._Programs(names, settings, args.batch, tuple(jax.devices()))  # noqa: SLF001
-    for kind, fn in (
-        ("solve", engine._solve_program(names, settings)),  # noqa: SLF001
-        ("floquet", engine._floquet_program(names, settings)),  # noqa: SLF001
-    ):
-        shapes = [jax.ShapeDtypeStruct(s.shape, s.dtype) for s in progs._shapes(kind)]  # noqa: SLF001
+    progs = engine.programs(names, settings, args.batch)
+    for kind in ("solve", "floquet"):
+        fn = engine.program_function(kind, names, settings)
+        shapes = [jax.ShapeDtypeStruct(s.shape, s.dtype) for s in progs.shapes(kind)]
         rows.append(profile(f"{kind} program, batch {args.batch}", fn, *shapes))
     t0 = time.perf_counter()
     progs.build(floquet=True)

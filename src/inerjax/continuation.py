@@ -6,7 +6,9 @@ Used by :mod:`inerjax.sweep` (natural-parameter continuation along K and B) and 
 :func:`inerjax.engine.solve`.
 
 - **Predictor**: the implicit tangent, ``z_guess = z* + dz*/dtheta dtheta``.
-- **Corrector**: Newton from that guess (the engine).
+- **Corrector**: Newton from that guess (the engine); :func:`walk` steps a batch of
+  branches along paths in parameter space, halving rejected steps, and ends a branch
+  where a step of the resolution fails.
 - **The same branch** (:func:`same_branch`): the corrected gait converged, it lies
   within ``jump_tol`` of the prediction (``max |z* - z_guess|``), its ``floquet_max``
   within ``floquet_tol`` of the linear prediction (when one is given), and
@@ -105,6 +107,88 @@ def same_branch(
         else:
             reasons.append(SAME_BRANCH)
     return ok, reasons
+
+
+def _scatter(values, rows: np.ndarray, n: int) -> np.ndarray:
+    """``values`` of the ``rows`` of a batch of ``n``; the other rows NaN (0, False, "")."""
+    v = np.asarray(values)
+    fill = {"f": np.nan, "c": np.nan, "b": False, "O": ""}.get(v.dtype.kind, 0)
+    out = np.full((n, *v.shape[1:]), fill, dtype=v.dtype)
+    out[rows] = v
+    return out
+
+
+#: ``solve(theta (m, k), guess (m, 6)) -> dict`` of host arrays with at least "status",
+#: "step_status", "z", "dz" (m, 6, k) and "det" (the fold indicator).
+PathSolve = Callable[[np.ndarray, np.ndarray], dict[str, np.ndarray]]
+
+
+def walk(
+    solve: PathSolve,
+    theta: np.ndarray,
+    target: np.ndarray,
+    z: np.ndarray,
+    dz: np.ndarray,
+    det: np.ndarray,
+    alive: np.ndarray,
+    max_step: np.ndarray,
+    resolution: np.ndarray,
+    test: BranchTest,
+    accept: Callable[[np.ndarray, np.ndarray, dict[str, np.ndarray]], None],
+    end: Callable[[np.ndarray, np.ndarray, np.ndarray], None],
+) -> None:
+    """Natural-parameter continuation of a batch of branches along straight paths in
+    parameter space, from ``theta`` (n, k), where each gait ``z`` (with its tangent ``dz``
+    (n, 6, k) and fold indicator ``det``) is known, to ``target`` (n, k).
+
+    Each step is at most ``max_step`` (k,) in every parameter: predicted along the
+    tangent (:func:`predict`), corrected by ``solve`` (only the branches still on their
+    way are solved) and accepted by :func:`same_branch`. An accepted step doubles the
+    next (up to the first step's length); a rejected one is halved and retried from the
+    last gait. A branch whose rejected step is no longer than ``resolution`` (k,) in
+    every parameter ends there. ``accept(ok (n,), theta_trial, sol)`` is called after
+    every batch of trials (``sol`` scattered to the n branches), ``end(mask, reasons,
+    theta_trial)`` when branches end, with the reason."""
+    theta, z, dz, det = (np.array(a, dtype=float) for a in (theta, z, dz, det))
+    start, delta = theta.copy(), np.asarray(target, float) - theta
+    n = theta.shape[0]
+    need = np.max(np.abs(delta) / np.asarray(max_step, float), axis=1)
+    active = np.asarray(alive, bool) & (need > 0)
+    ds_max = 1.0 / np.maximum(np.ceil(need - 1e-9), 1.0)
+    ds = ds_max.copy()
+    s = np.zeros(n)
+    while active.any():
+        s_try = np.minimum(1.0, s + ds)
+        trial = np.where((s_try >= 1.0)[:, None], target, start + s_try[:, None] * delta)
+        trial = np.where(active[:, None], trial, theta)
+        guess = predict(z, dz, trial - theta)
+        live = np.flatnonzero(active)
+        sub = solve(trial[live], guess[live])
+        sol = {k: _scatter(v, live, n) for k, v in sub.items()}
+        on_branch, why_live = same_branch(test, sub["status"], sub["z"], guess[live],
+                                          sub["det"], det[live])  # fmt: skip
+        ok = _scatter(on_branch, live, n)
+        why = _scatter(np.array(why_live, dtype=object), live, n)
+        accept(ok, trial, sol)
+        theta = np.where(ok[:, None], trial, theta)
+        z = np.where(ok[:, None], sol["z"], z)
+        dz = np.where(ok[:, None, None], sol["dz"], dz)
+        det = np.where(ok, sol["det"], det)
+        s = np.where(ok, s_try, s)
+        ds = np.where(ok, np.minimum(2.0 * ds, ds_max), ds)
+        active &= ~(ok & (s >= 1.0))
+        rejected = active & ~ok
+        # The branch ends where a step no longer than the resolution fails.
+        tried = s_try - s
+        tiny = rejected & np.all(tried[:, None] * np.abs(delta) <= resolution, axis=1)
+        ds = np.where(rejected, 0.5 * tried, ds)
+        if tiny.any():
+            reasons = np.array(
+                [why[i] or engine.status_name(sol["status"][i], sol["step_status"][i])
+                 for i in range(n)], dtype="<U400",
+            )  # fmt: skip
+            end(tiny, reasons, trial)
+            active &= ~tiny
 
 
 def is_fold(floquet: np.ndarray) -> tuple[bool, complex]:

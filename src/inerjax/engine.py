@@ -549,6 +549,16 @@ def _floquet_program(names, settings) -> Callable:
     return program
 
 
+def program_function(kind: str, names, settings: Settings) -> Callable:
+    """The un-jitted batched function of the program ``kind``, "solve" or "floquet"
+    (arrays in, a flat tuple of arrays out; for profiling and export)."""
+    if kind == "solve":
+        return _solve_program(names, settings)
+    if kind == "floquet":
+        return _floquet_program(names, settings)
+    raise ValueError(f"no engine program {kind!r}; choose 'solve' or 'floquet'")
+
+
 def _report(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
@@ -573,7 +583,8 @@ class _Programs:
         self.builds = 0  # programs built (traced or read, then compiled or loaded)
         self.timings: dict[str, float] = {}  # seconds: trace and compile per program
 
-    def _shapes(self, kind: str):
+    def shapes(self, kind: str):
+        """The argument shapes of the program ``kind`` ("solve" or "floquet")."""
         f64, n, k = jnp.result_type(float), self.size, len(self.names)
         s = lambda *shape, dtype=f64: jax.ShapeDtypeStruct(  # noqa: E731
             (n, *shape), dtype, sharding=self.sharding
@@ -592,12 +603,8 @@ class _Programs:
         )
 
     def _lower(self, kind: str):
-        fn = (
-            _solve_program(self.names, self.settings)
-            if kind == "solve"
-            else _floquet_program(self.names, self.settings)
-        )
-        shapes = self._shapes(kind)
+        fn = program_function(kind, self.names, self.settings)
+        shapes = self.shapes(kind)
         # The traced program on disk where possible (one device: jax.export).
         if len(self.devices) == 1 and exported.cache_dir() is not None:
             exp, traced = exported.load_or_export(self._name(kind), fn, *shapes)
@@ -617,7 +624,7 @@ class _Programs:
             return
         t0 = time.perf_counter()
         cached = (
-            all(exported.is_cached(self._name(k), *self._shapes(k)) for k in kinds)
+            all(exported.is_cached(self._name(k), *self.shapes(k)) for k in kinds)
             and len(self.devices) == 1
         )
         where = exported.cache_dir()

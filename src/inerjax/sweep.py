@@ -407,64 +407,35 @@ def _status_text(status: int, step_status: int) -> str:
     return gait_mod.status_name(int(status), int(step_status))
 
 
-def _scatter(values: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
-    """``values`` of the ``rows`` of a batch of ``n``; the other rows NaN (0, False, "")."""
-    v = np.asarray(values)
-    fill = {"f": np.nan, "c": np.nan, "b": False, "O": ""}.get(v.dtype.kind, 0)
-    out = np.full((n, *v.shape[1:]), fill, dtype=v.dtype)
-    out[rows] = v
-    return out
-
-
 def _walk(solve: _Solver, c: _Chunk, K_t, B_t, spec: SweepSpec, track: bool) -> None:
-    """Move every live line of ``c`` from its last gait to (K_t, B_t) by predictor-
-    corrector steps, halving a rejected step; a line whose step falls below the
-    resolution ends there, with the reason."""
+    """Move every live line of ``c`` from its last gait to (K_t, B_t) by the
+    continuation's predictor-corrector steps (:func:`inerjax.continuation.walk`); a
+    line whose step falls below the resolution ends there, with the reason."""
     a = c.a
-    K0, B0 = a["K"].copy(), a["B"].copy()
-    dK, dB = K_t - K0, B_t - B0
-    need = np.maximum(np.abs(dK) / spec.max_dK, np.abs(dB) / spec.step_B)
-    active = a["alive"] & (need > 0)
-    ds_max = 1.0 / np.maximum(np.ceil(need - 1e-9), 1.0)
-    ds = ds_max.copy()
-    s = np.zeros(c.n)
-    min_K = spec.resolution * spec.max_dK / spec.step_B  # the resolution in K units
-    while active.any():
-        s_try = np.minimum(1.0, s + ds)
-        Kt = np.where(s_try >= 1.0, K_t, K0 + s_try * dK)
-        Bt = np.where(s_try >= 1.0, B_t, B0 + s_try * dB)
-        Kt, Bt = np.where(active, Kt, a["K"]), np.where(active, Bt, a["B"])
-        guess = continuation.predict(
-            a["cur_z"], a["cur_dz"], np.stack([Kt - a["K"], Bt - a["B"]], axis=1)
-        )
-        # Only the lines still on their way are solved (idle ones cost nothing).
-        live = np.flatnonzero(active)
-        sub = solve(Kt[live], Bt[live], guess[live])
-        sol = {k: _scatter(v, live, c.n) for k, v in sub.items()}
-        on_branch, why_live = continuation.same_branch(
-            continuation.BranchTest(jump_tol=spec.jump_tol),
-            sub["status"], sub["z"], guess[live], sub["det"], a["cur_det"][live],
-        )  # fmt: skip
-        ok = _scatter(on_branch, live, c.n)
-        why = _scatter(np.array(why_live, dtype=object), live, c.n)
+
+    def accept(ok, theta, sol):
         if track:
-            _track_crossings(c, ok, Bt, sol)
-        c.accept(ok, Kt, Bt, sol)
-        s = np.where(ok, s_try, s)
-        ds = np.where(ok, np.minimum(2.0 * ds, ds_max), ds)
-        active &= ~(ok & (s >= 1.0))
-        rejected = active & ~ok
-        # The branch ends where a step no longer than the resolution fails.
-        tried = s_try - s
-        tiny = rejected & (tried * np.abs(dB) <= spec.resolution) & (tried * np.abs(dK) <= min_K)
-        ds = np.where(rejected, 0.5 * tried, ds)
-        if tiny.any():
-            reasons = np.array(
-                [why[i] or _status_text(sol["status"][i], sol["step_status"][i])
-                 for i in range(c.n)], dtype="<U400",
-            )  # fmt: skip
-            c.end(tiny, reasons, Kt, Bt)
-            active &= ~tiny
+            _track_crossings(c, ok, theta[:, 1], sol)
+        c.accept(ok, theta[:, 0], theta[:, 1], sol)
+
+    def end(mask, reasons, theta):
+        c.end(mask, reasons, theta[:, 0], theta[:, 1])
+
+    continuation.walk(
+        lambda theta, guess: solve(theta[:, 0], theta[:, 1], guess),
+        np.stack([a["K"], a["B"]], axis=1),
+        np.stack([np.broadcast_to(K_t, c.n), np.broadcast_to(B_t, c.n)], axis=1),
+        a["cur_z"],
+        a["cur_dz"],
+        a["cur_det"],
+        a["alive"],
+        max_step=np.array([spec.max_dK, spec.step_B]),
+        # the resolution in K units: the same fraction of a step as in B
+        resolution=np.array([spec.resolution * spec.max_dK / spec.step_B, spec.resolution]),
+        test=continuation.BranchTest(jump_tol=spec.jump_tol),
+        accept=accept,
+        end=end,
+    )
 
 
 def _track_crossings(c: _Chunk, ok: np.ndarray, B_new, sol) -> None:
