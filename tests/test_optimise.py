@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from inerjax import gait
+from inerjax import engine, gait
 from inerjax import optimise as opt
 from inerjax.cli import main
 
@@ -236,6 +236,16 @@ def test_cli_writes_the_run_folder(small_result, tmp_path, capsys):
             "g_compression", "z0", "z5"} <= set(rows[0])  # fmt: skip
     config = json.loads((cli_run / "config.json").read_text())
     assert config["command"] == "optimise" and config["K_range"] == [1500.0, 1550.0]
+
+
+def test_cli_with_other_starts_reuses_the_one_program(small_result, capsys):
+    # small_result built the engine's programs in this process; another --starts must
+    # not build them again (one program for every batch of starts).
+    before = engine.builds()
+    args = ["--starts", "2", "--steps", "1", "--grid", "0", "--map", "0"]
+    assert main([*CLI_ARGS[:11], *args, "--no-write", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["found"]
+    assert engine.builds() == before
 
 
 @pytest.mark.parametrize(

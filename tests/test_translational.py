@@ -296,10 +296,14 @@ def test_cli_writes_run_folder(capsys, tmp_path):
 
 
 def test_import_has_no_side_effects():
-    """Importing inerjax neither switches on float64 nor loads pyplot (the user's backend)."""
+    """Importing inerjax neither switches on float64, nor loads pyplot (the user's
+    backend), nor initialises a JAX backend (so that a user can still start
+    jax.distributed, as inerjax sweep --distributed does, after importing it)."""
     code = (
-        "import sys, jax, inerjax, inerjax.plots, inerjax.cli\n"
+        "import sys, jax, inerjax, inerjax.plots, inerjax.cli, inerjax.optimise\n"
+        "from jax._src import xla_bridge\n"
         "assert not jax.config.jax_enable_x64\n"
         "assert 'matplotlib.pyplot' not in sys.modules\n"
+        "assert not xla_bridge._backends, list(xla_bridge._backends)\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)

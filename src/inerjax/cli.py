@@ -1090,7 +1090,7 @@ def _run_optimise(args: argparse.Namespace) -> int:
     budget.check("optimise", estimate, args.force)
     folder = _run_folder(args, _OPTIMISE_FILES)
     settings = opt.OptimiserSettings(steps=args.steps)
-    probe = opt.model_probe(problem, args.starts)
+    probe = opt.model_probe(problem)  # the engine's shared program, whatever --starts
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
     result = opt.optimise(

@@ -95,7 +95,9 @@ class DesignProblem:
     B_range: tuple[float, float] = (0.0, 0.006)
     margin: float = 0.99
     max_compression: float = 0.2
-    base: Params = Params()
+    # A factory, not Params() itself: building JAX arrays at import would initialise the
+    # backend before a user can start jax.distributed (inerjax sweep --distributed).
+    base: Params = dataclasses.field(default_factory=Params)
     settings: Settings = Settings()
     newton: gait.NewtonOptions = gait.NewtonOptions()
 
@@ -489,7 +491,7 @@ def optimise(
     """Maximise speed from every design of ``starts`` (n, 2) [N/m, kg] at once.
 
     Every iteration is one batched evaluation (``probe``; default: the running model,
-    :func:`model_probe`, one compiled program for the batch size n): the starts
+    :func:`model_probe`, the gait engine's one compiled program): the starts
     themselves first, then one trial per start and iteration, for ``settings.steps``
     iterations or until every start has converged or stopped.
     ``callback(iteration, rows, best)`` is called after each iteration with that
@@ -501,7 +503,7 @@ def optimise(
         raise ValueError(f"starts must have shape (n, 2), got {starts.shape}")
     if not np.all(problem.contains(starts)):
         raise ValueError("every start must lie inside K_range x B_range")
-    probe = model_probe(problem, n) if probe is None else probe
+    probe = model_probe(problem) if probe is None else probe
     optimizer = default_optimizer(settings) if optimizer is None else optimizer
     opt_step = _optimizer_step(optimizer)
     free = problem.free
