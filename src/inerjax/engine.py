@@ -579,7 +579,6 @@ class _Programs:
         self.replicated = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec())
         self.solve = None
         self.floquet = None
-        self.traces = 0  # programs traced in this process (not read from disk)
         self.builds = 0  # programs built (traced or read, then compiled or loaded)
         self.timings: dict[str, float] = {}  # seconds: trace and compile per program
 
@@ -607,17 +606,16 @@ class _Programs:
         shapes = self.shapes(kind)
         # The traced program on disk where possible (one device: jax.export).
         if len(self.devices) == 1 and exported.cache_dir() is not None:
-            exp, traced = exported.load_or_export(self._name(kind), fn, *shapes)
-            self.traces += traced
+            exp = exported.load_or_export(self._name(kind), fn, *shapes)
             return jax.jit(exp.call).lower(*shapes)
-        self.traces += 1
         return jax.jit(fn).lower(*shapes)
 
     def build(self, floquet: bool) -> None:
         """Trace (or read) and compile the programs not yet built: the second is traced
         while the first compiles, and then both compile at once (XLA releases the GIL)."""
         # The Floquet program first: it takes longest to trace and to compile, and the
-        # solve program is traced and compiled meanwhile (2 cores: about 40 s, not 55).
+        # solve program is traced and compiled meanwhile (2 cores: 52 s, not 58 s one
+        # after the other; benchmarks/profile_engine.py).
         kinds = [k for k, have in (("floquet", self.floquet), ("solve", self.solve))
                  if have is None and (k == "solve" or floquet)]  # fmt: skip
         if not kinds:
@@ -658,10 +656,11 @@ class _Programs:
                 self.builds += 1
         self.timings["build_s"] = time.perf_counter() - t0
 
-    def put(self, x: np.ndarray):
+    def put(self, x: np.ndarray, replicated: bool = False):
         # make_array_from_callback works with one process and with jax.distributed
         # alike: each process supplies the shards of its own devices.
-        return jax.make_array_from_callback(x.shape, self.sharding, lambda idx: x[idx])
+        sharding = self.replicated if replicated else self.sharding
+        return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
 
 
 _PROGRAMS: dict[Any, _Programs] = {}
@@ -678,11 +677,6 @@ def programs(
     if key not in _PROGRAMS:
         _PROGRAMS[key] = _Programs(names, settings, batch * len(devices), devices)
     return _PROGRAMS[key]
-
-
-def traces() -> int:
-    """How many engine programs this process has traced (not read from disk)."""
-    return sum(p.traces for p in _PROGRAMS.values())
 
 
 def builds() -> int:
@@ -725,14 +719,13 @@ class Solution(NamedTuple):
         return self.dz.shape[0]
 
 
-def params_matrix(p: Params, n: int | None = None) -> np.ndarray:
+def params_matrix(p: Params) -> np.ndarray:
     """The leaves of ``p`` (scalars or (n,) arrays) as an (n, 12) matrix."""
     leaves = [np.asarray(getattr(p, name), float) for name in PARAM_FIELDS]
-    if n is None:
-        sizes = {a.shape[0] for a in leaves if a.ndim == 1}
-        if len(sizes) > 1 or any(a.ndim > 1 for a in leaves):
-            raise ValueError("a batch of Params needs leaves that are scalars or of one length")
-        n = sizes.pop() if sizes else 1
+    sizes = {a.shape[0] for a in leaves if a.ndim == 1}
+    if len(sizes) > 1 or any(a.ndim > 1 for a in leaves):
+        raise ValueError("a batch of Params needs leaves that are scalars or of one length")
+    n = sizes.pop() if sizes else 1
     return np.stack([np.broadcast_to(a, (n,)) for a in leaves], axis=1)
 
 
@@ -786,9 +779,9 @@ def solve_vectors(
     guess = np.broadcast_to(np.asarray(guess, float), (n, 6))
     fresh = np.broadcast_to(np.asarray(False if fresh is None else fresh, bool), (n,))
     progs = programs(names, settings, int(batch))
+    floquet = floquet and bool(names)  # no leaves, no Floquet derivative to compile
     progs.build(floquet)
-    values = np.asarray(options, float)
-    opts = jax.make_array_from_callback(values.shape, progs.replicated, lambda idx: values[idx])
+    opts = progs.put(np.asarray(options, float), replicated=True)
     parts = [
         _solve_chunk(
             progs,
@@ -819,15 +812,10 @@ def _solve_chunk(progs: _Programs, pm, guess, fresh, opts, floquet: bool) -> Sol
     host = [_to_host(a)[:m] for a in gait_arrays]
     dz_h, dout_h = _to_host(dz)[:m], _to_host(dout)[:m]
     dfl = np.full((m, 1, dz_h.shape[-1]), np.nan)
-    if floquet and dz_h.shape[-1]:
+    if floquet:
         (d,) = progs.floquet(args[0], out[Gait._fields.index("z")], jac, dz)
         dfl = _to_host(d)[:m, None, :]
     return Solution(Gait(*host), progs.names, dz_h, np.concatenate([dout_h, dfl], axis=1))
-
-
-def first_design(sol: Solution) -> Solution:
-    """The first design of a batch, without the batch axis."""
-    return Solution(Gait(*[a[0] for a in sol.gait]), sol.names, sol.dz[0], sol.doutputs[0])
 
 
 __all__ = [
@@ -841,10 +829,15 @@ __all__ = [
     "DERIVATIVE_OUTPUTS",
     "Gait",
     "NewtonOptions",
+    "DEFAULT_BATCH",
+    "DEFAULT_NAMES",
     "Solution",
+    "builds",
     "floquet_derivative",
     "implicit_tangents",
+    "programs",
     "solve",
     "solve_design",
+    "solve_vectors",
     "status_name",
 ]

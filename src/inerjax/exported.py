@@ -3,9 +3,8 @@ process skips tracing as the persistent compilation cache skips XLA.
 
 A first run traces the gait engine's programs (about 20 s, longer than running them)
 and XLA compiles them; JAX's persistent compilation cache keeps only the compiled part.
-:func:`load_or_export` (used by :mod:`inerjax.engine`) and :func:`call` also keep the
-traced part: the program's StableHLO, from ``jax.export``, under
-``<cache dir>/exported``. The file's name is a hash of everything the program depends
+:func:`load_or_export` (used by :mod:`inerjax.engine`) also keeps the traced part: the
+program's StableHLO, from ``jax.export``, under ``<cache dir>/exported``. The file's name is a hash of everything the program depends
 on: the name given, the shapes and dtypes of the arguments, the jax version, float64,
 and the source of the modules the program is made of (``TRACED_MODULES``: an edit of
 any of them traces afresh). A file that cannot be read is traced again and replaced."""
@@ -80,17 +79,17 @@ def is_cached(name: str, *args) -> bool:
     return path is not None and path.exists()
 
 
-def load_or_export(name: str, fn: Callable, *args) -> tuple[export.Exported, bool]:
+def load_or_export(name: str, fn: Callable, *args) -> export.Exported:
     """The traced program of ``jax.jit(fn)`` for ``args`` (arrays or
-    ``jax.ShapeDtypeStruct``), read from the disk cache or traced and written there;
-    and whether it was traced. A file that cannot be read is traced again and replaced.
-    Needs a cache dir (``cache_dir()``)."""
+    ``jax.ShapeDtypeStruct``), read from the disk cache or traced and written there. A
+    file that cannot be read is traced again and replaced. Needs a cache dir
+    (``cache_dir()``); call the result with ``exp.call(*args)``."""
     path = _path(name, args)
     if path is None:
         raise ValueError("no compilation cache dir is set")
     if path.exists():
         try:
-            return export.deserialize(bytearray(path.read_bytes())), False
+            return export.deserialize(bytearray(path.read_bytes()))
         except Exception:  # a truncated or foreign file: trace again
             pass
     exp = export.export(jax.jit(fn))(*args)
@@ -101,15 +100,4 @@ def load_or_export(name: str, fn: Callable, *args) -> tuple[export.Exported, boo
         os.replace(tmp, path)  # atomic: a concurrent reader sees all or nothing
     except (OSError, ImportError) as exc:  # a read-only cache, or no flatbuffers
         warnings.warn(f"traced program not cached ({exc})", stacklevel=2)
-    return exp, True
-
-
-def call(name: str, fn: Callable, *args: jax.Array):
-    """``jax.jit(fn)(*args)``, with the traced program read from (or written to) the
-    disk cache. ``fn`` takes and returns arrays (a flat tuple); ``name`` names the
-    program, with its static configuration if it has any."""
-    args = tuple(jax.numpy.asarray(a) for a in args)
-    if cache_dir() is None:
-        return jax.jit(fn)(*args)
-    exp, _ = load_or_export(name, fn, *args)
-    return exp.call(*args)
+    return exp

@@ -146,8 +146,9 @@ def _batched(p: Params) -> bool:
     return any(np.ndim(getattr(p, n)) > 0 for n in PARAM_FIELDS)
 
 
-def _as_jax(g: Gait, batched: bool) -> Gait:
-    return Gait(*[jnp.asarray(a if batched else a[0]) for a in g])
+def _as_jax(a, batched: bool) -> jax.Array:
+    """A host array of the engine (leading batch axis) as the caller gave the design."""
+    return jnp.asarray(a if batched else a[0])
 
 
 def find_gait(
@@ -169,7 +170,8 @@ def find_gait(
     if _traced(p, guess):
         return _solve_gait_jit(p, guess, settings=settings, options=options)
     sol = engine.solve(p, guess, settings=settings, options=options, floquet=False)
-    return _as_jax(sol.gait, _batched(p))
+    batched = _batched(p)
+    return Gait(*[_as_jax(a, batched) for a in sol.gait])
 
 
 def gait_gradients(
@@ -187,7 +189,6 @@ def gait_gradients(
     sol = engine.solve(p, guess, names=names, settings=settings, options=options)
     batched = _batched(p)
     grads = {
-        out: {n: jnp.asarray(sol.grad(out, n) if batched else sol.grad(out, n)[0]) for n in names}
-        for out in GRADIENT_OUTPUTS
+        out: {n: _as_jax(sol.grad(out, n), batched) for n in names} for out in GRADIENT_OUTPUTS
     }
-    return _as_jax(sol.gait, batched), grads
+    return Gait(*[_as_jax(a, batched) for a in sol.gait]), grads
