@@ -13,16 +13,16 @@ Rerunning resumes the sweep: nothing finished is recomputed.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from inerjax import cli, plots, sweep
+from inerjax import cli, plots, rundir, sweep
 
 PAPER_K = ("1500", "1525", "1550")
 
 
 def main(argv: list[str] | None = None) -> int:
+    name = "figs7_15_inerter_sweep"
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=Path("runs/figs7_15"))
     parser.add_argument("--B", default="0:0.004:41", help="the B grid [kg] (START:STOP:N)")
@@ -34,12 +34,13 @@ def main(argv: list[str] | None = None) -> int:
     result = sweep.load_sweep(out)
     figures = []
     for number, _, _ in plots.PAPER_SWEEP_FIGURES:
-        plots.plot_paper_sweep_figure(result, number, out / f"fig{number}.png")
-        figures.append(f"fig{number}.png")
-    config = json.loads((out / "config.json").read_text())
-    config["experiment"] = {"name": "figs7_15_inerter_sweep", "figures": figures}
-    (out / "config.json").write_text(json.dumps(config, indent=2) + "\n")
-    print(f"wrote {out}/: {' '.join(figures)}")
+        path = out / f"fig{number}.png"
+        rundir.write_with(path, lambda p, n=number: plots.plot_paper_sweep_figure(result, n, p))
+        figures.append(path.name)
+    # The sweep's config.json is the sweep's; the experiment records itself beside it.
+    record = rundir.run_record(vars(args), experiment=name, figures=figures)
+    rundir.write_json(out / "experiment.json", record)
+    print(f"wrote {out}/: {' '.join(figures)} experiment.json")
     return 0
 
 

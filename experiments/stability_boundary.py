@@ -13,14 +13,14 @@ against K, with its kind. Rerunning resumes the sweep.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from inerjax import cli, plots, sweep
+from inerjax import cli, plots, rundir, sweep
 
 
 def main(argv: list[str] | None = None) -> int:
+    name = "stability_boundary"
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=Path("runs/stability_boundary"))
     parser.add_argument("--K", default="1460:1600:15", help="the K grid [N/m] (START:STOP:N)")
@@ -33,11 +33,12 @@ def main(argv: list[str] | None = None) -> int:
     if status:
         return status
     result = sweep.load_sweep(out)
-    plots.plot_stability_boundary(result, out / "stability_boundary.png")
-    config = json.loads((out / "config.json").read_text())
-    config["experiment"] = {"name": "stability_boundary", "figures": ["stability_boundary.png"]}
-    (out / "config.json").write_text(json.dumps(config, indent=2) + "\n")
-    print(f"wrote {out}/stability_boundary.png")
+    path = out / "stability_boundary.png"
+    rundir.write_with(path, lambda p: plots.plot_stability_boundary(result, p))
+    # The sweep's config.json is the sweep's; the experiment records itself beside it.
+    record = rundir.run_record(vars(args), experiment=name, figures=[path.name])
+    rundir.write_json(out / "experiment.json", record)
+    print(f"wrote {out}/: {path.name} experiment.json")
     return 0
 
 

@@ -138,6 +138,7 @@ def _fake_sweep(block: Path | None = None):
             rundir.write_json(out / "config.json", cfg)
             sweep.write_sweep_csv(result, out / "sweep.csv")
             sweep.write_boundary_csv(result, out / "boundary.csv")
+            sweep._record_result(out / "config.json", result)  # as run_sweep ends
         if block is not None:
             block.mkdir()
         return result
@@ -168,7 +169,8 @@ def test_sweep_writes_its_config_and_figures_through_the_run_folder(tmp_path, ca
     assert json.loads(captured.out)["designs"] == 4
     line = _one_line(captured.err)
     assert "step_time.png is a folder" in line
-    assert "written: sweep.csv boundary.csv state/; not written: config.json speed.png" in line
+    # run_sweep is config.json's one writer: it is written with the sweep's files.
+    assert "written: config.json sweep.csv boundary.csv state/; not written: speed.png" in line
 
 
 def _block_after_computing(monkeypatch, module, name, target: Path):
@@ -458,7 +460,7 @@ import json, warnings
 import jax
 from inerjax import cli
 jax.config.update("jax_enable_x64", True)
-cli._enable_compilation_cache()
+from inerjax import xla_cache; xla_cache.enable()
 import jax.numpy as jnp
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")

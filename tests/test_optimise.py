@@ -91,6 +91,111 @@ def test_smooth_problem_reaches_the_known_optimum(K_max):
     assert all(np.isfinite(r.speed) for r in result.history if r.accepted)
 
 
+def _state_arrays(state):
+    """Copies of every array of an OptimiserState (to check that step changes none)."""
+    parts = [state.status, state.counts, *state.iterates[:-1], *state.trials, *state.donors]
+    return [np.array(a, copy=True) for a in parts]
+
+
+def test_stepping_by_hand_is_the_driver():
+    # init/step are pure: the state in, a new state out; the driver only loops them.
+    problem = opt.DesignProblem(K_range=(1400.0, 1620.0), B_range=(0.0, 0.006))
+    starts = np.concatenate([opt.default_starts(problem, 4, 1500.0, 0.0), [[1450.0, 0.006]]])
+    settings = opt.OptimiserSettings(steps=80)
+    called = []
+    driven = opt.optimise(problem, starts, settings, probe=_smooth_probe,
+                          callback=lambda k, rows, best: called.append((k, rows, best)))  # fmt: skip
+    state = opt.init(problem, starts, settings, _smooth_probe)
+    assert state.iteration == 0 and state.history == () and state.best is None
+    assert list(state.status) == ["running"] * 5 and np.all(state.trials.fresh)
+    stepped = []
+    while not opt.finished(state):
+        before = _state_arrays(state)
+        new = opt.step(state)
+        # nothing of the old state changed, and the same state steps to the same state
+        for a, b in zip(before, _state_arrays(state)):
+            assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype != object)
+        assert repr(opt.step(state).rows) == repr(new.rows)
+        assert new.iteration == state.iteration + 1
+        assert new.history == state.history + new.rows
+        state = new
+        stepped.append((state.iteration - 1, list(state.rows), state.best))
+    by_hand = opt.final_result(state)
+    # repr: every float to the last digit (and NaN equal to NaN)
+    assert repr(stepped) == repr(called)
+    assert repr(by_hand.history) == repr(driven.history)
+    assert repr(by_hand.per_start) == repr(driven.per_start)
+    assert by_hand.best == driven.best and by_hand.best_start == driven.best_start
+    for a, b in zip(by_hand.best_plan, driven.best_plan):
+        assert np.array_equal(a, b)
+    assert 0 < len(stepped) <= settings.steps + 1
+
+
+def _smooth_probe_with_gaits(theta, guess, fresh):
+    """The smooth probe with the gait fields that the report reads."""
+    pr = _smooth_probe(theta, guess, fresh)
+    n = len(theta)
+    extra = {"step_length": np.full(n, 0.5), "step_time": np.full(n, 0.4),
+             "residual": np.zeros(n), "newton_iterations": np.full(n, 3)}  # fmt: skip
+    return pr._replace(extra=extra)
+
+
+def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
+    problem = opt.DesignProblem(K_range=(1400.0, 1620.0), B_range=(0.0, 0.006))
+    starts = opt.default_starts(problem, 3, 1600.0, 0.001)  # a "gait" at the first
+    settings = opt.OptimiserSettings(steps=40)
+    probe = _smooth_probe_with_gaits
+    seen = []
+    run = opt.run_optimisation(problem, starts, settings, grid_points=3, map_points=4,
+                               out=tmp_path / "run", config={"note": "a test"},
+                               progress=seen.append, probe=probe)  # fmt: skip
+    assert run.error is None and run.written == list(opt.RUN_FILES)
+    assert run.summary["found"] and run.branch is not None
+    # The same as its parts, called one by one.
+    result = opt.optimise(problem, starts, settings, probe=probe)
+    best = result.best
+    assert repr(run.result.history) == repr(result.history)
+    reevaluation = opt.reevaluate(problem, probe, best.K, best.B, best.z)
+    grid = opt.grid_search(problem, probe, 3, 3)
+    branch = opt.branch_map(problem, probe, [best.K, best.B], best.z, 4, 4, batch_size=3,
+                            settings=settings)  # fmt: skip
+    summary = opt.summarise(result, grid=grid, reevaluation=reevaluation, branch=branch)
+    folder = tmp_path / "run"
+    written = json.loads((folder / "result.json").read_text())
+    assert set(written.pop("timing_s")) == {"optimise", "reevaluation", "grid", "branch_map",
+                                            "total"}  # fmt: skip
+    assert written == json.loads(json.dumps(summary))
+    assert written == json.loads(json.dumps({k: v for k, v in run.summary.items()
+                                             if k != "timing_s"}))  # fmt: skip
+    # history.csv: every evaluated design, every digit.
+    with (folder / "history.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["speed"] for r in rows] == [repr(r.speed) for r in result.history]
+    assert [r["z3"] for r in rows] == [repr(r.z[3]) for r in result.history]
+    for name, n in (("grid.csv", 9), ("branch_map.csv", 16)):
+        with (folder / name).open() as f:
+            assert len(list(csv.DictReader(f))) == n, name
+    config = json.loads((folder / "config.json").read_text())
+    assert config["note"] == "a test" and config["command"] == "optimise"
+    assert config["starts"] == starts.tolist() and config["optimiser"] == settings._asdict()
+    assert config["constraint_scales"] == {"stability": 0.01, "compression": 0.01}
+    for name in opt.FIGURES:
+        assert (folder / name).stat().st_size > 0, name
+    # One progress report per iteration, then one before each map.
+    iterations = 1 + max(r.iteration for r in result.history)
+    assert [i["stage"] for i in seen] == ["optimise"] * iterations + ["grid", "branch_map"]
+    assert seen[0]["message"].startswith("starts: best feasible ")
+    assert seen[1]["message"].startswith("iteration 1/40: ") and seen[1]["iteration"] == 1
+    assert seen[-1]["message"] == "mapping the optimum's branch on 4x4 ..."
+    # No folder: nothing written; a bad map size: refused before anything is computed.
+    quiet = opt.run_optimisation(problem, starts, settings, grid_points=0, map_points=0,
+                                 probe=probe)  # fmt: skip
+    assert quiet.written == [] and quiet.error is None and quiet.grid is None
+    assert repr(quiet.result.history) == repr(result.history)
+    with pytest.raises(ValueError, match="map_points"):
+        opt.run_optimisation(problem, starts, map_points=1, probe=lambda *a: pytest.fail("ran"))
+
+
 def test_problem_validation_and_starts():
     with pytest.raises(ValueError, match="K_range"):
         opt.DesignProblem(K_range=(1800.0, 1400.0))

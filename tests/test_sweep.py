@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from inerjax import cli, engine, gait, sweep
+from inerjax.cli import sweep as sweep_cli
 from inerjax.params import Params
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -269,7 +270,7 @@ def test_parse_grid_and_spec_record_round_trip():
 
 
 def test_progress_line_format(capsys):
-    cli._sweep_progress({"done": 30, "total": 123, "rate": 2.5, "eta": 37.2, "elapsed": 80.0,
+    sweep_cli.progress({"done": 30, "total": 123, "rate": 2.5, "eta": 37.2, "elapsed": 80.0,
                          "message": "chunk 1/1, B column 10/41"})  # fmt: skip
     err = capsys.readouterr().err
     assert (

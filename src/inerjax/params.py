@@ -68,6 +68,22 @@ UNITS = {
     "slope": "rad",
 }
 
+#: What each field is (the command line's help texts are made of it and ``UNITS``).
+DESCRIPTIONS = {
+    "m1": "foot mass",
+    "m2": "body mass",
+    "l0": "natural leg length",
+    "K": "leg spring constant",
+    "B": "inerter constant (inertance)",
+    "I": "body inertia about the hip",
+    "g": "gravitational acceleration",
+    "KP1": "stance body-attitude gain, eq (17)",
+    "KD1": "stance body-rate gain, eq (17)",
+    "KP2": "flight leg-angle gain, eq (18)",
+    "KD2": "flight leg-rate gain, eq (18)",
+    "slope": "slope angle phi, downhill is +x",
+}
+
 _POSITIVE = ("m1", "m2", "l0", "K", "I", "g")
 
 

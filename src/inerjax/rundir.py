@@ -32,6 +32,9 @@ __all__ = [
     "RunFolderError",
     "WriteError",
     "prepare",
+    "package_version",
+    "records_table",
+    "run_record",
     "savez",
     "temporary_path",
     "write_bytes",
@@ -254,3 +257,79 @@ class RunFolder:
             not_written = [n for n, _ in failures]
             raise WriteError(self.path, written, not_written, _reason(failures[0][1]))
         return written
+
+
+# -- what a run records about itself ----------------------------------------------------------
+
+
+def _package_source() -> dict[str, Any]:
+    """The package's commit (with ``dirty`` when the checkout has edits) where it runs
+    from a git checkout, and always the SHA-256 of its source files, so that a run can be
+    traced to the code that made it even from an installed copy."""
+    import hashlib
+    import subprocess
+
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode())
+        h.update(path.read_bytes())
+    record: dict[str, Any] = {"source_sha256": h.hexdigest()}
+    try:
+        git = ["git", "-C", str(root)]
+        commit = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True,
+                                timeout=10, check=True).stdout.strip()  # fmt: skip
+        dirty = subprocess.run([*git, "status", "--porcelain", "--", "."], capture_output=True,
+                               text=True, timeout=10, check=True).stdout.strip()  # fmt: skip
+        record.update(commit=commit, dirty=bool(dirty))
+    except (OSError, subprocess.SubprocessError):
+        record.update(commit=None, dirty=None)
+    return record
+
+
+def package_version() -> str:
+    """inerjax's installed version ("unknown" when it is not installed)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("inerjax")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def run_record(options: dict[str, Any], **extra: Any) -> dict[str, Any]:
+    """What a run's ``config.json`` holds: the command line (``argv``), the parsed
+    ``options`` (paths as strings, no handler), ``extra`` (the command, its parameters,
+    its result), and the provenance: versions of inerjax, JAX, NumPy and Python, x64, and
+    the package's commit or source hash."""
+    import platform
+    import sys
+
+    import jax
+    import numpy as np
+
+    version = package_version()
+    parsed = {k: (str(v) if isinstance(v, Path) else v) for k, v in options.items()}
+    parsed.pop("handler", None)
+    return {
+        **parsed,
+        **extra,
+        "argv": list(sys.argv),
+        "inerjax_version": version,
+        "jax_version": jax.__version__,
+        "numpy_version": np.__version__,
+        "python_version": platform.python_version(),
+        "jax_enable_x64": bool(jax.config.jax_enable_x64),
+        "source": _package_source(),
+    }
+
+
+def records_table(rows: Sequence[dict[str, Any]]):
+    """A CSV table of records (the first one's keys as the header; floats by repr, so
+    every digit is kept): ``(header, rows)`` for :meth:`RunFolder.csv`; no header and no
+    rows for no records."""
+    if not rows:
+        return None, []
+    header = list(rows[0])
+    fmt = lambda v: repr(v) if isinstance(v, float) else v  # noqa: E731
+    return header, ([fmt(row.get(k, "")) for k in header] for row in rows)

@@ -18,10 +18,11 @@ Everything here is a pure function of ``(state, params)``; ``steps``, ``samples`
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from inerjax.hybrid import (
     OK,
@@ -43,7 +44,7 @@ __all__ = [
     "StepTrajectory",
     "rollout_trajectory",
     "simulate",
-    "status_name",
+    "STEP_STATUS_NAMES",
     "step_trajectory",
 ]
 
@@ -51,11 +52,10 @@ __all__ = [
 NOT_RUN = -1
 
 
-def status_name(code: int) -> str:
-    """The name of a step status: those of :data:`inerjax.hybrid.STATUS_NAMES`, or
-    ``"not run"`` for :data:`NOT_RUN`."""
-    code = int(code)
-    return "not run" if code == NOT_RUN else STATUS_NAMES[code]
+#: The name of each step status of a rollout: the step map's (``hybrid.STATUS_NAMES``)
+#: and ``"not run"`` for a step after a failure (:data:`NOT_RUN`). Gait statuses are
+#: named by :func:`inerjax.gait.status_name`.
+STEP_STATUS_NAMES = {**STATUS_NAMES, NOT_RUN: "not run"}
 
 
 class Rollout(NamedTuple):
@@ -328,3 +328,44 @@ def rollout_trajectory(
     return _rollout_trajectories(
         zs, params, x_start, t_start, picked, settings=settings, samples=samples
     )
+
+
+# -- steps.csv: one row a step ----------------------------------------------------------------
+
+#: Columns of steps.csv: the StepInfo fields written per step, SI units.
+STEP_COLUMNS = {
+    "speed": "m/s",
+    "step_length": "m",
+    "step_time": "s",
+    "stance_time": "s",
+    "flight_time": "s",
+    "theta_td": "rad",
+    "theta_lo": "rad",
+    "l_td": "m",
+    "l_lo": "m",
+    "alpha": "rad",
+    "max_compression": "m",
+    "foot_clearance": "m",
+    "dip_depth": "m",
+    "impact_loss": "J",
+}
+
+
+def step_rows(info, count: int) -> list[dict[str, Any]]:
+    """The first ``count`` steps of a rollout's StepInfo as records (NaN where unknown)."""
+    status = np.asarray(info.status)
+    columns = {name: np.asarray(getattr(info, name), float) for name in STEP_COLUMNS}
+    return [
+        {
+            "step": k + 1,
+            "status": STEP_STATUS_NAMES[int(status[k])],
+            **{name: float(values[k]) for name, values in columns.items()},
+        }
+        for k in range(count)
+    ]
+
+
+def steps_table(rows: list[dict[str, Any]]):
+    """steps.csv: the header and the rows (one a step; repr keeps every digit)."""
+    header = ["step", "status", *STEP_COLUMNS]
+    return header, ([r["step"], r["status"], *(repr(r[c]) for c in STEP_COLUMNS)] for r in rows)

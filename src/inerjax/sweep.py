@@ -403,10 +403,6 @@ class _Chunk:
 # -- continuation -------------------------------------------------------------------------
 
 
-def _status_text(status: int, step_status: int) -> str:
-    return gait_mod.status_name(int(status), int(step_status))
-
-
 def _walk(solve: _Solver, c: _Chunk, K_t, B_t, spec: SweepSpec, track: bool) -> None:
     """Move every live line of ``c`` from its last gait to (K_t, B_t) by the
     continuation's predictor-corrector steps (:func:`inerjax.continuation.walk`); a
@@ -475,7 +471,7 @@ def _start_lines(solve: _Solver, c: _Chunk, anchor: dict[str, np.ndarray], spec:
     if int(anchor["status"]) != gait_mod.CONVERGED:
         reason = (
             f"no branch: the anchor design (K = {spec.anchor_K:g}, B = 0) has no gait "
-            f"({_status_text(anchor['status'], anchor['step_status'])})"
+            f"({gait_mod.status_name(anchor['status'], anchor['step_status'])})"
         )
         a["reason"][:] = reason
         a["grid_status"][:] = reason
@@ -820,7 +816,7 @@ def _anchor_record(anchor) -> dict[str, Any]:
     if anchor is None:
         return {}
     return {
-        "status": _status_text(anchor["status"], anchor["step_status"]),
+        "status": gait_mod.status_name(anchor["status"], anchor["step_status"]),
         "speed": float(anchor["speed"]),
         "floquet_max": float(anchor["floquet_max"]),
         "z": [float(x) for x in anchor["z"]],
@@ -842,7 +838,8 @@ def run_sweep(
     boundary.csv in that folder, updated after every B column of every chunk.
 
     ``config`` (JSON-able) is written to ``out/config.json`` with the spec under the
-    key ``"sweep"``; an existing folder whose ``"sweep"`` differs is refused
+    key ``"sweep"``, and the result and the run's statistics when it ends (run_sweep is
+    that file's one writer); an existing folder whose ``"sweep"`` differs is refused
     (``ValueError``). ``progress`` is called with a dict (``done``, ``total``,
     ``rate`` designs/s, ``eta`` s, ``message``) after every column. Needs float64.
     """
@@ -923,7 +920,31 @@ def run_sweep(
     if out is not None and writer:
         write_sweep_csv(result, out / "sweep.csv")
         write_boundary_csv(result, out / "boundary.csv")
+        _record_result(out / "config.json", result)
     return result
+
+
+def summary(result: SweepResult) -> dict[str, Any]:
+    """The sweep's result in brief: designs, converged and stable counts, the anchor,
+    the boundary rows and the run's statistics."""
+    on = result.status == "converged"
+    return {
+        "designs": int(result.status.size),
+        "converged": int(on.sum()),
+        "stable": int(np.asarray(result.values["stable"]).sum()),
+        "anchor": result.anchor,
+        "boundary": result.boundary,
+        "stats": result.stats,
+    }
+
+
+def _record_result(path: Path, result: SweepResult) -> None:
+    """config.json gets the result (the boundary is in boundary.csv) and one entry in
+    ``runs`` per invocation: a resumed sweep keeps the timings of the earlier runs."""
+    config = json.loads(path.read_text())
+    config["result"] = {k: v for k, v in summary(result).items() if k != "boundary"}
+    config.setdefault("runs", []).append(result.stats)
+    rundir.write_json(path, config)
 
 
 class _Progress:

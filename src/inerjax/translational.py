@@ -32,7 +32,7 @@ import math
 import types
 from collections.abc import Mapping
 from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -331,3 +331,30 @@ def analyse_translational(
         conditions=_evaluate(conditions, t, int(substeps)),
         sweep=_evaluate(sweep, t, int(substeps)),
     )
+
+
+def condition_record(r: ConditionResult) -> dict[str, Any]:
+    """One condition as results.json records it (SI units)."""
+    c = r.characteristics
+    return {
+        "name": r.name,
+        **{f: float(getattr(r.params, f)) for f in ("M1", "K1", "B1", "D1", "g")},
+        "period": c.period,
+        "damped_period": c.damped_period,
+        "zeta": c.zeta,
+        "amplitude": c.amplitude,
+        "offset": c.offset,
+        "max_error_vs_numerical": r.max_error,
+    }
+
+
+def trajectory_table(analysis: TranslationalAnalysis):
+    """trajectories.csv: the header and the rows (one a sample), as strings."""
+    rows = (*analysis.conditions, *analysis.sweep)
+    header = ["t_s", *(f"z_m[{r.name}]" for r in rows)]
+    # "+ 0.0" turns the -0.0 of z(0) = offset * 0 into 0.
+    lines = (
+        [f"{t:.6g}", *(f"{float(r.z[i]) + 0.0:.17g}" for r in rows)]
+        for i, t in enumerate(analysis.t)
+    )
+    return header, lines

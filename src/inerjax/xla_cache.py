@@ -18,12 +18,13 @@ repair is skipped and JAX behaves as it does without it.
 from __future__ import annotations
 
 import functools
+import os
 import warnings
 from pathlib import Path
 
 import jax
 
-__all__ = ["install_repair"]
+__all__ = ["enable", "install_repair"]
 
 
 def _remove_entry(compilation_cache, key: str) -> Path | None:
@@ -70,3 +71,17 @@ def install_repair() -> bool:
     get_executable_and_time._inerjax_repairs = True
     compilation_cache.get_executable_and_time = get_executable_and_time
     return True
+
+
+def enable() -> None:
+    """Keep compiled programs on disk (``$INERJAX_CACHE_DIR``, default
+    ``~/.cache/inerjax/jax``; set it empty to disable), so that a second run of a
+    command skips most of JAX's compilation; an entry that fails to load is removed,
+    so that this run's compilation writes it again (:func:`install_repair`). A cache
+    directory set in JAX's own config is kept."""
+    path = os.environ.get("INERJAX_CACHE_DIR", str(Path.home() / ".cache" / "inerjax" / "jax"))
+    if path and not jax.config.jax_compilation_cache_dir:
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    if jax.config.jax_compilation_cache_dir:
+        install_repair()

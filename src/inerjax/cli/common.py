@@ -1,0 +1,150 @@
+"""What every subcommand shares: the argument parser, the error and exit-status rules,
+the options for the run folder and the model's parameters, and the run folder's
+staging (``rundir``)."""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from inerjax import rundir
+from inerjax.params import DESCRIPTIONS, PAPER_VALUES, PARAM_FIELDS, UNITS, Params
+
+EXIT_USAGE = 2
+"""Exit status for a bad argument or invalid parameters (as argparse uses)."""
+
+EXIT_FAILURE = 1
+
+#: What argparse must read as a negative number (a value), not as an option: as well as
+#: "-5" and "-0.5", exponents ("-1e5"), infinity and NaN ("-inf"; the validation then
+#: refuses what is bad, with its reason).
+NEGATIVE_NUMBER = re.compile(
+    r"^-(?:(?:\d+\.?\d*|\.\d+)(?:e[+-]?\d+)?|inf|infinity|nan)$", re.IGNORECASE
+)
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse, but an error is one line on stderr (no usage block) and exit status 2,
+    and every negative number is a value."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # argparse's own pattern takes "-inf" and "-1e5" for options ("expected one
+        # argument"); subparsers are built with this class, so they share the fix.
+        self._negative_number_matcher = NEGATIVE_NUMBER
+
+    def error(self, message: str):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def fail(message: str, status: int = EXIT_USAGE) -> int:
+    print(f"inerjax: error: {message}", file=sys.stderr)
+    return status
+
+
+def guarded(handler: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
+    """Run a subcommand; a ``ValueError`` (parameter validation, a job too large) or a
+    run folder that cannot be used becomes one stderr line and exit status 2, a failure
+    to write status 1."""
+    try:
+        return handler(args)
+    except (ValueError, rundir.RunFolderError) as err:
+        return fail(str(err))
+    except rundir.WriteError as err:
+        return fail(str(err), EXIT_FAILURE)
+    except OSError as err:
+        where = f": {err.filename}" if err.filename else ""
+        return fail(f"{err.strerror or err}{where}", EXIT_FAILURE)
+
+
+def run_config(args: argparse.Namespace, **extra) -> dict:
+    """What ``config.json`` records for any subcommand: the parsed arguments and the
+    run's provenance (versions, the package's commit or source hash; ``rundir``)."""
+    return rundir.run_record(vars(args), **extra)
+
+
+def add_output_options(parser: argparse.ArgumentParser, default_out: str) -> None:
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path(default_out),
+        metavar="DIR",
+        help=f"run folder for figures and results, created if missing (default: {default_out})",
+    )
+    parser.add_argument(
+        "--no-write", action="store_true", help="compute and print only; write no run folder"
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print one JSON object to stdout instead of a table"
+    )
+
+
+def add_force_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="run even a job estimated to take more than 24 h or more memory than the "
+        "machine has (refused otherwise)",
+    )
+
+
+def run_folder(args: argparse.Namespace, names: Sequence[str]) -> rundir.RunFolder | None:
+    """The run folder (``--out``), created and checked before any computation (a folder
+    that cannot be written is an error, exit status 2); None with ``--no-write``."""
+    return None if args.no_write else rundir.RunFolder(args.out, names)
+
+
+def save_run(folder: rundir.RunFolder | None, stage, expected=None):
+    """Write the run's files (``stage(folder)`` stages them); return the names written
+    and the error, if any (then some or none were written: the error says which)."""
+    if folder is None:
+        return [], None
+    try:
+        return folder.save(stage, expected), None
+    except rundir.WriteError as err:
+        return err.written, err
+
+
+def finish(error: rundir.WriteError | None) -> int:
+    """The exit status after the result has been printed: 1 (and the error's one line)
+    if the run folder could not be written."""
+    return 0 if error is None else fail(str(error), EXIT_FAILURE)
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def add_param_options(parser: argparse.ArgumentParser, exclude: tuple[str, ...] = ()) -> None:
+    """``--<field>`` for every Params field not in ``exclude``, defaulting to the paper's
+    values; the help is the field's description and unit (``params``)."""
+    for name in PARAM_FIELDS:
+        if name in exclude:
+            continue
+        parser.add_argument(
+            f"--{name}",
+            type=float,
+            default=None,
+            metavar="VALUE",
+            help=f"{DESCRIPTIONS[name]} [{UNITS[name]}] (default: {PAPER_VALUES[name]:g})",
+        )
+
+
+def params_from_args(args: argparse.Namespace) -> Params:
+    """Params from the ``--<field>`` options (validated: a bad value is a ValueError)."""
+    return Params(**{f: getattr(args, f) for f in PARAM_FIELDS if getattr(args, f) is not None})
+
+
+def print_written(written: Sequence[str], out) -> None:
+    """The last line of a run that wrote its folder."""
+    if written:
+        print(f"wrote {out}/: {' '.join(written)}")

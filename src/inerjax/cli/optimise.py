@@ -1,0 +1,150 @@
+"""``inerjax optimise``: maximise the periodic gait's speed over (K, B) under the
+stability and compression limits."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from inerjax import budget
+from inerjax import optimise as opt
+from inerjax.cli import common
+from inerjax.params import PAPER_VALUES
+
+
+def add_parser(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "optimise",
+        help="maximise the periodic gait's speed over (K, B) under stability and compression limits",
+        description=(
+            "Maximise the speed of the periodic gait over the spring constant K and the "
+            "inertance B, within --K-range x --B-range, subject to a stable gait with margin "
+            "(floquet_max <= --margin) and the leg's maximum compression <= "
+            "--max-compression. --starts designs (the start --K0/--B0 and a Halton set in "
+            "the box) are optimised at once with vmap: bounds by projection, the stability "
+            "and compression constraints by gradient projection with Gauss-Newton "
+            "restoration, steps by optax (Rprop) on the projected gradient of the implicit "
+            "gradients; every trial's gait is warm-started from the accepted iterate's "
+            "fixed point predicted along the implicit tangent, and a trial without a stable "
+            "gait on the branch is rejected and the step halved. Then a --grid x --grid "
+            "grid over the box is solved as find_gait solves it (the comparison), the "
+            "branch through the optimum is mapped on a --map x --map grid by continuation "
+            "(the figure's speed map), and the optimum is re-solved from the paper's "
+            "initial state. Writes config.json, result.json, history.csv (every evaluated "
+            "design of every start, with z*), grid.csv, branch_map.csv, paths.png and "
+            "progress.png; one progress line per iteration on stderr. Exit status 0 when it "
+            "ran (read 'found' in result.json), 2 for a bad argument, a folder that cannot "
+            "be used or a job estimated over 24 h or the machine's memory (--force runs "
+            "it), 1 if writing the folder failed (the result is printed all the same)."
+        ),
+    )
+    common.add_output_options(parser, "runs/optimise")
+    common.add_force_option(parser)
+    parser.add_argument("--K0", type=float, default=PAPER_VALUES["K"], metavar="K",
+                        help="start: spring constant [N/m] (default: 1500)")  # fmt: skip
+    parser.add_argument("--B0", type=float, default=PAPER_VALUES["B"], metavar="B",
+                        help="start: inertance [kg] (default: 0)")  # fmt: skip
+    parser.add_argument("--K-range", type=float, nargs=2, default=(1400.0, 1800.0),
+                        metavar=("MIN", "MAX"), help="K bounds [N/m] (default: 1400 1800)")  # fmt: skip
+    parser.add_argument("--B-range", type=float, nargs=2, default=(0.0, 0.006),
+                        metavar=("MIN", "MAX"), help="B bounds [kg] (default: 0 0.006)")  # fmt: skip
+    parser.add_argument("--margin", type=float, default=0.99,
+                        help="stability margin: floquet_max <= MARGIN (default: 0.99)")  # fmt: skip
+    parser.add_argument("--max-compression", type=float, default=0.2, metavar="M",
+                        help="limit on the leg's maximum compression [m] (default: 0.2)")  # fmt: skip
+    parser.add_argument("--starts", type=common.positive_int, default=4, metavar="N",
+                        help="starting designs optimised at once (default: 4)")  # fmt: skip
+    parser.add_argument("--steps", type=common.positive_int, default=40, metavar="M",
+                        help="largest number of trial steps per start (default: 40)")  # fmt: skip
+    parser.add_argument("--grid", type=int, default=7, metavar="N",
+                        help="N x N comparison grid solved from the paper's initial state; "
+                        "0 for none (default: 7)")  # fmt: skip
+    parser.add_argument("--map", type=int, default=13, metavar="N",
+                        help="N x N continuation map of the optimum's branch for paths.png; "
+                        "0 for none (default: 13)")  # fmt: skip
+    common.add_param_options(parser, exclude=("K", "B"))
+    parser.set_defaults(handler=run, K=None, B=None)
+
+
+def _progress(info: dict[str, Any]) -> None:
+    print(f"optimise: {info['message']}", file=sys.stderr, flush=True)
+
+
+def _print_optimise(summary: dict[str, Any], written: list[str], out: Path) -> None:
+    if not summary["found"]:
+        print("optimise: no feasible design found (see history.csv for why each start failed)")
+    else:
+        b, c = summary["best"], summary["constraints"]
+        print(
+            f"optimise: best design K = {b['K']:.4f} N/m, B = {b['B']:.6g} kg "
+            f"({b['B'] * 1e3:.4f} g): speed {b['speed']:.5f} m/s, step length "
+            f"{b['step_length']:.4f} m, step time {b['step_time']:.4f} s"
+        )
+        print(
+            f"  floquet_max {b['floquet_max']:.6f} (margin {c['stability']['limit']:g}), "
+            f"max compression {b['max_compression']:.4f} m (limit "
+            f"{c['compression']['limit']:g} m); active: {', '.join(c['active']) or 'none'}"
+        )
+        kkt = summary["kkt"]
+        print(f"  relative projected gradient {kkt['relative_projected_gradient']:.1e}")
+        re = summary.get("reevaluation")
+        if re is not None:
+            f = re["fresh"]
+            speed = "n/a" if f["speed"] is None else f"{f['speed']:.5f} m/s"
+            print(
+                f"  re-solved from the paper's initial state: {f['status']}, speed {speed}, "
+                f"same gait: {re['same_gait']}, feasible: {f['feasible']}"
+            )
+    for key, label in (("grid", "grid (find_gait)"), ("branch_map", "branch map")):
+        g = summary.get(key)
+        if g is None:
+            continue
+        bf = g["best_feasible"]
+        if bf is None:
+            print(f"  {label} {g['shape'][0]}x{g['shape'][1]}: no feasible point")
+        else:
+            print(
+                f"  {label} {g['shape'][0]}x{g['shape'][1]}: {g['feasible_points']} feasible, "
+                f"best {bf['speed']:.5f} m/s at K = {bf['K']:g}, B = {bf['B'] * 1e3:.4g} g; "
+                f"optimum is {g['optimum_minus_best_feasible_speed']:+.5f} m/s faster"
+            )
+    if written:
+        print(f"wrote {out}/: {' '.join(written)}")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.grid < 0 or args.map < 0:
+        raise ValueError("--grid and --map must be >= 0")
+    if args.grid == 1 or args.map == 1:
+        raise ValueError("--grid and --map need at least 2 points per axis (or 0 for none)")
+    problem = opt.DesignProblem(
+        K_range=tuple(args.K_range),
+        B_range=tuple(args.B_range),
+        margin=args.margin,
+        max_compression=args.max_compression,
+        base=common.params_from_args(args),
+    )
+    # Refused before the starts are built; the estimate printed once they are valid.
+    estimate = budget.optimise_estimate(args.starts, args.steps, args.grid, args.map)
+    budget.check("optimise", estimate, args.force, quiet=True)
+    starts = opt.default_starts(problem, args.starts, args.K0, args.B0)
+    budget.check("optimise", estimate, args.force)
+    folder = common.run_folder(args, opt.RUN_FILES)  # checked before computing
+    outcome = opt.run_optimisation(
+        problem,
+        starts,
+        opt.OptimiserSettings(steps=args.steps),
+        grid_points=args.grid,
+        map_points=args.map,
+        out=folder,
+        config=vars(args),
+        progress=_progress,
+    )
+    if args.json:
+        print(json.dumps(outcome.summary))
+    else:
+        _print_optimise(outcome.summary, outcome.written if outcome.error is None else [], args.out)
+    return common.finish(outcome.error)
