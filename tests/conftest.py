@@ -44,3 +44,25 @@ class TraceCounter:
 
     def count(self, name: str) -> int:
         return sum(n == name for n in self.names)
+
+
+# -- the two tiers: ``pytest -q`` runs the quick one, ``pytest -q --all`` (CI) both --------
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--all",
+        action="store_true",
+        help="run the slow tier too (the README's test command and CI do); by default "
+        "pytest runs the quick tier, the tests not marked slow",
+    )
+
+
+def pytest_collection_modifyitems(config, items):
+    """Leave out the slow tier unless ``--all`` is given or ``-m`` chooses the tests."""
+    if config.getoption("--all") or config.getoption("markexpr"):
+        return
+    slow = [item for item in items if "slow" in item.keywords]
+    if slow:
+        config.hook.pytest_deselected(items=slow)
+        items[:] = [item for item in items if "slow" not in item.keywords]

@@ -76,6 +76,12 @@ def test_run_folder_holds_config_csvs_and_figures(main_run):
     assert len(rows) == 12
     boundary = sweep.read_csv(main_run / "boundary.csv")
     assert [float(r["K"]) for r in boundary] == [1500.0, 1525.0, 1550.0]
+    assert list(boundary[0]) == list(sweep.BOUNDARY_COLUMNS)
+    # The multipliers are float columns: the fold's is near +1, the period doubling's -1.
+    fold, doubling = (boundary[0], boundary[1])
+    assert abs(float(fold["end_multiplier_nearest_1_re"]) - 1.0) < 0.02
+    assert float(doubling["boundary_multiplier_re"]) < -0.9
+    assert abs(float(doubling["boundary_multiplier_im"])) < 1e-9
     for name in ("speed", "step_length", "step_time", "floquet_max"):
         assert (main_run / f"{name}.png").stat().st_size > 10_000
     assert not (main_run / "speed_map.png").exists()  # three K values: curves, no map
@@ -95,6 +101,9 @@ def test_rows_equal_find_gait(main_run):
         for name in gait.GAIT_OUTPUTS + ("floquet_max",):
             np.testing.assert_allclose(float(getattr(g, name)), float(row[name]), rtol=1e-9)
         assert row["stable"] == ("true" if bool(g.stable) else "false")
+        # The dominant multiplier as two full-precision floats: |lambda| is floquet_max.
+        dominant = complex(float(row["floquet_dominant_re"]), float(row["floquet_dominant_im"]))
+        assert abs(abs(dominant) - float(row["floquet_max"])) < 1e-12
         # The implicit derivatives against central differences of find_gait.
         z = np.asarray(g.z)
 

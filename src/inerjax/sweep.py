@@ -91,7 +91,8 @@ SWEEP_COLUMNS = {
     "dspeed_dK": "(m/s)/(N/m)",
     "dspeed_dB": "(m/s)/kg",
     "dfloquet_max_dB": "1/kg",
-    "floquet_dominant": "complex",
+    "floquet_dominant_re": "1",
+    "floquet_dominant_im": "1",
     "residual": "rad, m, rad/s, m/s",
     "iterations": "1",
     "z_th1": "rad",
@@ -110,15 +111,23 @@ BOUNDARY_COLUMNS = {
     "B_boundary_error": "kg",
     "boundary_kind": "text",
     "boundary_change": "text",
-    "boundary_multiplier": "complex",
+    "boundary_multiplier_re": "1",
+    "boundary_multiplier_im": "1",
     "speed_at_boundary": "m/s",
     "crossings": "1",
     "other_crossings_B": "kg",
     "branch_end_B": "kg",
     "branch_failed_B": "kg",
     "branch_end_reason": "text",
-    "end_multiplier_nearest_1": "complex",
+    "end_multiplier_nearest_1_re": "1",
+    "end_multiplier_nearest_1_im": "1",
 }
+
+_Z_NAMES = ("th1", "th2", "l1", "th1dot", "th2dot", "l1dot")
+
+#: The complex multipliers of SweepResult (``values`` and ``boundary`` rows), each
+#: written as two float columns ``<name>_re`` and ``<name>_im`` (every digit kept).
+COMPLEX_COLUMNS = ("floquet_dominant", "boundary_multiplier", "end_multiplier_nearest_1")
 
 _OUTPUTS = gait_mod.GAIT_OUTPUTS  # speed, step_length, step_time, stance/flight, compression
 _MAX_CROSSINGS = 4
@@ -578,18 +587,12 @@ class SweepResult(NamedTuple):
     stats: dict[str, Any]
 
 
-def _fmt_complex(v: complex) -> str:
-    if not np.isfinite(v):
-        return "nan"
-    return f"{v.real:.6g}{v.imag:+.6g}j"
-
-
 def _boundary_rows(c: _Chunk, spec: SweepSpec) -> list[dict[str, Any]]:
     a = c.a
     rows = []
     for i in range(c.n):
         on_branch = a["grid_status"][i] == _CONVERGED
-        row: dict[str, Any] = dict.fromkeys(BOUNDARY_COLUMNS, "")
+        row: dict[str, Any] = dict.fromkeys(_complex_merged(BOUNDARY_COLUMNS), "")
         row["K"] = float(a["line_K"][i])
         row["crossings"] = int(a["cross_n"][i])
         if on_branch[0]:
@@ -607,7 +610,7 @@ def _boundary_rows(c: _Chunk, spec: SweepSpec) -> list[dict[str, Any]]:
             row["branch_failed_B"] = float(a["fail_B"][i])
             reason = str(a["reason"][i])
             row["branch_end_reason"] = f"fold ({reason} beyond it)" if fold else reason
-            row["end_multiplier_nearest_1"] = _fmt_complex(near1)
+            row["end_multiplier_nearest_1"] = complex(near1)
         else:
             row["branch_end_reason"] = "none: the branch reaches the last B of the grid"
         n_cross = int(a["cross_n"][i])
@@ -617,7 +620,7 @@ def _boundary_rows(c: _Chunk, spec: SweepSpec) -> list[dict[str, Any]]:
             row["boundary_kind"] = continuation.bifurcation_kind(a["root_dominant"][i, 0])
             lost = a["cross_f"][i, 0, 0] < 0
             row["boundary_change"] = "loses stability" if lost else "gains stability"
-            row["boundary_multiplier"] = _fmt_complex(a["root_dominant"][i, 0])
+            row["boundary_multiplier"] = complex(a["root_dominant"][i, 0])
             row["speed_at_boundary"] = float(a["root_speed"][i, 0])
             row["z_at_boundary"] = [float(x) for x in a["root_z"][i, 0]]
             row["other_crossings_B"] = ";".join(
@@ -695,11 +698,29 @@ def _fmt(v: Any) -> str:
         return v
     if isinstance(v, bool | np.bool_):
         return "true" if v else "false"
-    if isinstance(v, complex | np.complexfloating):
-        return _fmt_complex(complex(v))
     if isinstance(v, int | np.integer):
         return str(int(v))
     return repr(float(v))
+
+
+def _complex_merged(columns) -> list[str]:
+    """The column names with each ``<name>_re``, ``<name>_im`` pair as one ``<name>``."""
+    names: list[str] = []
+    for c in columns:
+        name = c.removesuffix("_re").removesuffix("_im")
+        if name not in COMPLEX_COLUMNS:
+            names.append(c)
+        elif name not in names:
+            names.append(name)
+    return names
+
+
+def _cells(name: str, v) -> list:
+    """A row's value as its CSV cells: a complex multiplier as two floats (two empty
+    cells where there is none)."""
+    if name not in COMPLEX_COLUMNS:
+        return [v]
+    return ["", ""] if v == "" else [complex(v).real, complex(v).imag]
 
 
 def write_sweep_csv(result: SweepResult, path: str | Path) -> Path:
@@ -712,11 +733,14 @@ def write_sweep_csv(result: SweepResult, path: str | Path) -> Path:
                 status = result.status[i, j]
                 if status == _PENDING:
                     continue
-                row = [K, B, status]
-                row += [v[c][i, j] for c in list(SWEEP_COLUMNS)[3:16]]
+                dominant = complex(v["floquet_dominant"][i, j])
                 it = v["iterations"][i, j]
-                row += [int(it) if np.isfinite(it) else "nan"]
-                row += list(v["z"][i, j])
+                row = {"K": K, "B": B, "status": status}
+                row.update({c: v[c][i, j] for c in SWEEP_COLUMNS if c in v})
+                row.update(floquet_dominant_re=dominant.real, floquet_dominant_im=dominant.imag,
+                           iterations=int(it) if np.isfinite(it) else "nan")  # fmt: skip
+                row.update({f"z_{n}": x for n, x in zip(_Z_NAMES, v["z"][i, j])})
+                row = [row[c] for c in SWEEP_COLUMNS]
                 yield [_fmt(x) for x in row]
 
     return rundir.write_csv(Path(path), list(SWEEP_COLUMNS), rows())
@@ -724,7 +748,10 @@ def write_sweep_csv(result: SweepResult, path: str | Path) -> Path:
 
 def write_boundary_csv(result: SweepResult, path: str | Path) -> Path:
     """boundary.csv: per K line, the stability boundary and the end of the branch."""
-    rows = ([_fmt(row.get(c, "")) for c in BOUNDARY_COLUMNS] for row in result.boundary)
+    names = _complex_merged(BOUNDARY_COLUMNS)
+    rows = (
+        [_fmt(x) for c in names for x in _cells(c, row.get(c, ""))] for row in result.boundary
+    )
     return rundir.write_csv(Path(path), list(BOUNDARY_COLUMNS), rows)
 
 

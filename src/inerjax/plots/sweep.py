@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
 from inerjax.plots import figure
 
@@ -129,6 +130,11 @@ def plot_sweep_floquet(result, path: str | Path, title: str | None = None) -> Pa
     )  # fmt: skip
 
 
+_NO_GAIT = "0.82"
+_UNSTABLE_DOT = dict(marker="o", linestyle="", markersize=3.5, markerfacecolor="w",
+                     markeredgecolor="k", markeredgewidth=0.6)  # fmt: skip
+
+
 def plot_sweep_map(result, path: str | Path, quantity: str = "speed",
                    title: str | None = None) -> Path:  # fmt: skip
     """A map of ``quantity`` over (B, K), blank where no gait of the branch exists,
@@ -147,7 +153,9 @@ def plot_sweep_map(result, path: str | Path, quantity: str = "speed",
     mesh = ax.pcolormesh(B, K, np.ma.masked_invalid(v), shading="nearest", cmap="viridis")
     fig.colorbar(mesh, ax=ax, label=SWEEP_LABELS.get(quantity, quantity))
     bb, kk = np.meshgrid(B, K)
-    ax.plot(bb[unstable], kk[unstable], ".", color="w", alpha=0.8, markersize=3)
+    # Where the branch has no gait the axes show through, in the legend's grey.
+    ax.set_facecolor(_NO_GAIT)
+    ax.plot(bb[unstable], kk[unstable], **_UNSTABLE_DOT)
     rows = [result.boundary[i] for i in order]
     b_star = np.array([_boundary_value(r, "B_boundary") for r in rows]) * figure.GRAMS
     kinds = [str(r.get("boundary_kind", "")) for r in rows]
@@ -169,11 +177,13 @@ def plot_sweep_map(result, path: str | Path, quantity: str = "speed",
                 label="branch end")  # fmt: skip
     handles, _ = ax.get_legend_handles_labels()
     if unstable.any():
-        handles.append(Line2D([], [], marker=".", color="0.4", linestyle="", label="unstable gait"))
+        handles.append(Line2D([], [], label="unstable gait", **_UNSTABLE_DOT))
+    if not on.all():
+        handles.append(Patch(facecolor=_NO_GAIT, edgecolor="0.5", label="no gait on the branch"))
     ax.set_xlabel(figure.B_LABEL)
     ax.set_ylabel("spring constant $K$ [N/m]")
     ax.set_xlim(B[0] - 0.5 * (B[1] - B[0]) if B.size > 1 else B[0] - 0.5, None)
-    ax.legend(handles=handles, loc="upper left", fontsize="x-small", framealpha=0.8)
+    ax.legend(handles=handles, loc="upper left", fontsize="small", framealpha=0.85)
     ax.set_title(title or f"{SWEEP_LABELS.get(quantity, quantity).split(' [')[0]} over ($B$, $K$)")
     return figure.save(fig, path)
 

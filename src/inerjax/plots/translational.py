@@ -10,7 +10,8 @@ from inerjax.translational import ConditionResult, TranslationalAnalysis
 
 
 def _condition_label(r: ConditionResult, with_params: bool) -> str:
-    label = r.name
+    """Fig. 5: the condition's name and parameters; Fig. 6: its inerter constant."""
+    label = r.name if with_params else f"$B_1$ = {float(r.params.B1):g} kg"
     if with_params:
         p = r.params
         shown = [
@@ -73,7 +74,7 @@ def plot_translational_sweep(result: TranslationalAnalysis, path: str | Path) ->
     return _plot_translational(
         result.t,
         result.sweep,
-        "Fig. 6: effect of the inerter constant $B_1$ [N/(m/s$^2$)], eq. (27)",
+        "Fig. 6: effect of the inerter constant $B_1$ [kg = N/(m/s$^2$)], eq. (27)",
         False,
         2,
         path,

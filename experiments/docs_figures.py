@@ -1,0 +1,95 @@
+"""Redraw every figure in docs/ (the README's figures) from the current code.
+
+    python experiments/docs_figures.py                   # all of them, ~10 min on 2 cores
+    python experiments/docs_figures.py --only simulate   # one run: see --help
+
+Each figure comes from one run of the command line (or of an experiment) into
+``runs/docs/<run>/`` (rerunning resumes the sweeps), and is copied to ``docs/`` under the
+name the README shows. ``docs/figures.json`` records, for each figure, the run and the
+command that drew it, and the provenance of the code (``rundir.run_record``): which
+commit drew the figures on the page.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from inerjax import cli, rundir
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "experiments"))
+
+import figs7_15_inerter_sweep  # noqa: E402
+import stability_boundary  # noqa: E402
+
+#: run name -> (how to run it into a folder, {file in the run folder: name in docs/}).
+RUNS = {
+    "translational": (
+        lambda out: cli.main(["translational", "--out", str(out)]),
+        {"fig5.png": "fig5.png", "fig6.png": "fig6.png"},
+    ),
+    "simulate": (
+        lambda out: cli.main(["simulate", "--out", str(out)]),
+        {
+            "trajectory.png": "simulate_trajectory.png",
+            "speed.png": "simulate_speed.png",
+            "animation.gif": "simulate_animation.gif",
+        },
+    ),
+    "sweep": (
+        lambda out: figs7_15_inerter_sweep.main(["--out", str(out)]),
+        {
+            "speed.png": "sweep_speed.png",
+            "step_length.png": "sweep_step_length.png",
+            "step_time.png": "sweep_step_time.png",
+            "floquet_max.png": "sweep_floquet_max.png",
+        },
+    ),
+    "stability_boundary": (
+        lambda out: stability_boundary.main(["--out", str(out)]),
+        {"speed_map.png": "sweep_speed_map.png", "stability_boundary.png": "stability_boundary.png"},
+    ),
+    "optimise": (
+        lambda out: cli.main(["optimise", "--out", str(out)]),
+        {"paths.png": "optimise_paths.png", "progress.png": "optimise_progress.png"},
+    ),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--only", nargs="+", choices=list(RUNS), default=list(RUNS),
+                        help="the runs to redraw (default: all)")  # fmt: skip
+    parser.add_argument("--runs", type=Path, default=ROOT / "runs" / "docs",
+                        help="where the runs go (default: runs/docs)")  # fmt: skip
+    parser.add_argument("--docs", type=Path, default=ROOT / "docs")
+    args = parser.parse_args(argv)
+    record_path = args.docs / "figures.json"
+    record = json.loads(record_path.read_text()) if record_path.exists() else {}
+    figures = dict(record.get("figures", {}))
+    for name in args.only:
+        run, files = RUNS[name]
+        out = args.runs / name
+        t0 = time.perf_counter()
+        print(f"docs_figures: {name} -> {out}", file=sys.stderr, flush=True)
+        status = run(out)
+        if status:
+            print(f"docs_figures: {name} failed (exit status {status})", file=sys.stderr)
+            return status
+        for source, target in files.items():
+            shutil.copyfile(out / source, args.docs / target)
+            figures[target] = {"run": name, "file": source,
+                               "seconds": round(time.perf_counter() - t0, 1)}  # fmt: skip
+    record = rundir.run_record(vars(args), figures=figures)
+    rundir.write_json(record_path, record)
+    print(f"wrote {args.docs}/: {' '.join(sorted(figures))} figures.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
