@@ -1,0 +1,59 @@
+"""The README's figures and example outputs hold: each measured figure is the one in
+benchmarks/results.json (``benchmarks/readme_claims.py``), and the example outputs of
+``inerjax gait`` and ``inerjax simulate --json`` are what the commands print now."""
+
+import importlib.util
+import json
+import re
+from pathlib import Path
+
+from inerjax.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text()
+
+
+def _claims():
+    spec = importlib.util.spec_from_file_location(
+        "readme_claims", ROOT / "benchmarks" / "readme_claims.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _block(first_line_start: str) -> list[str]:
+    """The lines of the README's fenced block whose first line starts so."""
+    for block in re.findall(r"```\w*\n(.*?)```", README, flags=re.DOTALL):
+        if block.startswith(first_line_start):
+            return block.rstrip("\n").split("\n")
+    raise AssertionError(f"no README block starts with {first_line_start!r}")
+
+
+def test_every_measured_figure_matches_the_benchmark_results():
+    claims = _claims()
+    results = json.loads(claims.RESULTS.read_text())
+    stale = [text for text, ok in claims.check(README, results) if not ok]
+    assert not stale, "README figures no longer in benchmarks/results.json: " + "; ".join(stale)
+    # The check can fail: a figure the results do not hold is reported.
+    assert not all(ok for _, ok in claims.check(README.replace("55.9 s", "55.8 s"), results))
+
+
+def test_the_gait_example_prints_what_the_readme_shows(capsys):
+    assert main(["gait", "--K", "1500", "--B", "0"]) == 0
+    assert capsys.readouterr().out.rstrip("\n").split("\n") == _block("gait: converged (K = 1500")
+
+
+def test_the_simulate_json_example_prints_what_the_readme_shows(capsys, tmp_path):
+    assert main(["simulate", "--json", "--no-write"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    shown = json.loads("\n".join(_block('{"status": "ok", "steps_completed": 150')))
+    assert printed == shown  # every digit: the README's numbers are this run's
+
+
+def test_the_simulate_example_prints_what_the_readme_shows(capsys, tmp_path):
+    assert main(["simulate", "--out", str(tmp_path / "run")]) == 0
+    printed = capsys.readouterr().out.rstrip("\n").split("\n")
+    shown = _block("simulate: 150 of 150 steps completed")
+    assert printed[:-1] == shown[:-1]  # the last line names the run folder
+    assert printed[-1].split(": ", 1)[1] == shown[-1].split(": ", 1)[1]
