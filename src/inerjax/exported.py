@@ -30,6 +30,7 @@ TRACED_MODULES = (
     "engine.py",
     "events.py",
     "exported.py",
+    "fixed_point.py",
     "gait.py",
     "hybrid.py",
     "integrate.py",
