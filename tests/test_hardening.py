@@ -17,10 +17,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from inerjax import Params, budget, rundir
+from inerjax import Params, budget, rundir, sweep, sweep_files, sweep_lines
 from inerjax import gait as gait_mod
 from inerjax import optimise as opt
-from inerjax import sweep
 from inerjax import translational as tr
 from inerjax.cli import main
 
@@ -129,8 +128,8 @@ def _fake_sweep(block: Path | None = None):
     solving; then puts a folder at ``block``."""
 
     def run_sweep(spec, out=None, progress=None, config=None):
-        chunk = sweep._Chunk(np.asarray(spec.K), len(spec.B))
-        result = sweep._assemble(spec, [chunk], {}, True, {"elapsed_s": 0.0})
+        chunk = sweep_lines.Chunk(np.asarray(spec.K), len(spec.B))
+        result = sweep_files.assemble(spec, [chunk], {}, True, {"elapsed_s": 0.0})
         if out is not None:
             (out / "state").mkdir(exist_ok=True)
             chunk.save(out / "state" / "chunk_0000.npz")
@@ -138,7 +137,7 @@ def _fake_sweep(block: Path | None = None):
             rundir.write_json(out / "config.json", cfg)
             sweep.write_sweep_csv(result, out / "sweep.csv")
             sweep.write_boundary_csv(result, out / "boundary.csv")
-            sweep._record_result(out / "config.json", result)  # as run_sweep ends
+            sweep.record_result(out / "config.json", result)  # as run_sweep ends
         if block is not None:
             block.mkdir()
         return result
@@ -299,11 +298,11 @@ def test_sweep_temporary_files_are_unique_per_process(tmp_path):
     (state / "chunk_0000.npz.tmp.npz").mkdir(parents=True)
     (tmp_path / "sweep.csv.tmp").mkdir()
     (tmp_path / "boundary.csv.tmp").mkdir()
-    chunk = sweep._Chunk(np.asarray(spec.K), len(spec.B))
+    chunk = sweep_lines.Chunk(np.asarray(spec.K), len(spec.B))
     chunk.save(state / "chunk_0000.npz")
-    again = sweep._Chunk.load(state / "chunk_0000.npz", np.asarray(spec.K), len(spec.B))
+    again = sweep_lines.Chunk.load(state / "chunk_0000.npz", np.asarray(spec.K), len(spec.B))
     np.testing.assert_array_equal(again.a["line_K"], spec.K)
-    result = sweep._assemble(spec, [chunk], {}, False, {})
+    result = sweep_files.assemble(spec, [chunk], {}, False, {})
     sweep.write_sweep_csv(result, tmp_path / "sweep.csv")
     sweep.write_boundary_csv(result, tmp_path / "boundary.csv")
     header = (tmp_path / "sweep.csv").read_text().splitlines()[0]

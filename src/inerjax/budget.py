@@ -85,7 +85,7 @@ OPTIMISE_BATCH_DESIGN_BYTES = 150_000
 OPTIMISE_HISTORY_ROW_BYTES = 6_000
 OPTIMISE_GRID_POINT_BYTES = 1_500
 
-#: Memory a sweep's design holds [bytes]: the chunk state (``sweep._GRID_FIELDS``: 268
+#: Memory a sweep's design holds [bytes]: the chunk state (``sweep_lines.GRID_FIELDS``: 268
 #: bytes of numbers and a 1,600-byte status string a design) and about as much again in
 #: the assembled result and its sweep.csv row.
 SWEEP_DESIGN_BYTES = 4_000

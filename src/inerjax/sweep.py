@@ -34,6 +34,12 @@ JAX devices) on the live lines of a chunk of K lines (``chunk``). With a run fol
 of each chunk is saved after every B column, so a killed sweep rerun with the same
 arguments resumes where it stopped and recomputes nothing finished; a folder holding
 a sweep with other arguments is refused.
+
+This module holds the spec and the driver; :mod:`inerjax.sweep_lines` the state of a
+chunk of K lines and the continuation along them, :mod:`inerjax.sweep_files` the
+result, the CSV files and the saved state. The names of the latter that a user needs
+(the column tables, :class:`SweepResult`, the CSV writers and reader) are re-exported
+here.
 """
 
 from __future__ import annotations
@@ -44,26 +50,39 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import numpy as np
 
-from inerjax import continuation, engine, rundir
-from inerjax import gait as gait_mod
+from inerjax import rundir
 from inerjax.gait import NewtonOptions
-from inerjax.params import (
-    PAPER_VALUES,
-    PARAM_FIELDS,
-    Params,
-    Settings,
-    batch_params,
-    require_float64,
+from inerjax.params import PAPER_VALUES, PARAM_FIELDS, Params, Settings, require_float64
+from inerjax.sweep_files import (
+    BOUNDARY_COLUMNS,
+    COMPLEX_COLUMNS,
+    SWEEP_COLUMNS,
+    SweepResult,
+    anchor_path,
+    anchor_record,
+    assemble,
+    check_folder,
+    chunk_lines,
+    chunk_path,
+    has_state,
+    load_anchor,
+    load_states,
+    read_csv,
+    state_dir,
+    write_boundary_csv,
+    write_sweep_csv,
 )
+from inerjax.sweep_lines import Chunk, Solver, grid_column, root_solve, solve_anchor, start_lines
 
 __all__ = [
     "SWEEP_COLUMNS",
     "BOUNDARY_COLUMNS",
+    "COMPLEX_COLUMNS",
     "SweepSpec",
     "SweepResult",
     "parse_grid",
@@ -74,66 +93,6 @@ __all__ = [
     "write_boundary_csv",
     "read_csv",
 ]
-
-#: Columns of sweep.csv, one row a design (SI units; derivatives implicit).
-SWEEP_COLUMNS = {
-    "K": "N/m",
-    "B": "kg",
-    "status": "text",
-    "speed": "m/s",
-    "step_length": "m",
-    "step_time": "s",
-    "stance_time": "s",
-    "flight_time": "s",
-    "max_compression": "m",
-    "floquet_max": "1",
-    "stable": "bool",
-    "dspeed_dK": "(m/s)/(N/m)",
-    "dspeed_dB": "(m/s)/kg",
-    "dfloquet_max_dB": "1/kg",
-    "floquet_dominant_re": "1",
-    "floquet_dominant_im": "1",
-    "residual": "rad, m, rad/s, m/s",
-    "iterations": "1",
-    "z_th1": "rad",
-    "z_th2": "rad",
-    "z_l1": "m",
-    "z_th1dot": "rad/s",
-    "z_th2dot": "rad/s",
-    "z_l1dot": "m/s",
-}
-
-#: Columns of boundary.csv, one row a K line.
-BOUNDARY_COLUMNS = {
-    "K": "N/m",
-    "stable_at_first_B": "bool",
-    "B_boundary": "kg",
-    "B_boundary_error": "kg",
-    "boundary_kind": "text",
-    "boundary_change": "text",
-    "boundary_multiplier_re": "1",
-    "boundary_multiplier_im": "1",
-    "speed_at_boundary": "m/s",
-    "crossings": "1",
-    "other_crossings_B": "kg",
-    "branch_end_B": "kg",
-    "branch_failed_B": "kg",
-    "branch_end_reason": "text",
-    "end_multiplier_nearest_1_re": "1",
-    "end_multiplier_nearest_1_im": "1",
-}
-
-_Z_NAMES = ("th1", "th2", "l1", "th1dot", "th2dot", "l1dot")
-
-#: The complex multipliers of SweepResult (``values`` and ``boundary`` rows), each
-#: written as two float columns ``<name>_re`` and ``<name>_im`` (every digit kept).
-COMPLEX_COLUMNS = ("floquet_dominant", "boundary_multiplier", "end_multiplier_nearest_1")
-
-_OUTPUTS = gait_mod.GAIT_OUTPUTS  # speed, step_length, step_time, stance/flight, compression
-_MAX_CROSSINGS = 4
-_STATE_VERSION = 1
-_PENDING = "pending"
-_CONVERGED = "converged"
 
 
 # -- grids -------------------------------------------------------------------------------
@@ -281,528 +240,6 @@ class SweepSpec:
         }
 
 
-# -- the solve: the engine's program, with the tangents in (K, B) ----------------------
-
-
-class _Solver:
-    """Solves a batch of designs (K, B) from guesses (or afresh) with the engine's one
-    compiled program (:func:`inerjax.engine.solve`: padded, chunked and sharded over the
-    devices). ``calls`` counts the program's calls, ``designs`` the designs solved."""
-
-    def __init__(self, spec: SweepSpec):
-        self.spec = spec
-        self.devices = jax.devices()
-        self.size = engine.programs(engine.DEFAULT_NAMES, spec.settings).size
-        self.calls = 0
-        self.designs = 0
-
-    def __call__(self, K: np.ndarray, B: np.ndarray, guess, fresh=None) -> dict[str, np.ndarray]:
-        n = K.shape[0]
-        p = batch_params(self.spec.base, K=K, B=B)
-        sol = engine.solve(p, guess, fresh, settings=self.spec.settings, options=self.spec.options)
-        self.calls += -(-n // self.size)
-        self.designs += n
-        host = dict(sol.gait._asdict())
-        host["dz"] = sol.dz
-        host["dspeed"] = sol.doutputs[:, engine.DERIVATIVE_OUTPUTS.index("speed")]
-        host["dfloquet_max"] = sol.doutputs[:, engine.DERIVATIVE_OUTPUTS.index("floquet_max")]
-        fl = host["floquet"]
-        host["det"] = continuation.fold_indicator(fl)
-        host["dominant"] = continuation.dominant(fl)
-        return host
-
-
-# -- the state of a chunk of K lines ------------------------------------------------------
-
-# Per-line arrays saved in a chunk's state file; "cur_*" is the last accepted gait.
-_CUR_FIELDS = {
-    "status": ((), np.int32),
-    "speed": ((), float),
-    "step_length": ((), float),
-    "step_time": ((), float),
-    "stance_time": ((), float),
-    "flight_time": ((), float),
-    "max_compression": ((), float),
-    "floquet_max": ((), float),
-    "residual": ((), float),
-    "iterations": ((), np.int32),
-    "z": ((6,), float),
-    "dz": ((6, 2), float),
-    "dspeed": ((2,), float),
-    "dfloquet_max": ((2,), float),
-    "floquet": ((6,), complex),
-    "dominant": ((), complex),
-    "det": ((), float),
-}
-# Per-design results on the grid, (lines, nB, ...).
-_GRID_FIELDS = {k: v for k, v in _CUR_FIELDS.items() if k not in ("dz", "status")}
-
-
-class _Chunk:
-    """The continuation state and results of a chunk of K lines (NumPy arrays)."""
-
-    def __init__(self, K: np.ndarray, nB: int):
-        n = K.shape[0]
-        self.a: dict[str, np.ndarray] = {"line_K": K.astype(float)}
-        a = self.a
-        a["K"] = np.full(n, np.nan)  # (K, B) of the last accepted gait
-        a["B"] = np.full(n, np.nan)
-        for name, (shape, dtype) in _CUR_FIELDS.items():
-            fill = 0 if np.dtype(dtype).kind == "i" else np.nan
-            a["cur_" + name] = np.full((n, *shape), fill, dtype)
-        a["alive"] = np.zeros(n, bool)
-        a["reason"] = np.full(n, "", dtype="<U400")
-        a["fail_K"] = np.full(n, np.nan)
-        a["fail_B"] = np.full(n, np.nan)
-        for name, (shape, dtype) in _GRID_FIELDS.items():
-            fill = 0 if np.dtype(dtype).kind == "i" else np.nan
-            a["grid_" + name] = np.full((n, nB, *shape), fill, dtype)
-        a["grid_status"] = np.full((n, nB), _PENDING, dtype="<U400")
-        m = _MAX_CROSSINGS
-        a["cross_n"] = np.zeros(n, np.int32)
-        a["cross_B"] = np.full((n, m, 2), np.nan)  # bracket ends
-        a["cross_f"] = np.full((n, m, 2), np.nan)  # floquet_max - 1 there
-        a["cross_df"] = np.full((n, m, 2), np.nan)  # its derivative in B
-        a["cross_z"] = np.full((n, m, 2, 6), np.nan)
-        a["cross_dz"] = np.full((n, m, 2, 6), np.nan)  # dz*/dB
-        a["root_B"] = np.full((n, m), np.nan)
-        a["root_err"] = np.full((n, m), np.nan)
-        a["root_dominant"] = np.full((n, m), np.nan, complex)
-        a["root_speed"] = np.full((n, m), np.nan)
-        a["root_z"] = np.full((n, m, 6), np.nan)  # the gait at the located crossing
-        a["next_col"] = np.array(-1)  # -1: the lines have not reached the grid yet
-        a["boundary_done"] = np.array(False)
-
-    @property
-    def n(self) -> int:
-        return self.a["line_K"].shape[0]
-
-    def accept(self, mask: np.ndarray, K, B, sol: dict[str, np.ndarray]) -> None:
-        a = self.a
-        a["K"] = np.where(mask, K, a["K"])
-        a["B"] = np.where(mask, B, a["B"])
-        for name in _CUR_FIELDS:
-            m = mask.reshape((-1,) + (1,) * (sol[name].ndim - 1))
-            a["cur_" + name] = np.where(m, sol[name], a["cur_" + name]).astype(
-                a["cur_" + name].dtype
-            )
-
-    def end(self, mask: np.ndarray, reasons: np.ndarray, K, B) -> None:
-        a = self.a
-        a["alive"] = a["alive"] & ~mask
-        a["reason"] = np.where(mask, reasons, a["reason"])
-        a["fail_K"] = np.where(mask, K, a["fail_K"])
-        a["fail_B"] = np.where(mask, B, a["fail_B"])
-
-    def save(self, path: Path) -> None:
-        rundir.savez(path, state_version=np.array(_STATE_VERSION), **self.a)
-
-    @classmethod
-    def load(cls, path: Path, K: np.ndarray, nB: int) -> _Chunk:
-        c = cls(K, nB)
-        with np.load(path, allow_pickle=False) as f:
-            if int(f["state_version"]) != _STATE_VERSION or f["line_K"].shape != K.shape:
-                raise ValueError(f"{path}: not a state file of this sweep")
-            for k in c.a:
-                if k in f.files:  # a key added later keeps its default
-                    c.a[k] = f[k]
-        return c
-
-
-# -- continuation -------------------------------------------------------------------------
-
-
-def _walk(solve: _Solver, c: _Chunk, K_t, B_t, spec: SweepSpec, track: bool) -> None:
-    """Move every live line of ``c`` from its last gait to (K_t, B_t) by the
-    continuation's predictor-corrector steps (:func:`inerjax.continuation.walk`); a
-    line whose step falls below the resolution ends there, with the reason."""
-    a = c.a
-
-    def accept(ok, theta, sol):
-        if track:
-            _track_crossings(c, ok, theta[:, 1], sol)
-        c.accept(ok, theta[:, 0], theta[:, 1], sol)
-
-    def end(mask, reasons, theta):
-        c.end(mask, reasons, theta[:, 0], theta[:, 1])
-
-    continuation.walk(
-        lambda theta, guess: solve(theta[:, 0], theta[:, 1], guess),
-        np.stack([a["K"], a["B"]], axis=1),
-        np.stack([np.broadcast_to(K_t, c.n), np.broadcast_to(B_t, c.n)], axis=1),
-        a["cur_z"],
-        a["cur_dz"],
-        a["cur_det"],
-        a["alive"],
-        max_step=np.array([spec.max_dK, spec.step_B]),
-        # the resolution in K units: the same fraction of a step as in B
-        resolution=np.array([spec.resolution * spec.max_dK / spec.step_B, spec.resolution]),
-        test=continuation.BranchTest(jump_tol=spec.jump_tol),
-        accept=accept,
-        end=end,
-    )
-
-
-def _track_crossings(c: _Chunk, ok: np.ndarray, B_new, sol) -> None:
-    a = c.a
-    f_old = a["cur_floquet_max"] - 1.0
-    f_new = sol["floquet_max"] - 1.0
-    crossed = ok & (f_old * f_new < 0)
-    for i in np.flatnonzero(crossed):
-        j = int(a["cross_n"][i])
-        if j >= _MAX_CROSSINGS:
-            continue
-        a["cross_n"][i] = j + 1
-        a["cross_B"][i, j] = (a["B"][i], B_new[i])
-        a["cross_f"][i, j] = (f_old[i], f_new[i])
-        a["cross_df"][i, j] = (a["cur_dfloquet_max"][i, 1], sol["dfloquet_max"][i, 1])
-        a["cross_z"][i, j] = (a["cur_z"][i], sol["z"][i])
-        a["cross_dz"][i, j] = (a["cur_dz"][i, :, 1], sol["dz"][i, :, 1])
-
-
-def _record_column(c: _Chunk, col: int) -> None:
-    a = c.a
-    alive = a["alive"]
-    for name in _GRID_FIELDS:
-        a["grid_" + name][:, col] = np.where(
-            alive.reshape((-1,) + (1,) * (a["cur_" + name].ndim - 1)),
-            a["cur_" + name],
-            np.nan if a["grid_" + name].dtype.kind in "fc" else 0,
-        )
-    ended = np.char.add("branch ended: ", a["reason"])
-    a["grid_status"][:, col] = np.where(alive, _CONVERGED, ended)
-
-
-def _start_lines(solve: _Solver, c: _Chunk, anchor: dict[str, np.ndarray], spec: SweepSpec):
-    """From the anchor gait to each line's (K, B[0]): continuation in K at B = 0,
-    then in B up to the grid's first value."""
-    a = c.a
-    if int(anchor["status"]) != gait_mod.CONVERGED:
-        reason = (
-            f"no branch: the anchor design (K = {spec.anchor_K:g}, B = 0) has no gait "
-            f"({gait_mod.status_name(anchor['status'], anchor['step_status'])})"
-        )
-        a["reason"][:] = reason
-        a["grid_status"][:] = reason
-        a["next_col"] = np.array(len(spec.B))
-        return
-    sol = {k: np.repeat(np.asarray(anchor[k])[None], c.n, axis=0) for k in anchor}
-    a["alive"][:] = True
-    c.accept(a["alive"], np.full(c.n, spec.anchor_K), np.zeros(c.n), sol)
-    _walk(solve, c, a["line_K"], np.zeros(c.n), spec, track=False)
-    walked = a["alive"].copy()
-    a["reason"] = np.where(
-        a["alive"],
-        a["reason"],
-        np.char.add(
-            f"no branch: the B = 0 continuation in K from the anchor (K = {spec.anchor_K:g}) "
-            "ended near K = ",
-            np.char.add(np.char.mod("%.6g", a["fail_K"]), np.char.add(": ", a["reason"])),
-        ),
-    )
-    B0 = spec.B[0]
-    if B0 > 0:
-        _walk(solve, c, a["line_K"], np.full(c.n, B0), spec, track=False)
-        before = walked & ~a["alive"]
-        a["reason"] = np.where(
-            before,
-            np.char.add(
-                "no branch on the grid: it ended near B = ",
-                np.char.add(np.char.mod("%.7g", a["fail_B"]), np.char.add(": ", a["reason"])),
-            ),
-            a["reason"],
-        )
-    _record_column(c, 0)
-    a["grid_status"][:, 0] = np.where(a["alive"], _CONVERGED, a["reason"])
-    # Lines that never reached the grid keep their "no branch" reason on every row.
-    for col in range(1, len(spec.B)):
-        a["grid_status"][:, col] = np.where(a["alive"], _PENDING, a["reason"])
-    a["next_col"] = np.array(1)
-
-
-def _grid_column(solve: _Solver, c: _Chunk, col: int, spec: SweepSpec) -> None:
-    a = c.a
-    was_alive = a["alive"].copy()
-    _walk(solve, c, a["line_K"], np.full(c.n, spec.B[col]), spec, track=True)
-    _record_column(c, col)
-    # Lines that ended before the grid keep their own status.
-    a["grid_status"][:, col] = np.where(
-        was_alive | a["alive"], a["grid_status"][:, col], a["grid_status"][:, col - 1]
-    )
-    a["next_col"] = np.array(col + 1)
-
-
-def _root_solve(solve: _Solver, c: _Chunk, spec: SweepSpec) -> None:
-    """Locate every recorded crossing of floquet_max = 1 along B to ``spec.resolution``
-    (:func:`inerjax.continuation.locate_crossings`), all crossings of the chunk in one
-    batch per iteration."""
-    a = c.a
-    pairs = [(i, j) for i in range(c.n) for j in range(int(a["cross_n"][i]))]
-    if not pairs:
-        return
-    idx = tuple(np.array(x) for x in zip(*pairs))
-    K = a["line_K"][idx[0]]
-
-    def solve_B(B, guess):
-        sol = solve(K, B, guess)
-        return {**sol, "dfloquet_dt": sol["dfloquet_max"][:, 1], "dz_dt": sol["dz"][:, :, 1]}
-
-    found = continuation.locate_crossings(
-        solve_B, a["cross_B"][idx], a["cross_f"][idx], a["cross_df"][idx],
-        a["cross_z"][idx], a["cross_dz"][idx], spec.resolution,
-    )  # fmt: skip
-    for k, (i, j) in enumerate(pairs):
-        a["root_B"][i, j] = found.root[k]
-        a["root_err"][i, j] = found.error[k]
-        a["root_dominant"][i, j] = found.dominant[k]
-        a["root_speed"][i, j] = found.speed[k]
-        a["root_z"][i, j] = found.z[k]
-
-
-def _anchor(spec: SweepSpec, solve: _Solver) -> dict[str, np.ndarray]:
-    # Solved afresh, as find_gait solves it: the rollout of the paper's initial state.
-    sol = solve(np.array([spec.anchor_K]), np.array([0.0]), None, np.array([True]))
-    return {k: v[0] for k, v in sol.items()}
-
-
-# -- results -------------------------------------------------------------------------------
-
-
-class SweepResult(NamedTuple):
-    """A sweep's results: ``values[name]`` has shape (len(K), len(B)) for every
-    column of ``SWEEP_COLUMNS`` but K, B, status (``status`` is its own (nK, nB)
-    array of text; ``values["z"]`` and ``values["floquet"]`` have a trailing axis of
-    6); ``boundary`` one dict a K line with the ``BOUNDARY_COLUMNS`` ("" where not
-    applicable) and, where a boundary was found, ``z_at_boundary``: the gait there, a
-    guess for :func:`inerjax.gait.find_gait`. ``stats``: solver calls, time, devices."""
-
-    spec: SweepSpec
-    K: np.ndarray
-    B: np.ndarray
-    status: np.ndarray
-    values: dict[str, np.ndarray]
-    boundary: list[dict[str, Any]]
-    anchor: dict[str, Any]
-    complete: bool
-    stats: dict[str, Any]
-
-
-def _boundary_rows(c: _Chunk, spec: SweepSpec) -> list[dict[str, Any]]:
-    a = c.a
-    rows = []
-    for i in range(c.n):
-        on_branch = a["grid_status"][i] == _CONVERGED
-        row: dict[str, Any] = dict.fromkeys(_complex_merged(BOUNDARY_COLUMNS), "")
-        row["K"] = float(a["line_K"][i])
-        row["crossings"] = int(a["cross_n"][i])
-        if on_branch[0]:
-            row["stable_at_first_B"] = bool(a["grid_floquet_max"][i, 0] < 1.0)
-        if not on_branch.any():
-            row["boundary_kind"] = "no branch"
-            row["branch_end_reason"] = str(a["grid_status"][i, 0])
-            rows.append(row)
-            continue
-        ended = not on_branch[-1]
-        fold = False
-        if ended:
-            fold, near1 = continuation.is_fold(a["cur_floquet"][i])
-            row["branch_end_B"] = float(a["B"][i])
-            row["branch_failed_B"] = float(a["fail_B"][i])
-            reason = str(a["reason"][i])
-            row["branch_end_reason"] = f"fold ({reason} beyond it)" if fold else reason
-            row["end_multiplier_nearest_1"] = complex(near1)
-        else:
-            row["branch_end_reason"] = "none: the branch reaches the last B of the grid"
-        n_cross = int(a["cross_n"][i])
-        if n_cross:
-            row["B_boundary"] = float(a["root_B"][i, 0])
-            row["B_boundary_error"] = float(a["root_err"][i, 0])
-            row["boundary_kind"] = continuation.bifurcation_kind(a["root_dominant"][i, 0])
-            lost = a["cross_f"][i, 0, 0] < 0
-            row["boundary_change"] = "loses stability" if lost else "gains stability"
-            row["boundary_multiplier"] = complex(a["root_dominant"][i, 0])
-            row["speed_at_boundary"] = float(a["root_speed"][i, 0])
-            row["z_at_boundary"] = [float(x) for x in a["root_z"][i, 0]]
-            row["other_crossings_B"] = ";".join(
-                f"{float(b):.9g}" for b in a["root_B"][i, 1:n_cross]
-            )
-        elif fold and a["cur_floquet_max"][i] < 1.0:
-            # A branch stable up to a fold loses stability there (a multiplier at +1).
-            row["B_boundary"] = float(a["B"][i])
-            row["B_boundary_error"] = float(abs(a["fail_B"][i] - a["B"][i]))
-            row["boundary_kind"] = "fold (multiplier +1, the branch ends)"
-            row["boundary_change"] = "loses stability"
-            row["boundary_multiplier"] = row["end_multiplier_nearest_1"]
-            row["speed_at_boundary"] = float(a["cur_speed"][i])
-            row["z_at_boundary"] = [float(x) for x in a["cur_z"][i]]
-        else:
-            row["boundary_kind"] = "none on the branch" if ended else "none in the grid"
-        rows.append(row)
-    return rows
-
-
-def _assemble(spec: SweepSpec, chunks: list[_Chunk | None], anchor, complete, stats):
-    nK, nB = len(spec.K), len(spec.B)
-    status = np.full((nK, nB), _PENDING, dtype=object)
-    shapes = {name: shape for name, (shape, _) in _GRID_FIELDS.items()}
-    grid = {
-        name: np.full(
-            (nK, nB, *shape), np.nan, complex if name in ("floquet", "dominant") else float
-        )
-        for name, shape in shapes.items()
-    }
-    boundary: list[dict[str, Any]] = []
-    for ci, c in enumerate(chunks):
-        lines = slice(ci * spec.chunk, min((ci + 1) * spec.chunk, nK))
-        if c is None:
-            boundary.extend({"K": k} for k in spec.K[lines])
-            continue
-        status[lines] = c.a["grid_status"]
-        for name in grid:
-            grid[name][lines] = c.a["grid_" + name]
-        boundary.extend(
-            _boundary_rows(c, spec)
-            if bool(c.a["boundary_done"])
-            else [{"K": float(k)} for k in c.a["line_K"]]
-        )
-    on = status == _CONVERGED
-    values = {
-        "speed": grid["speed"],
-        "step_length": grid["step_length"],
-        "step_time": grid["step_time"],
-        "stance_time": grid["stance_time"],
-        "flight_time": grid["flight_time"],
-        "max_compression": grid["max_compression"],
-        "floquet_max": grid["floquet_max"],
-        "stable": on & (grid["floquet_max"] < 1.0),
-        "dspeed_dK": grid["dspeed"][..., 0],
-        "dspeed_dB": grid["dspeed"][..., 1],
-        "dfloquet_max_dB": grid["dfloquet_max"][..., 1],
-        "floquet_dominant": grid["dominant"],
-        "residual": grid["residual"],
-        "iterations": grid["iterations"],
-        "z": grid["z"],
-        "floquet": grid["floquet"],
-    }
-    return SweepResult(
-        spec, np.asarray(spec.K), np.asarray(spec.B), status, values, boundary, anchor,
-        complete, stats,
-    )  # fmt: skip
-
-
-# -- files -----------------------------------------------------------------------------------
-
-
-def _fmt(v: Any) -> str:
-    if isinstance(v, str):
-        return v
-    if isinstance(v, bool | np.bool_):
-        return "true" if v else "false"
-    if isinstance(v, int | np.integer):
-        return str(int(v))
-    return repr(float(v))
-
-
-def _complex_merged(columns) -> list[str]:
-    """The column names with each ``<name>_re``, ``<name>_im`` pair as one ``<name>``."""
-    names: list[str] = []
-    for c in columns:
-        name = c.removesuffix("_re").removesuffix("_im")
-        if name not in COMPLEX_COLUMNS:
-            names.append(c)
-        elif name not in names:
-            names.append(name)
-    return names
-
-
-def _cells(name: str, v) -> list:
-    """A row's value as its CSV cells: a complex multiplier as two floats (two empty
-    cells where there is none)."""
-    if name not in COMPLEX_COLUMNS:
-        return [v]
-    return ["", ""] if v == "" else [complex(v).real, complex(v).imag]
-
-
-def write_sweep_csv(result: SweepResult, path: str | Path) -> Path:
-    """sweep.csv: one row a computed design (pending ones are left out)."""
-    v = result.values
-
-    def rows():
-        for i, K in enumerate(result.K):
-            for j, B in enumerate(result.B):
-                status = result.status[i, j]
-                if status == _PENDING:
-                    continue
-                dominant = complex(v["floquet_dominant"][i, j])
-                it = v["iterations"][i, j]
-                row = {"K": K, "B": B, "status": status}
-                row.update({c: v[c][i, j] for c in SWEEP_COLUMNS if c in v})
-                row.update(floquet_dominant_re=dominant.real, floquet_dominant_im=dominant.imag,
-                           iterations=int(it) if np.isfinite(it) else "nan")  # fmt: skip
-                row.update({f"z_{n}": x for n, x in zip(_Z_NAMES, v["z"][i, j])})
-                row = [row[c] for c in SWEEP_COLUMNS]
-                yield [_fmt(x) for x in row]
-
-    return rundir.write_csv(Path(path), list(SWEEP_COLUMNS), rows())
-
-
-def write_boundary_csv(result: SweepResult, path: str | Path) -> Path:
-    """boundary.csv: per K line, the stability boundary and the end of the branch."""
-    names = _complex_merged(BOUNDARY_COLUMNS)
-    rows = (
-        [_fmt(x) for c in names for x in _cells(c, row.get(c, ""))] for row in result.boundary
-    )
-    return rundir.write_csv(Path(path), list(BOUNDARY_COLUMNS), rows)
-
-
-def read_csv(path: str | Path) -> list[dict[str, str]]:
-    """The rows of a CSV written by a sweep, as dicts of strings."""
-    import csv
-
-    with Path(path).open(newline="") as f:
-        return list(csv.DictReader(f))
-
-
-def _state_dir(out: Path) -> Path:
-    return out / "state"
-
-
-def _has_state(out: Path) -> bool:
-    return (out / "config.json").exists() and _state_dir(out).exists()
-
-
-def _check_folder(out: Path, record: dict[str, Any]) -> None:
-    """Refuse a folder that holds another run or a sweep with other arguments."""
-    config = out / "config.json"
-    if not config.exists():
-        if _state_dir(out).exists() and any(_state_dir(out).iterdir()):
-            raise ValueError(f"{out} holds sweep state but no config.json: use another --out")
-        return
-    try:
-        old = json.loads(config.read_text())
-    except json.JSONDecodeError:
-        raise ValueError(f"{config} is not readable JSON: use another --out") from None
-    if old.get("command") != "sweep" or "sweep" not in old:
-        raise ValueError(
-            f"{out} holds a '{old.get('command', 'unknown')}' run, not a sweep: use another --out"
-        )
-    if old["sweep"] != json.loads(json.dumps(record)):
-        diff = sorted(k for k in set(old["sweep"]) | set(record)
-                      if old["sweep"].get(k) != json.loads(json.dumps(record)).get(k))  # fmt: skip
-        raise ValueError(
-            f"{out} holds a sweep with other arguments (they differ in: {', '.join(diff)}); "
-            "rerun with the same arguments to resume it, or use another --out"
-        )
-
-
-def load_sweep(out: str | Path) -> SweepResult:
-    """The results stored in a sweep's run folder (complete or not), without solving."""
-    out = Path(out)
-    config = json.loads((out / "config.json").read_text())
-    spec = spec_from_record(config["sweep"])
-    return _assemble(spec, *_load_states(out, spec))
-
-
 def spec_from_record(r: dict[str, Any]) -> SweepSpec:
     """The SweepSpec of ``SweepSpec.record()``."""
     return SweepSpec(
@@ -820,34 +257,12 @@ def spec_from_record(r: dict[str, Any]) -> SweepSpec:
     )
 
 
-def _chunk_lines(spec: SweepSpec) -> list[np.ndarray]:
-    K = np.asarray(spec.K)
-    return [K[i : i + spec.chunk] for i in range(0, K.size, spec.chunk)]
-
-
-def _load_states(out: Path, spec: SweepSpec):
-    sd = _state_dir(out)
-    chunks: list[_Chunk | None] = []
-    for ci, K in enumerate(_chunk_lines(spec)):
-        path = sd / f"chunk_{ci:04d}.npz"
-        chunks.append(_Chunk.load(path, K, len(spec.B)) if path.exists() else None)
-    anchor = None
-    if (sd / "anchor.npz").exists():
-        with np.load(sd / "anchor.npz", allow_pickle=False) as f:
-            anchor = {k: f[k] for k in f.files}
-    complete = all(c is not None and bool(c.a["boundary_done"]) for c in chunks)
-    return chunks, _anchor_record(anchor), complete, {}
-
-
-def _anchor_record(anchor) -> dict[str, Any]:
-    if anchor is None:
-        return {}
-    return {
-        "status": gait_mod.status_name(anchor["status"], anchor["step_status"]),
-        "speed": float(anchor["speed"]),
-        "floquet_max": float(anchor["floquet_max"]),
-        "z": [float(x) for x in anchor["z"]],
-    }
+def load_sweep(out: str | Path) -> SweepResult:
+    """The results stored in a sweep's run folder (complete or not), without solving."""
+    out = Path(out)
+    config = json.loads((out / "config.json").read_text())
+    spec = spec_from_record(config["sweep"])
+    return assemble(spec, *load_states(out, spec))
 
 
 # -- the driver ------------------------------------------------------------------------------
@@ -872,83 +287,110 @@ def run_sweep(
     """
     require_float64()
     writer = jax.process_index() == 0
-    record = spec.record()
-    nK, nB = len(spec.K), len(spec.B)
-    lines = _chunk_lines(spec)
-    if out is not None:
-        out = Path(out)
-        _check_folder(out, record)
-        chunks, _, _, _ = _load_states(out, spec)
-        if writer:
-            _state_dir(out).mkdir(parents=True, exist_ok=True)
-            old = json.loads((out / "config.json").read_text()) if _has_state(out) else {}
-            cfg = {**old, **(config or {}), "command": "sweep", "sweep": record}
-            # Atomic, under a name of this process: other processes may be reading it.
-            rundir.write_json(out / "config.json", cfg)
-    else:
-        chunks = [None] * len(lines)
-
+    out = None if out is None else Path(out)
+    chunks = _open_folder(spec, out, config, writer)
     t0 = time.perf_counter()
-    solver = _Solver(spec)
-    total = nK * nB
-    report = _Progress(progress, chunks, lines, total)
-    done_before = report.done()
-    state = {"anchor": None}
-
-    def anchor():
-        if state["anchor"] is None:
-            path = None if out is None else _state_dir(out) / "anchor.npz"
-            if path is not None and path.exists():
-                with np.load(path, allow_pickle=False) as f:
-                    state["anchor"] = {k: f[k] for k in f.files}
-            else:
-                report("solving the anchor gait (the first solve compiles the batched "
-                       "solver: minutes on a small CPU)")  # fmt: skip
-                state["anchor"] = _anchor(spec, solver)
-                if path is not None and writer:
-                    rundir.savez(path, **state["anchor"])
-        return state["anchor"]
-
-    def save(ci: int, c: _Chunk) -> None:
-        if out is None or not writer:
-            return
-        c.save(_state_dir(out) / f"chunk_{ci:04d}.npz")
-        write_sweep_csv(_assemble(spec, chunks, {}, False, {}), out / "sweep.csv")
-
-    for ci, K in enumerate(lines):
-        c = chunks[ci]
-        if c is None:
-            c = _Chunk(K, nB)
-            chunks[ci] = c
-        if int(c.a["next_col"]) < 0:
-            _start_lines(solver, c, anchor(), spec)
-            save(ci, c)
-            report.column(ci)
-        for col in range(int(c.a["next_col"]), nB):
-            _grid_column(solver, c, col, spec)
-            save(ci, c)
-            report.column(ci)
-        if not bool(c.a["boundary_done"]):
-            _root_solve(solver, c, spec)
-            c.a["boundary_done"] = np.array(True)
-            save(ci, c)
-    elapsed = time.perf_counter() - t0
-    stats = {
-        "elapsed_s": elapsed,
-        "solver_calls": solver.calls,
-        "designs_solved": solver.designs,
-        "batch_size": solver.size,
-        "devices": len(solver.devices),
-        "designs_computed_this_run": total - done_before,
-    }
-    if state["anchor"] is None and out is not None and (_state_dir(out) / "anchor.npz").exists():
-        anchor()
-    result = _assemble(spec, chunks, _anchor_record(state["anchor"]), True, stats)
+    run = _Run(spec, out, writer, chunks, progress)
+    done_before = run.report.done()
+    for ci in range(len(chunks)):
+        run.finish_chunk(ci)
+    stats = run.stats(time.perf_counter() - t0, done_before)
+    result = run.result(stats)
     if out is not None and writer:
         write_sweep_csv(result, out / "sweep.csv")
         write_boundary_csv(result, out / "boundary.csv")
-        _record_result(out / "config.json", result)
+        record_result(out / "config.json", result)
     return result
+
+
+def _open_folder(
+    spec: SweepSpec, out: Path | None, config: dict[str, Any] | None, writer: bool
+) -> list[Chunk | None]:
+    """The chunks' states saved in ``out`` (None for a chunk not started), after
+    refusing a folder of another run and writing config.json with the spec."""
+    if out is None:
+        return [None] * len(chunk_lines(spec))
+    record = spec.record()
+    check_folder(out, record)
+    chunks, _, _, _ = load_states(out, spec)
+    if writer:
+        state_dir(out).mkdir(parents=True, exist_ok=True)
+        old = json.loads((out / "config.json").read_text()) if has_state(out) else {}
+        cfg = {**old, **(config or {}), "command": "sweep", "sweep": record}
+        # Atomic, under a name of this process: other processes may be reading it.
+        rundir.write_json(out / "config.json", cfg)
+    return chunks
+
+
+class _Run:
+    """One call of :func:`run_sweep`: the spec, the run folder (None: nothing is saved),
+    the chunks' states, the solver, the progress report, and the anchor gait (solved,
+    or loaded from the folder, when a chunk first needs it)."""
+
+    def __init__(self, spec: SweepSpec, out: Path | None, writer: bool, chunks, progress):
+        self.spec, self.out, self.writer, self.chunks = spec, out, writer, chunks
+        self.lines = chunk_lines(spec)
+        self.solver = Solver(spec)
+        self.report = _Progress(progress, chunks, self.lines, len(spec.K) * len(spec.B))
+        self.anchor_gait: dict[str, np.ndarray] | None = None
+
+    def anchor(self) -> dict[str, np.ndarray]:
+        """The anchor gait: loaded from the folder, or solved (and saved) the first time."""
+        if self.anchor_gait is None:
+            saved = None if self.out is None else load_anchor(self.out)
+            if saved is not None:
+                self.anchor_gait = saved
+            else:
+                self.report("solving the anchor gait (the first solve compiles the batched "
+                            "solver: minutes on a small CPU)")  # fmt: skip
+                self.anchor_gait = solve_anchor(self.spec, self.solver)
+                if self.out is not None and self.writer:
+                    rundir.savez(anchor_path(self.out), **self.anchor_gait)
+        return self.anchor_gait
+
+    def save(self, ci: int) -> None:
+        """Chunk ``ci``'s state and sweep.csv as they stand."""
+        if self.out is None or not self.writer:
+            return
+        self.chunks[ci].save(chunk_path(self.out, ci))
+        write_sweep_csv(assemble(self.spec, self.chunks, {}, False, {}), self.out / "sweep.csv")
+
+    def finish_chunk(self, ci: int) -> None:
+        """Take chunk ``ci`` from where it stands to its end: the lines onto the grid,
+        every B column left, the crossings located; saved after each step."""
+        c = self.chunks[ci]
+        if c is None:
+            c = self.chunks[ci] = Chunk(self.lines[ci], len(self.spec.B))
+        if c.next_col < 0:
+            start_lines(self.solver, c, self.anchor(), self.spec)
+            self.save(ci)
+            self.report.column(ci)
+        for col in range(c.next_col, len(self.spec.B)):
+            grid_column(self.solver, c, col, self.spec)
+            self.save(ci)
+            self.report.column(ci)
+        if not c.boundary_done:
+            root_solve(self.solver, c, self.spec)
+            c.boundary_done = True
+            self.save(ci)
+
+    def stats(self, elapsed: float, done_before: int) -> dict[str, Any]:
+        """The run's statistics (config.json's ``runs``)."""
+        return {
+            "elapsed_s": elapsed,
+            "solver_calls": self.solver.calls,
+            "designs_solved": self.solver.designs,
+            "batch_size": self.solver.size,
+            "devices": len(self.solver.devices),
+            "designs_computed_this_run": self.report.total - done_before,
+        }
+
+    def result(self, stats: dict[str, Any]) -> SweepResult:
+        """The complete result, with the anchor's record and ``stats``."""
+        anchor = self.anchor_gait
+        if anchor is None and self.out is not None:
+            anchor = load_anchor(self.out)  # a resumed run that did not need it
+        return assemble(self.spec, self.chunks, anchor_record(anchor), True, stats)
 
 
 def summary(result: SweepResult) -> dict[str, Any]:
@@ -965,7 +407,7 @@ def summary(result: SweepResult) -> dict[str, Any]:
     }
 
 
-def _record_result(path: Path, result: SweepResult) -> None:
+def record_result(path: Path, result: SweepResult) -> None:
     """config.json gets the result (the boundary is in boundary.csv) and one entry in
     ``runs`` per invocation: a resumed sweep keeps the timings of the earlier runs."""
     config = json.loads(path.read_text())
@@ -985,7 +427,7 @@ class _Progress:
         self.first: tuple[float, int] | None = None
 
     def done(self) -> int:
-        return sum((0 if c is None else max(int(c.a["next_col"]), 0)) * len(k)
+        return sum((0 if c is None else max(c.next_col, 0)) * len(k)
                    for c, k in zip(self.chunks, self.lines))  # fmt: skip
 
     def __call__(self, message: str, column: bool = False) -> None:
@@ -1004,6 +446,6 @@ class _Progress:
 
     def column(self, ci: int) -> None:
         c = self.chunks[ci]
-        cols = max(int(c.a["next_col"]), 0)
+        cols = max(c.next_col, 0)
         nB = c.a["grid_status"].shape[1]
         self(f"chunk {ci + 1}/{len(self.lines)}, B column {cols}/{nB}", column=True)
