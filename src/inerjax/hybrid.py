@@ -13,7 +13,10 @@ its own foot point). Conventions (issue 3):
 - touch-down: the foot reaches z1 = 0 moving down, once the guard has been armed
   by the foot rising ``Settings.arm_height`` above the ground. A dip below the
   ground before that deeper than ``Settings.scuff_depth`` is a scuff;
-- the impact is inelastic, with the inerter's inertia in M_B.
+- the impact is inelastic, with the inerter's inertia in M_B;
+- a disturbance ``w = [dh, dv]`` of one step (``step_map``'s argument, for the
+  robustness measures of ``inerjax.robustness``): a step down ``dh`` at touch-down
+  and a push ``dv`` at lift-off; ``w = None`` is the undisturbed program.
 
 Where the conventions leave a choice, this module reads them literally and says so:
 lift-off needs F_z to have been positive first, so a stance that starts with the
@@ -163,10 +166,27 @@ def _extremum_event(y: jax.Array, args: PhaseArgs) -> jax.Array:
     return jnp.where(args.phase == STANCE, -y[7], y[9])
 
 
-def _failure(settings: Settings):
+def _disturbed_event(dh: jax.Array):
+    # As ``_event``, but the flight ends on the new level, where z1 = -dh.
+    def event(y: jax.Array, args: PhaseArgs) -> jax.Array:
+        return jnp.where(args.phase == STANCE, _normal_force(y, args.p)[1], y[4] + dh)
+
+    return event
+
+
+def _failure(settings: Settings, dh: jax.Array | None = None):
+    # ``dh`` (a disturbed step, see ``step_map``): the flight's event is z1 + dh, so
+    # its pre-arm minimum starts at min(dh, 0); the scuff level and the fall check are
+    # shifted to match. ``None`` is the undisturbed program, unchanged.
+    scuff_level = (
+        -settings.scuff_depth if dh is None else jnp.minimum(dh, 0.0) - settings.scuff_depth
+    )
+
     def failure(y, pre_arm_min, args: PhaseArgs):
         hip = y[4] + y[2] * jnp.cos(y[0])
-        scuff = (args.phase == FLIGHT) & (pre_arm_min < -settings.scuff_depth)
+        if dh is not None:
+            hip = hip + jnp.where(args.phase == FLIGHT, dh, 0.0)
+        scuff = (args.phase == FLIGHT) & (pre_arm_min < scuff_level)
         code = jnp.where(scuff, SCUFF, OK)
         code = jnp.where(y[2] < settings.collapse_length * args.p.l0, COLLAPSE, code)
         return jnp.where(hip < settings.fall_height * args.p.l0, FALL, code)
@@ -202,18 +222,23 @@ class _Cycle(NamedTuple):
     phase_status: jax.Array  # status after each phase
 
 
-def _run_phase(i, c: _Cycle, z, p: Params, settings: Settings) -> _Cycle:
-    """Integrate phase ``i`` (STANCE or FLIGHT) from ``c.y`` to its event."""
+def _run_phase(i, c: _Cycle, z, p: Params, settings: Settings, w=None) -> _Cycle:
+    """Integrate phase ``i`` (STANCE or FLIGHT) from ``c.y`` to its event; ``w`` the
+    disturbance ``[dh, dv]`` of ``step_map`` (``None``: the undisturbed program)."""
     h, it = settings.h, settings.event_iterations
     args = PhaseArgs(p, c.alpha, i)
     stance = i == STANCE
+    # Python branches: with w = None the traced program is the undisturbed one.
+    event = _event if w is None else _disturbed_event(w[0])
+    # The push at lift-off: the flight starts with x1dot (y[8]) raised by dv.
+    y0 = c.y if w is None else c.y.at[8].add(jnp.where(stance, 0.0, w[1]))
     res = integrate_to_event(
         phase_field,
-        c.y,
+        y0,
         args,
-        event=_event,
+        event=event,
         arm_threshold=jnp.where(stance, 0.0, settings.arm_height),
-        failure=_failure(settings),
+        failure=_failure(settings, None if w is None else w[0]),
         timeout_status=jnp.where(stance, NO_LIFTOFF, NO_TOUCHDOWN),
         h=h,
         max_steps=settings.max_steps,
@@ -223,7 +248,7 @@ def _run_phase(i, c: _Cycle, z, p: Params, settings: Settings) -> _Cycle:
 
     # The event and the extremum are located together (one compiled locator).
     def locate(y, bracket, which):
-        e = lambda yy, a: jnp.where(which == 0, _event(yy, a), _extremum_event(yy, a))  # noqa: E731
+        e = lambda yy, a: jnp.where(which == 0, event(yy, a), _extremum_event(yy, a))
         tau = locate_crossing(phase_field, e, y, h, args, it, bracket)
         return rk_step(phase_field, y, tau, args), tau
 
@@ -254,16 +279,55 @@ def _run_phase(i, c: _Cycle, z, p: Params, settings: Settings) -> _Cycle:
 
 
 def step_map(
-    z: jax.Array, p: Params, settings: Settings = Settings()
+    z: jax.Array, p: Params, settings: Settings = Settings(), w: jax.Array | None = None
 ) -> tuple[jax.Array, StepInfo]:
     """One running step from a post-impact state ``z`` to the next one.
 
     Returns ``(z_next, info)``. Where ``info.status`` is not ``OK`` the numbers in
     ``z_next`` and ``info`` are NaN (the failure is reported by the status).
-    Pure and jit-able; ``vmap`` over ``z`` and ``p`` and ``jacfwd`` work. The two
-    phases run in one ``fori_loop`` over the same compiled phase integrator.
+    Pure and jit-able; ``vmap`` over ``z``, ``p`` and ``w`` and ``jacfwd`` work. The
+    two phases run in one ``fori_loop`` over the same compiled phase integrator.
+
+    ``w = [dh, dv]`` disturbs this step (``None``, the default, is the undisturbed
+    program itself, not ``w = 0`` added in: its results are those of the map without
+    ``w`` to the bit). Both enter where the phase changes, and the map is
+    differentiable in them (``jacfwd`` in ``w``):
+
+    - ``dh`` [m], a change of ground level at this step's touch-down (``dh > 0`` a
+      step down), along the slope normal: the flight ends where the foot reaches
+      ``z1 = -dh`` moving down, and the new level is the ground from then on. The
+      flight's event is ``z1 + dh``, the foot's height above the new level, armed as
+      the undisturbed one is (once it exceeds ``Settings.arm_height``). For a step
+      down it starts at ``dh``, so the guard is armed from lift-off: the edge is at
+      the lift-off point and the foot is over the new level throughout the flight.
+      For a step up the foot must first rise ``arm_height`` above the new level;
+      until then it is over the old ground, and a dip more than ``scuff_depth`` below
+      that is a scuff (a foot that never clears the step trips). The fall check in
+      that flight measures the hip above the new level.
+      The impact map (eqs 14-16) sees only ``(th1, l1)`` through ``M_B``, not the foot
+      position, and the post-impact state ``z_next`` has no absolute height, so the
+      next stance is on the new ground with nothing else changed. The step's outputs
+      are those of the actual touch-down (``step_length`` is the foot's displacement
+      along the slope to it, ``step_time`` includes the longer or shorter flight);
+      ``touchdown_state`` and ``foot_clearance`` keep z1 from the ground left at
+      lift-off (``touchdown_state[4] = -dh``), and ``dip_depth`` is measured from it.
+    - ``dv`` [m/s], a push of the hip along the slope (``dv > 0`` downhill, the running
+      direction) at lift-off, added to the flight's initial velocity. With the hip at
+      ``(x1 + l1 sin th1, z1 + l1 cos th1)`` its velocity is
+      ``(x1dot + l1dot sin th1 + l1 cos th1 th1dot, z1dot + l1dot cos th1
+      - l1 sin th1 th1dot)``. The push changes the first component by ``dv`` and keeps
+      the second, the leg's angular rate ``th1dot``, the leg rate ``l1dot`` and the
+      body rate ``th2dot``: the only solution is ``x1dot += dv`` (then ``z1dot`` is
+      unchanged too). The whole robot is set moving along the slope by ``dv``, foot
+      and hip alike: a generalised impulse ``M_B dv e_x1``, whose slope-parallel
+      momentum is ``(m1 + m2) dv``. ``info.liftoff_state`` is the stance's lift-off
+      state, before the push.
     """
     dtype = z.dtype
+    if w is not None:
+        w = jnp.asarray(w, dtype)
+        if w.shape != (2,):
+            raise ValueError(f"w must be [dh, dv] of shape (2,), got shape {w.shape}")
     # A non-finite state (a diverged Newton iterate, say) is not integrated at all:
     # it would otherwise run every phase to its time-out and hold a vmap batch.
     finite = jnp.all(jnp.isfinite(z))
@@ -282,7 +346,9 @@ def step_map(
     # Stance then flight, in a loop so that the phase integrator is compiled once.
     # The lift-off state is the flight's initial state: the foot is at rest on the
     # ground at lift-off, as it was held in stance.
-    c = jax.lax.fori_loop(STANCE, FLIGHT + 1, lambda i, c: _run_phase(i, c, z, p, settings), cycle0)
+    c = jax.lax.fori_loop(
+        STANCE, FLIGHT + 1, lambda i, c: _run_phase(i, c, z, p, settings, w), cycle0
+    )
     y_lo, y_td = c.events[0], c.events[1]
     status = c.status
 
@@ -301,8 +367,10 @@ def step_map(
     ok = status == OK
     stance_ok = c.phase_status[0] == OK
     nan = jnp.asarray(jnp.nan, dtype)
-    mask = lambda x: jnp.where(ok, x, nan)  # noqa: E731
-    mask_stance = lambda x: jnp.where(stance_ok, x, nan)  # noqa: E731
+    # The ground left at lift-off, seen from the flight's event: the dip is measured from it.
+    ground = 0.0 if w is None else jnp.minimum(w[0], 0.0)
+    mask = lambda x: jnp.where(ok, x, nan)
+    mask_stance = lambda x: jnp.where(stance_ok, x, nan)
     info = StepInfo(
         status=status,
         stance_time=mask(stance_time),
@@ -317,7 +385,7 @@ def step_map(
         alpha=mask_stance(c.alpha),
         max_compression=mask_stance(p.l0 - l_min),
         foot_clearance=mask(clearance),
-        dip_depth=jnp.where(stance_ok, 0.0 - c.pre_arm_min[1], nan),
+        dip_depth=jnp.where(stance_ok, ground - c.pre_arm_min[1], nan),
         impact_loss=mask(loss),
         liftoff_state=mask_stance(jnp.concatenate([y_lo[:3], y_lo[5:8]])),
         touchdown_state=mask(y_td),

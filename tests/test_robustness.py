@@ -1,0 +1,232 @@
+"""Disturbances of the step map and the robustness measures built on them.
+
+- ``w = None`` is the undisturbed step map to the bit (values recorded before the
+  disturbance existed) and ``w = 0`` the same to round-off;
+- ``dP/dw`` against central differences of the step map in ``w``;
+- the gait sensitivity norm's closed form (the Lyapunov equation) against the linear
+  response summed to convergence, and against small nonlinear disturbances;
+- its implicit gradients in K and B against central differences of the whole chain
+  (the fixed point re-solved at K +- h, B +- h);
+- the tolerance against independent single rollouts; the statuses.
+
+Compilation dominates: the module compiles the two jitted step maps (with and without
+``w``), the norm's program, its gradient program (forward over forward, about a
+minute on 2 cores) and one rollout program of ``MEMBERS`` disturbances, shared by the
+nonlinear check and the tolerance; the gaits come from the engine's shared program.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import TraceCounter
+from inerjax import gait, hybrid, robustness
+from inerjax.params import Params, batch_params
+
+#: The paper's design and a stable one with an inerter (Floquet max 0.942 measured),
+#: where central differences in B stay at B > 0; the gradients are checked there.
+PAPER = Params()
+GRAD_K, GRAD_B = 1611.062, 0.003
+#: Central-difference steps for the gradients: measured relative errors (all six
+#: outputs) 2e-8 in K and 4e-8 in B at these steps, 7.5e-7 and 4e-6 at ten times them
+#: (the truncation error, ~eps^2); the floor is the fixed point's residual (~1e-13)
+#: over the step.
+EPS_K, EPS_B = 1e-2, 1e-6
+#: An unstable gait (Floquet max 1.298 measured): its norm's series diverges.
+UNSTABLE_K, UNSTABLE_B = 1500.0, 0.002
+
+#: step_map(initial_state(), Params()) before ``w`` was added (jitted, this CPU's XLA):
+#: z_next, step length and step time, every digit (repr).
+RECORDED_Z_NEXT = [
+    -0.03596310027859322,
+    0.26823393301745635,
+    0.8111743112994876,
+    1.0690313279926038,
+    -0.05707993317280926,
+    -1.5035337358913607,
+]
+RECORDED_STEP_LENGTH = 0.5798841317192142
+RECORDED_STEP_TIME = 0.4384694809647859
+#: The paper's gait speed before ``w`` was added (find_gait(Params()).speed).
+RECORDED_SPEED = 0.8813624120355238
+
+#: Rollouts a call of the rollout program (shared by two tests: one compilation).
+MEMBERS = 8
+ROLLOUT_STEPS = 200
+#: Size of the small disturbances of the nonlinear check [m, m/s].
+SMALL = 1e-5
+NONLINEAR_RTOL = 2e-6
+
+
+@pytest.fixture(scope="module")
+def gaits():
+    """The paper's gait, the gradient design, the unstable design, and the gradient
+    design at K +- EPS_K and B +- EPS_B: one batched solve of the engine."""
+    K = [1500.0, GRAD_K, UNSTABLE_K, GRAD_K + EPS_K, GRAD_K - EPS_K, GRAD_K, GRAD_K]
+    B = [0.0, GRAD_B, UNSTABLE_B, GRAD_B, GRAD_B, GRAD_B + EPS_B, GRAD_B - EPS_B]
+    g = gait.find_gait(batch_params(K=np.array(K), B=np.array(B)))
+    assert np.all(np.asarray(g.status) == gait.CONVERGED)
+    return [(Params(K=k, B=b), np.asarray(g.z[i]), g, i) for i, (k, b) in enumerate(zip(K, B))]
+
+
+@pytest.fixture(scope="module")
+def step():
+    return jax.jit(hybrid.step_map)
+
+
+@pytest.fixture(scope="module")
+def step_w():
+    return jax.jit(lambda z, p, w: hybrid.step_map(z, p, w=w))
+
+
+@pytest.fixture(scope="module")
+def paper_sensitivity(gaits):
+    p, z, _, _ = gaits[0]
+    return robustness.gait_sensitivity(p, z)
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def test_w_none_is_the_undisturbed_map_and_w_zero_agrees(gaits, step, step_w):
+    z0 = hybrid.initial_state()
+    z_next, info = step(z0, PAPER)
+    # To the bit: the default path is the program from before the disturbance.
+    np.testing.assert_array_equal(np.asarray(z_next), RECORDED_Z_NEXT)
+    assert float(info.step_length) == RECORDED_STEP_LENGTH
+    assert float(info.step_time) == RECORDED_STEP_TIME
+    g = gaits[0][2]
+    np.testing.assert_allclose(float(g.speed[0]), RECORDED_SPEED, rtol=1e-12)
+    # w = 0 through the disturbed program: the same numbers to round-off, at the
+    # initial state and at the fixed point.
+    for z in (z0, jnp.asarray(gaits[0][1])):
+        plain = _leaves(step(z, PAPER))
+        zero = _leaves(step_w(z, PAPER, jnp.zeros(2)))
+        for a, b in zip(plain, zero):
+            np.testing.assert_allclose(b, a, rtol=1e-13, atol=1e-15)
+
+
+def test_dP_dw_matches_finite_differences(gaits, step_w, paper_sensitivity):
+    p, z, _, _ = gaits[0]
+    lin = paper_sensitivity.linearisation
+    # Central differences at eps = 1e-6: measured errors 7e-10 (dh) and 2e-10 (dv)
+    # relative to each column's largest entry: rounding (~1e-13) over 2 eps, amplified
+    # by the events; the truncation error is eps^2 times the curvature, 7e-6 at 1e-4.
+    eps = 1e-6
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = eps
+        zp, ip = step_w(z, p, jnp.asarray(e))
+        zm, im = step_w(z, p, jnp.asarray(-e))
+        assert int(ip.status) == int(im.status) == hybrid.OK
+        fd_p = (np.asarray(zp) - np.asarray(zm)) / (2 * eps)
+        fd_y = np.array([ip.step_length - im.step_length, ip.step_time - im.step_time]) / (2 * eps)
+        b, d = np.asarray(lin.b[:, j]), np.asarray(lin.D[:, j])
+        assert np.max(np.abs(fd_p - b)) <= 1e-7 * np.max(np.abs(b))
+        assert np.max(np.abs(fd_y - d)) <= 1e-7 * np.max(np.abs(d))
+    # The push keeps th1dot and l1dot at lift-off and the flight's vertical motion
+    # (x1 is cyclic in flight): the disturbed step's time does not change with dv.
+    assert abs(float(lin.D[1, 1])) <= 1e-12
+
+
+def test_closed_form_matches_the_linear_response_summed(paper_sensitivity):
+    s = paper_sensitivity
+    assert int(s.status) == robustness.OK
+    a, b, c, d = (np.asarray(x) for x in s.linearisation[2:])
+    for j in range(2):
+        x = b[:, j].copy()
+        total = d[:, j] ** 2  # per indicator
+        for _ in range(100_000):
+            term = (c @ x) ** 2
+            total = total + term
+            x = a @ x
+            if term.sum() <= 1e-18 * total.sum():
+                break
+        else:
+            pytest.fail("the linear response did not converge")
+        np.testing.assert_allclose(np.asarray(s.parts[j]) ** 2, total, rtol=1e-10)
+        np.testing.assert_allclose(float(s.gsn[j]) ** 2, total.sum(), rtol=1e-10)
+
+
+def test_closed_form_matches_small_nonlinear_disturbances(gaits, paper_sensitivity):
+    # The disturbed step and 200 after it, from the nonlinear map: the indicators'
+    # deviations from the undisturbed rollout (member 0, which cancels the fixed
+    # point's own error) squared and summed over SMALL^2. Averaging +SMALL and -SMALL
+    # cancels the first-order error of the square (2 L.Q SMALL, measured 1e-5 to 4e-4
+    # one-sided), leaving O(SMALL^2); the truncation after 200 steps is -2.7e-7
+    # (dh) and -2.5e-7 (dv) of the sum (the linear series cut there). Measured: at
+    # most 2.4e-7 relative, the truncation; NONLINEAR_RTOL allows eight times that.
+    p, z, _, _ = gaits[0]
+    ws = np.zeros((MEMBERS, 2))
+    ws[1:5] = [[SMALL, 0.0], [-SMALL, 0.0], [0.0, SMALL], [0.0, -SMALL]]
+    r = robustness.rollouts(p, z, ws, steps=ROLLOUT_STEPS)
+    assert np.all(np.asarray(r.outcome[1:5]) != robustness.STEP_FAILED)
+    y = np.asarray(r.indicators)
+    sums = np.sum((y[1:5] - y[0]) ** 2, axis=1) / SMALL**2  # (4, indicators)
+    s = paper_sensitivity
+    for j, (plus, minus) in enumerate(((0, 1), (2, 3))):
+        nonlinear = 0.5 * (sums[plus] + sums[minus])
+        np.testing.assert_allclose(nonlinear, np.asarray(s.parts[j]) ** 2, rtol=NONLINEAR_RTOL)
+        # One-sided the first-order error exceeds that: the average is what passes.
+        assert np.max(np.abs(sums[plus] / np.asarray(s.parts[j]) ** 2 - 1)) > NONLINEAR_RTOL
+
+
+def test_gradients_match_finite_differences(gaits):
+    p, z, _, _ = gaits[1]
+    sens, grads = robustness.sensitivity_gradients(p, z, ("K", "B"))
+    assert int(sens.status) == robustness.OK
+    values = []
+    for q, zq, _, _ in gaits[3:7]:
+        s = robustness.gait_sensitivity(q, zq)
+        assert int(s.status) == robustness.OK
+        values.append(np.concatenate([np.asarray(s.gsn), np.asarray(s.parts).reshape(-1)]))
+    values = np.array(values)
+    fd = {"K": (values[0] - values[1]) / (2 * EPS_K), "B": (values[2] - values[3]) / (2 * EPS_B)}
+    for name in ("K", "B"):
+        ad = np.array([float(grads[out][name]) for out in robustness.SENSITIVITY_OUTPUTS])
+        np.testing.assert_allclose(ad, fd[name], rtol=1e-6)
+
+
+def test_tolerance_agrees_with_independent_rollouts(gaits, step, step_w):
+    # Steps up on a 6 mm grid: measured on a 2 mm grid, every size up to 36 mm is
+    # survived and 38 mm is not (not recovered); here the grid has MEMBERS - 1 sizes.
+    p, z, _, _ = gaits[0]
+    t = robustness.tolerance(p, z, "step_up", step=0.006, max_size=0.042, steps=ROLLOUT_STEPS)
+    assert t.status == robustness.OK
+    assert len(t.sizes) == MEMBERS
+    assert t.first_failure is not None and t.tolerance < t.first_failure
+    assert t.tolerance > 0.0
+
+    def survives(size):
+        # One rollout, step by step, the undisturbed steps through the w = None map.
+        z1, info = step_w(jnp.asarray(z), p, jnp.asarray([-size, 0.0]))
+        if int(info.status) != hybrid.OK:
+            return False
+        zk = z1
+        for _ in range(ROLLOUT_STEPS):
+            zk, info = step(zk, p)
+            if int(info.status) != hybrid.OK:
+                return False
+        return np.linalg.norm(np.asarray(zk) - z) < np.linalg.norm(np.asarray(z1) - z)
+
+    for size in t.sizes[(t.sizes > 0) & (t.sizes <= t.tolerance + 1e-12)]:
+        assert survives(float(size)), size
+    assert not survives(t.first_failure)
+
+
+def test_statuses_instead_of_nan(gaits, paper_sensitivity):
+    p, z, _, _ = gaits[2]
+    with TraceCounter() as traces:
+        s = robustness.gait_sensitivity(p, z)  # the paper's program, new values
+    assert traces.count("_sensitivity") == 0
+    assert int(s.status) == robustness.UNSTABLE
+    assert float(s.floquet_max) > 1.0 and np.all(np.isinf(np.asarray(s.gsn)))
+    # Not a fixed point: the paper's z* for another design.
+    s = robustness.gait_sensitivity(p, gaits[0][1])
+    assert int(s.status) == robustness.NO_GAIT and np.all(np.isnan(np.asarray(s.gsn)))
+    s = robustness.gait_sensitivity(p, np.full(6, np.nan))
+    assert int(s.status) == robustness.STEP_FAILURE
+    t = robustness.tolerance(p, np.full(6, np.nan), "push")
+    assert t.status == robustness.NO_GAIT and t.tolerance is None
