@@ -22,9 +22,10 @@ The names a user needs are here; the implementation is in modules named for each
   history rows :class:`Iterate`) and its report: :func:`history_records` (history.csv),
   :func:`active_constraints`, :func:`summarise` (result.json).
 
-This module adds :func:`reevaluate` (the fresh re-solve of the optimum) and
-:func:`run_optimisation`, the whole run of ``inerjax optimise`` (optimisation,
-re-evaluation, grid, branch map and the run folder).
+This module adds :func:`reevaluate` (the fresh re-solve of the optimum),
+:func:`design_gaits` (the optimum's gait and the paper design's, for the figures and the
+comparison) and :func:`run_optimisation`, the whole run of ``inerjax optimise``
+(optimisation, re-evaluation, grid, branch map, gaits and the run folder).
 """
 
 from __future__ import annotations
@@ -32,12 +33,13 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from inerjax import gait, rundir
+from inerjax import engine, gait, rundir
 from inerjax.active_set import StepPlan, plan_step
 from inerjax.design import (
     ACCEPTED,
@@ -76,19 +78,23 @@ from inerjax.optimisation_result import (
     history_records,
     summarise,
 )
-from inerjax.params import PARAM_FIELDS
+from inerjax.params import PAPER_VALUES, PARAM_FIELDS, Params, batch_params
+from inerjax.simulate import step_trajectory
 
 __all__ = [
     "ACCEPTED",
+    "ANIMATION_STEPS",
     "BRANCH_JUMP",
     "CONSTRAINTS",
     "CONSTRAINT_SCALES",
     "FIGURES",
+    "GAIT_FIGURES",
     "NO_GRADIENT",
     "OBJECTIVE_OUTPUTS",
     "RUN_FILES",
     "UNSTABLE",
     "VARIABLES",
+    "DesignGait",
     "DesignProblem",
     "GridResult",
     "Iterate",
@@ -96,6 +102,7 @@ __all__ = [
     "OptimisationRun",
     "OptimiserSettings",
     "OptimiserState",
+    "PAPER_DESIGN",
     "Probe",
     "ProbeFn",
     "ProgressFn",
@@ -105,6 +112,7 @@ __all__ = [
     "branch_map",
     "default_optimizer",
     "default_starts",
+    "design_gaits",
     "feasible",
     "final_result",
     "finished",
@@ -124,10 +132,19 @@ __all__ = [
     "summarise",
 ]
 
-#: The figures of a run folder, and every file a run may write.
+#: The figures of a run folder, and every file a run may write (with any probe).
 FIGURES = ("paths.png", "progress.png")
 RUN_FILES = ("config.json", "result.json", "history.csv", "grid.csv", "branch_map.csv",
              *FIGURES)  # fmt: skip
+#: The gait figures, added to those of a run with the running model that found an
+#: optimum: the optimum's gait (one step, the stick figure over ``ANIMATION_STEPS``
+#: steps, its Floquet multipliers) and its comparison with the paper design's gait.
+GAIT_FIGURES = ("gait_trajectory.png", "gait_animation.gif", "gait_floquet.png",
+                "gait_comparison.png")  # fmt: skip
+#: The paper's design (Section V), whose gait is compared with the optimum's [N/m, kg].
+PAPER_DESIGN = (PAPER_VALUES["K"], PAPER_VALUES["B"])
+#: Periodic steps of the optimum's gait in gait_animation.gif.
+ANIMATION_STEPS = 3
 
 
 # -- re-evaluation ----------------------------------------------------------------------
@@ -161,6 +178,112 @@ def reevaluate(problem: DesignProblem, probe: ProbeFn, K: float, B: float, z) ->
     return out
 
 
+# -- the gaits drawn: the optimum's and the paper design's ------------------------------
+
+
+class DesignGait(NamedTuple):
+    """The periodic gait of one design: its Params, its :class:`inerjax.gait.Gait`
+    (NumPy, one design), its record in result.json and, where asked for and the gait
+    exists, the :class:`inerjax.simulate.StepTrajectory` of one step from its fixed
+    point (for the figures)."""
+
+    params: Params
+    gait: gait.Gait
+    record: dict[str, Any]
+    trajectory: Any = None
+
+
+def _gait_record(g: gait.Gait) -> dict[str, Any]:
+    """A gait of one design as result.json records it (None where there is none)."""
+    ok = int(g.status) == gait.CONVERGED
+    num = lambda a: float(a) if ok else None
+    return {
+        "status": gait.status_name(g.status, g.step_status),
+        **{f: num(getattr(g, f)) for f in gait.GAIT_OUTPUTS},
+        "floquet_max": num(g.floquet_max),
+        "stable": bool(g.stable) and ok,
+        "floquet": [[float(x.real), float(x.imag)] for x in g.floquet] if ok else None,
+        "z": [float(a) for a in g.z] if ok else None,
+        "residual": float(g.residual),
+    }
+
+
+def design_gaits(
+    problem: DesignProblem,
+    optimum: tuple[float, float, Any] | None = None,
+    trajectories: bool = False,
+) -> dict[str, DesignGait]:
+    """The gait of the paper's design (:data:`PAPER_DESIGN`, every other Params field
+    from ``problem.base``) solved as find_gait solves it, from the paper's initial
+    state, and, given ``optimum = (K, B, z)``, the optimum's gait solved warm from its
+    fixed point ``z`` (the very gait the optimiser found, now with its Floquet
+    multipliers): ``{"optimum": ..., "paper_design": ...}``. One call of the gait
+    engine's shared program (no new compilation); ``trajectories`` adds each gait's
+    one-step trajectory (:func:`inerjax.simulate.step_trajectory`)."""
+    designs = {} if optimum is None else {"optimum": optimum}
+    designs["paper_design"] = (*PAPER_DESIGN, None)
+    theta = np.array([[K, B] for K, B, _ in designs.values()], float)
+    guess = np.stack([np.zeros(6) if z is None else np.asarray(z, float)
+                      for _, _, z in designs.values()])  # fmt: skip
+    fresh = np.array([z is None for _, _, z in designs.values()])
+    p = batch_params(problem.base, K=theta[:, 0], B=theta[:, 1])
+    sol = engine.solve(p, guess, fresh, names=VARIABLES, settings=problem.settings,
+                       options=problem.newton, floquet=False)  # fmt: skip
+    out = {}
+    for i, name in enumerate(designs):
+        g = gait.Gait(*[np.asarray(a)[i] for a in sol.gait])
+        params = problem.base.replace(K=float(theta[i, 0]), B=float(theta[i, 1]))
+        record = {"K": float(theta[i, 0]), "B": float(theta[i, 1]), **_gait_record(g)}
+        traj = None
+        if trajectories and int(g.status) == gait.CONVERGED:
+            traj = step_trajectory(g.z, params, problem.settings)
+        out[name] = DesignGait(params, g, record, traj)
+    return out
+
+
+def _gaits_summary(gaits: dict[str, DesignGait]) -> dict[str, Any]:
+    """result.json's ``paper_design`` (with the optimum's speed gain over it) and
+    ``optimum_gait`` (the gait drawn, with its Floquet multipliers)."""
+    paper = dict(gaits["paper_design"].record)
+    out: dict[str, Any] = {"paper_design": paper}
+    if "optimum" in gaits:
+        best = gaits["optimum"].record
+        out["optimum_gait"] = best
+        both = best["speed"] is not None and paper["speed"] is not None
+        gain = best["speed"] - paper["speed"] if both else None
+        paper["optimum_minus_paper_design_speed"] = gain
+    return out
+
+
+def _design_label(name: str, dg: DesignGait) -> str:
+    what = "optimum" if name == "optimum" else "paper design"
+    return f"{what} (K = {float(dg.params.K):.6g} N/m, B = {float(dg.params.B) * 1e3:.4g} g)"
+
+
+def _stage_gait_figures(run: rundir.RunFolder, gaits: dict[str, DesignGait], margin: float):
+    """Stage GAIT_FIGURES: the optimum's gait (one step, the stick figure, its Floquet
+    multipliers) and its comparison with the paper design's."""
+    from inerjax import plots
+
+    best = gaits["optimum"]
+    label = _design_label("optimum", best)
+    title = f"Periodic gait of the {label}: one step"
+    run.write_with("gait_trajectory.png", partial(plots.plot_step_trajectory, best.trajectory,
+                   best.params, title=title, xlabel="time since touch-down [s]"))  # fmt: skip
+    g = best.gait
+    steps = plots.repeat_step(best.trajectory, ANIMATION_STEPS, float(g.step_time),
+                              float(g.step_length))  # fmt: skip
+    run.write_with("gait_animation.gif", partial(plots.animate_steps, steps, best.params,
+                   title=f"{label}: periodic gait"))  # fmt: skip
+    run.write_with("gait_floquet.png", partial(plots.plot_floquet, {"optimum": g.floquet},
+                   margin=margin, title=f"Floquet multipliers of the {label}"))  # fmt: skip
+    shown = {_design_label(n, dg): (dg.trajectory, dg.gait.floquet) for n, dg in gaits.items()
+             if dg.trajectory is not None}  # fmt: skip
+    run.write_with("gait_comparison.png", partial(plots.plot_gait_comparison, shown,
+                   margin=margin, l0=float(best.params.l0),
+                   title="The optimum's periodic gait beside the paper design's"))  # fmt: skip
+
+
 # -- the whole run: optimisation, references, run folder --------------------------------
 
 #: A progress callback: called with a dict (``stage``: "optimise", "grid" or
@@ -179,6 +302,7 @@ class OptimisationRun(NamedTuple):
     reevaluation: dict[str, Any] | None
     grid: GridResult | None
     branch: GridResult | None
+    gaits: dict[str, DesignGait] | None = None  # the optimum's and the paper design's
 
 
 def optimisation_record(
@@ -255,6 +379,13 @@ def _stage_files(run: rundir.RunFolder, config: dict[str, Any], out: Optimisatio
         "paths.png", lambda p: plots.plot_optimisation_paths(result, p, branch=branch, grid=grid)
     )
     run.write_with("progress.png", lambda p: plots.plot_optimisation_progress(result, p))
+    if _draws_gaits(out):
+        _stage_gait_figures(run, out.gaits, result.problem.margin)
+
+
+def _draws_gaits(out: OptimisationRun) -> bool:
+    best = (out.gaits or {}).get("optimum")
+    return best is not None and best.trajectory is not None
 
 
 def _save(folder: rundir.RunFolder | None, config: dict[str, Any], out: OptimisationRun):
@@ -266,10 +397,33 @@ def _save(folder: rundir.RunFolder | None, config: dict[str, Any], out: Optimisa
     expected += ["grid.csv"] if out.grid is not None else []
     expected += ["branch_map.csv"] if out.branch is not None else []
     expected += list(FIGURES)
+    expected += list(GAIT_FIGURES) if _draws_gaits(out) else []
     try:
         return folder.save(lambda run: _stage_files(run, config, out), expected), None
     except rundir.WriteError as err:
         return err.written, err
+
+
+def _check_points(**points: int) -> None:
+    for name, n in points.items():
+        if n < 0 or n == 1:
+            raise ValueError(f"{name} must be 0 (none) or >= 2 per axis, got {n}")
+
+
+def _as_folder(out, gaits: bool) -> rundir.RunFolder | None:
+    if out is None or isinstance(out, rundir.RunFolder):
+        return out
+    return rundir.RunFolder(out, (*RUN_FILES, *GAIT_FIGURES) if gaits else RUN_FILES)
+
+
+def _compared_gaits(problem, result, trajectories: bool, timing) -> dict[str, DesignGait]:
+    """:func:`design_gaits` for the optimum (if any) and the paper design, timed."""
+    t = time.perf_counter()
+    best = result.best
+    optimum = None if best is None else (best.K, best.B, best.z)
+    gaits = design_gaits(problem, optimum, trajectories=trajectories)
+    timing["gaits"] = time.perf_counter() - t
+    return gaits
 
 
 def run_optimisation(
@@ -283,29 +437,30 @@ def run_optimisation(
     config: dict[str, Any] | None = None,
     progress: ProgressFn | None = None,
     probe: ProbeFn | None = None,
+    gaits: bool | None = None,
 ) -> OptimisationRun:
     """The whole run of ``inerjax optimise``: :func:`optimise` from ``starts`` (n, 2)
     [N/m, kg], the fresh re-evaluation of the optimum, a ``grid_points`` x
     ``grid_points`` :func:`grid_search` and a ``map_points`` x ``map_points``
     :func:`branch_map` through the optimum (0: none), and :func:`summarise`'s summary
-    with the times (``timing_s``).
+    with the times (``timing_s``); with ``gaits`` (default: when ``probe`` is the
+    running model, whose designs they are), the optimum's and the paper design's gaits
+    (:func:`design_gaits`) as the summary's ``optimum_gait`` and ``paper_design``.
 
-    With ``out`` (a :class:`inerjax.rundir.RunFolder` built with :data:`RUN_FILES`, or a
-    folder, checked before anything is computed) the run writes config.json (``config``,
-    e.g. the parsed command line, with :func:`optimisation_record` and the provenance:
-    :func:`inerjax.rundir.run_record`), result.json, history.csv, grid.csv,
-    branch_map.csv, paths.png and progress.png; a failure to write is returned as
+    With ``out`` (a :class:`inerjax.rundir.RunFolder` built with :data:`RUN_FILES` and,
+    with ``gaits``, :data:`GAIT_FIGURES`, or a folder, checked before anything is
+    computed) the run writes config.json (``config``, e.g. the parsed command line, with
+    :func:`optimisation_record` and the provenance: :func:`inerjax.rundir.run_record`),
+    result.json, history.csv, grid.csv, branch_map.csv, paths.png, progress.png and,
+    with ``gaits`` and an optimum, GAIT_FIGURES; a failure to write is returned as
     ``error`` (the results are returned all the same). ``progress`` (see
     :data:`ProgressFn`) is called after every iteration and before each map. ``probe``
     defaults to the running model (:func:`model_probe`).
     """
-    for name, n in (("grid_points", grid_points), ("map_points", map_points)):
-        if n < 0 or n == 1:
-            raise ValueError(f"{name} must be 0 (none) or >= 2 per axis, got {n}")
+    _check_points(grid_points=grid_points, map_points=map_points)
     starts = np.atleast_2d(np.asarray(starts, float))
-    folder = out if out is None or isinstance(out, rundir.RunFolder) else None
-    if out is not None and folder is None:
-        folder = rundir.RunFolder(out, RUN_FILES)
+    gaits = probe is None if gaits is None else bool(gaits)
+    folder = _as_folder(out, gaits)
     probe = model_probe(problem) if probe is None else probe  # the engine's shared program
     t0 = time.perf_counter()
 
@@ -324,8 +479,10 @@ def run_optimisation(
     timing = {"optimise": time.perf_counter() - t0}
     refs = _references(problem, probe, result, settings, grid_points, map_points, report, timing)
     summary = summarise(result, grid=refs[1], reevaluation=refs[0], branch=refs[2])
+    drawn = _compared_gaits(problem, result, folder is not None, timing) if gaits else None
+    summary.update(_gaits_summary(drawn) if drawn is not None else {})
     timing["total"] = time.perf_counter() - t0
     summary["timing_s"] = timing
-    run = OptimisationRun(summary, [], None, result, *refs)
+    run = OptimisationRun(summary, [], None, result, *refs, drawn)
     written, error = _save(folder, config or {}, run)
     return run._replace(written=written, error=error)

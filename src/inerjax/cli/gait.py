@@ -3,13 +3,22 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+from functools import partial
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from inerjax import gait as gait_mod
+from inerjax import hybrid, rundir
 from inerjax.cli import common
+from inerjax.params import PARAM_FIELDS, UNITS, Settings
+
+#: What ``--out DIR`` writes: config.json and, where the gait exists, the figures.
+_GAIT_FILES = ("config.json",)
+_GAIT_FIGURES = ("trajectory.png", "animation.gif", "floquet.png")
 
 
 def add_parser(subparsers) -> None:
@@ -22,12 +31,40 @@ def add_parser(subparsers) -> None:
             "and report the gait's speed, step length and times, its Floquet multipliers "
             "and the gradients of speed, step length, step time and floquet_max with "
             "respect to K [per N/m] and B [per kg] by implicit differentiation. "
+            "With --out DIR it also writes a run folder: config.json (the record --json "
+            "prints, the parameters and the provenance), trajectory.png (one step of the "
+            "gait from its fixed point z*: leg angle, leg length, body angle, ground force "
+            "and hip height, stance shaded), animation.gif (the stick figure over "
+            "--animation-steps periodic steps) and floquet.png (the Floquet multipliers "
+            "and the unit circle); without --out nothing is written. "
             "Exit status 0 when the solve ran (read 'status': a design without a gait is "
-            "a result), 2 for a bad argument."
+            "a result), 2 for a bad argument or a run folder that cannot be used, 1 if "
+            "writing the run folder failed (the result is printed all the same)."
         ),
     )
     common.add_param_options(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="run folder for config.json, trajectory.png, animation.gif and floquet.png, "
+        "created if missing (default: none; nothing is written)",
+    )
+    parser.add_argument(
+        "--animation-steps",
+        type=common.positive_int,
+        default=3,
+        metavar="N",
+        help="periodic steps shown in animation.gif (default: 3)",
+    )
+    parser.add_argument(
+        "--margin",
+        type=float,
+        default=None,
+        help="draw the circle |lambda| = MARGIN in floquet.png, e.g. 0.99 (default: none)",
+    )
     parser.set_defaults(handler=run)
 
 
@@ -76,17 +113,76 @@ def _print_gait(rec: dict[str, Any], params) -> None:
         )
 
 
+def _closure(traj, z, params) -> float:
+    """max |z_end - z*|: the trajectory's end (touch-down, then the impact map, eqs
+    14-16) against the fixed point it started from; the drawn step closes the gait."""
+    q, qd = traj.q[-1], traj.qdot[-1]
+    qd_plus, _ = hybrid.impact_map(q, qd, params)
+    end = np.concatenate([np.asarray(q)[:3], np.asarray(qd_plus)[:3]])
+    return float(np.max(np.abs(end - np.asarray(z))))
+
+
+def _stage_figures(run: rundir.RunFolder, args, g, traj, params) -> None:
+    from inerjax import plots  # matplotlib only when figures are drawn
+
+    design = f"K = {float(params.K):g} N/m, B = {float(params.B):g} kg"
+    title = f"Periodic gait ({design}): one step, {float(g.speed):.4f} m/s"
+    run.write_with("trajectory.png", partial(plots.plot_step_trajectory, traj, params,
+                   title=title, xlabel="time since touch-down [s]"))  # fmt: skip
+    n = args.animation_steps
+    steps = plots.repeat_step(traj, n, float(g.step_time), float(g.step_length))
+    run.write_with("animation.gif", partial(plots.animate_steps, steps, params,
+                   title=f"periodic gait, {design}, {n} steps"))  # fmt: skip
+    title = f"Floquet multipliers of the gait ({design})"
+    run.write_with("floquet.png", partial(plots.plot_floquet, {"the gait": g.floquet},
+                   margin=args.margin, title=title))  # fmt: skip
+
+
+def _save_gait(folder, args, rec, g, params):
+    """Write the run folder (figures where the gait exists); the names and the error."""
+    traj = shown = None
+    if rec["converged"]:
+        from inerjax.simulate import step_trajectory
+
+        traj = step_trajectory(g.z, params)
+        shown = {"samples_per_phase": 200, "closure": _closure(traj, g.z, params)}
+
+    def stage(run: rundir.RunFolder) -> None:
+        config = common.run_config(
+            args,
+            command="gait",
+            params={f: float(getattr(params, f)) for f in PARAM_FIELDS},
+            param_units=dict(UNITS),
+            settings=dataclasses.asdict(Settings()),
+            newton=gait_mod.NewtonOptions()._asdict(),
+            trajectory=shown,
+            result=rec,
+        )
+        run.json("config.json", config)
+        if traj is not None:
+            _stage_figures(run, args, g, traj, params)
+
+    expected = (*_GAIT_FILES, *(_GAIT_FIGURES if traj is not None else ()))
+    return common.save_run(folder, stage, expected)
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.margin is not None and not 0 < args.margin <= 1:
+        raise ValueError(f"--margin must be in (0, 1], got {args.margin:g}")
     params = common.params_from_args(args)
+    # Checked (created, writable) before computing: a bad folder is exit status 2.
+    names = (*_GAIT_FILES, *_GAIT_FIGURES)
+    folder = None if args.out is None else rundir.RunFolder(args.out, names)
     # The gait engine's shared program (traced program on disk, compiled one in the
     # XLA cache: a rerun skips both; sweep and optimise read the same ones).
     g, grads = gait_mod.gait_gradients(params)
     rec = gait_record(g, grads)
+    written, error = _save_gait(folder, args, rec, g, params) if folder is not None else ([], None)
     if args.json:
         print(json.dumps(rec))
     else:
         _print_gait(rec, params)
-    return 0
-
-
-# -- sweep (Section V, Figs 7-15, and the stability boundary) ------------------------------------
+        if folder is not None and not rec["converged"]:
+            print("no gait: trajectory.png, animation.gif and floquet.png not drawn")
+        common.print_written(written if error is None else [], args.out)
+    return common.finish(error)

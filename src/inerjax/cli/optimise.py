@@ -33,9 +33,16 @@ def add_parser(subparsers) -> None:
             "grid over the box is solved as find_gait solves it (the comparison), the "
             "branch through the optimum is mapped on a --map x --map grid by continuation "
             "(the figure's speed map), and the optimum is re-solved from the paper's "
-            "initial state. Writes config.json, result.json, history.csv (every evaluated "
-            "design of every start, with z*), grid.csv, branch_map.csv, paths.png and "
-            "progress.png; one progress line per iteration on stderr. Exit status 0 when it "
+            "initial state. The optimum's gait is drawn and set beside the paper design's "
+            "(K = 1500 N/m, B = 0 with the other parameters as given; its numbers in "
+            "result.json as paper_design, and a row on stdout). Writes config.json, "
+            "result.json, history.csv (every evaluated design of every start, with z*), "
+            "grid.csv, branch_map.csv, paths.png, progress.png, gait_trajectory.png (one "
+            "step of the optimum's gait from its fixed point), gait_animation.gif (the "
+            "stick figure over 3 periodic steps), gait_floquet.png (its Floquet "
+            "multipliers, the unit circle and the margin) and gait_comparison.png (the "
+            "optimum's and the paper design's gaits: one step each and their "
+            "multipliers); one progress line per iteration on stderr. Exit status 0 when it "
             "ran (read 'found' in result.json), 2 for a bad argument, a folder that cannot "
             "be used or a job estimated over 24 h or the machine's memory (--force runs "
             "it), 1 if writing the folder failed (the result is printed all the same)."
@@ -73,6 +80,29 @@ def _progress(info: dict[str, Any]) -> None:
     print(f"optimise: {info['message']}", file=sys.stderr, flush=True)
 
 
+def _print_gaits(summary: dict[str, Any]) -> None:
+    """The paper design's gait beside the optimum's: one row each."""
+    paper = summary.get("paper_design")
+    if paper is None:
+        return
+    rows = [("paper design", paper)]
+    if summary.get("optimum_gait") is not None:
+        rows.append(("optimum", summary["optimum_gait"]))
+    print(
+        f"  {'gait':<14}{'K [N/m]':>9}  {'B [g]':>6}  {'speed [m/s]':>11}  "
+        f"{'step length [m]':>15}  {'step time [s]':>13}  {'floquet_max':>11}"
+    )
+    for label, g in rows:
+        head = f"  {label:<14}{g['K']:>9.4f}  {g['B'] * 1e3:6.4f}"
+        if g["speed"] is None:
+            print(f"{head}  no gait: {g['status']}")
+            continue
+        print(
+            f"{head}  {g['speed']:11.5f}  {g['step_length']:15.4f}  {g['step_time']:13.4f}"
+            f"  {g['floquet_max']:11.6f}"
+        )
+
+
 def _print_optimise(summary: dict[str, Any], written: list[str], out: Path) -> None:
     if not summary["found"]:
         print("optimise: no feasible design found (see history.csv for why each start failed)")
@@ -98,6 +128,7 @@ def _print_optimise(summary: dict[str, Any], written: list[str], out: Path) -> N
                 f"  re-solved from the paper's initial state: {f['status']}, speed {speed}, "
                 f"same gait: {re['same_gait']}, feasible: {f['feasible']}"
             )
+    _print_gaits(summary)
     for key, label in (("grid", "grid (find_gait)"), ("branch_map", "branch map")):
         g = summary.get(key)
         if g is None:
@@ -132,7 +163,8 @@ def run(args: argparse.Namespace) -> int:
     budget.check("optimise", estimate, args.force, quiet=True)
     starts = opt.default_starts(problem, args.starts, args.K0, args.B0)
     budget.check("optimise", estimate, args.force)
-    folder = common.run_folder(args, opt.RUN_FILES)  # checked before computing
+    # checked before computing
+    folder = common.run_folder(args, (*opt.RUN_FILES, *opt.GAIT_FIGURES))
     outcome = opt.run_optimisation(
         problem,
         starts,

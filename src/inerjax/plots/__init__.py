@@ -11,6 +11,7 @@ the animation), ``gait`` (the periodic gait and its Floquet multipliers), ``swee
 from __future__ import annotations
 
 from inerjax.plots.figure import DPI
+from inerjax.plots.gait import plot_floquet, plot_gait_comparison, repeat_step
 from inerjax.plots.optimise import plot_optimisation_paths, plot_optimisation_progress
 from inerjax.plots.running import animate_steps, plot_speed, plot_step_trajectory
 from inerjax.plots.sweep import (
@@ -32,6 +33,8 @@ __all__ = [
     "PAPER_SWEEP_FIGURES",
     "SWEEP_LABELS",
     "animate_steps",
+    "plot_floquet",
+    "plot_gait_comparison",
     "plot_optimisation_paths",
     "plot_optimisation_progress",
     "plot_paper_sweep_figure",
@@ -43,4 +46,5 @@ __all__ = [
     "plot_sweep_quantity",
     "plot_translational_conditions",
     "plot_translational_sweep",
+    "repeat_step",
 ]
