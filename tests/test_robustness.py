@@ -15,6 +15,8 @@ minute on 2 cores) and one rollout program of ``MEMBERS`` disturbances, shared b
 nonlinear check and the tolerance; the gaits come from the engine's shared program.
 """
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -230,3 +232,20 @@ def test_statuses_instead_of_nan(gaits, paper_sensitivity):
     assert int(s.status) == robustness.STEP_FAILURE
     t = robustness.tolerance(p, np.full(6, np.nan), "push")
     assert t.status == robustness.NO_GAIT and t.tolerance is None
+
+
+@pytest.mark.slow
+def test_gait_command_reports_the_robustness(gaits, paper_sensitivity, capsys):
+    """``inerjax gait --robustness --json``: the norms are the library's, and each
+    tolerance is a size survived with the next grid size the first failure."""
+    from inerjax.cli import main
+
+    assert main(["gait", "--robustness", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)["robustness"]
+    for j, d in enumerate(robustness.DISTURBANCES):
+        assert r["gsn"][d]["norm"] == pytest.approx(float(paper_sensitivity.gsn[j]), rel=1e-9)
+        parts = [r["gsn"][d][i] for i in robustness.INDICATORS]
+        assert np.hypot(*parts) == pytest.approx(r["gsn"][d]["norm"], rel=1e-12)
+    for kind, t in r["tolerance"].items():
+        if t["first_failure"] is not None:
+            assert t["first_failure"] == pytest.approx(t["tolerance"] + t["grid"], abs=1e-12)

@@ -403,3 +403,57 @@ def tolerance(
         sizes,
         r,
     )
+
+
+# -- the report: what inerjax gait --robustness prints --------------------------------------
+
+#: The largest size each tolerance is searched to: steps of 0.1 m, pushes of 1 m/s (51
+#: sizes each on the default grids: one compiled rollout program for the three kinds).
+REPORT_MAX_SIZES = {"step_down": 0.1, "step_up": 0.1, "push": 1.0}
+
+
+def _number(x) -> float | None:
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def report(
+    params: Params,
+    z_star,
+    names: Sequence[str] = ("K", "B"),
+    settings: Settings = Settings(),
+) -> dict:
+    """The robustness of the gait ``z_star`` of ``params`` as JSON-able data: the gait
+    sensitivity norm of each disturbance with its parts per indicator and the gradients
+    of all of them in ``names``, and the step-down, step-up and push tolerances with the
+    first size not survived (``REPORT_MAX_SIZES``, default grids)."""
+    sens, grads = sensitivity_gradients(params, z_star, names, settings)
+    gsn: dict = {"status": STATUS_NAMES[int(sens.status)]}
+    for j, d in enumerate(DISTURBANCES):
+        gsn[d] = {
+            "norm": _number(sens.gsn[j]),
+            **{i: _number(sens.parts[j, k]) for k, i in enumerate(INDICATORS)},
+            "grad": {
+                out: {n: _number(grads[key][n]) for n in grads[key]}
+                for out, key in (("norm", f"gsn_{d}"), *((i, f"{d}_{i}") for i in INDICATORS))
+            },  # fmt: skip
+        }
+    tolerances = {}
+    for kind, max_size in REPORT_MAX_SIZES.items():
+        t = tolerance(params, z_star, kind, max_size=max_size, settings=settings)
+        tolerances[kind] = {
+            "status": t.reason,
+            "tolerance": t.tolerance,
+            "first_failure": t.first_failure,
+            "failure_reason": t.failure_reason,
+            "searched_to": max_size,
+            "grid": TOLERANCE_KINDS[kind][1],
+        }
+    return {"gsn": gsn, "tolerance": tolerances, "units": _REPORT_UNITS}
+
+
+_REPORT_UNITS = {
+    "step_down": "norm and step_length part in m/m, step_time part in s/m",
+    "push": "norm and step_length part in m/(m/s), step_time part in s/(m/s)",
+    "tolerance": "step_down, step_up in m; push in m/s",
+}

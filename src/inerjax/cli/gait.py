@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from inerjax import gait as gait_mod
-from inerjax import hybrid, rundir
+from inerjax import hybrid, robustness, rundir
 from inerjax.cli import common
 from inerjax.params import PARAM_FIELDS, UNITS, Settings
 
@@ -65,6 +65,14 @@ def add_parser(subparsers) -> None:
         default=None,
         help="draw the circle |lambda| = MARGIN in floquet.png, e.g. 0.99 (default: none)",
     )
+    parser.add_argument(
+        "--robustness",
+        action="store_true",
+        help="also report the gait sensitivity norm of a step down and of a push (per "
+        "indicator, with its gradients in K and B) and the largest step down, step up and "
+        "push the gait survives (batched rollouts of 200 steps; about 2 minutes the first "
+        "time, compiling)",
+    )
     parser.set_defaults(handler=run)
 
 
@@ -110,6 +118,35 @@ def _print_gait(rec: dict[str, Any], params) -> None:
         print(
             f"  d{out}/dK = {per['K']:+.6e} {units[out]}/(N/m), "
             f"d{out}/dB = {per['B']:+.6e} {units[out]}/kg"
+        )
+
+
+def _print_robustness(r: dict[str, Any]) -> None:
+    per = {"step_down": "m", "push": "m/s"}
+    for d, unit in per.items():
+        n = r["gsn"][d]
+        if n["norm"] is None:
+            print(f"  gait sensitivity norm, {d}: {r['gsn']['status']}")
+            continue
+        grad = n["grad"]["norm"]
+        print(
+            f"  gait sensitivity norm, {d.replace('_', ' ')}: {n['norm']:.6g} (step length "
+            f"{n['step_length']:.6g} m/{unit}, step time {n['step_time']:.6g} s/{unit}); "
+            f"d/dK = {grad['K']:+.6e} per N/m, d/dB = {grad['B']:+.6e} per kg"
+        )
+    for kind, t in r["tolerance"].items():
+        unit = "m/s" if kind == "push" else "m"
+        if t["tolerance"] is None:
+            print(f"  {kind.replace('_', ' ')} tolerance: {t['status']}")
+            continue
+        first = (
+            f"first failure {t['first_failure']:g} {unit} ({t['failure_reason']})"
+            if t["first_failure"] is not None
+            else f"every size survived up to {t['searched_to']:g} {unit}"
+        )
+        print(
+            f"  {kind.replace('_', ' ')} tolerance: {t['tolerance']:g} {unit} "
+            f"(grid {t['grid']:g} {unit}); {first}"
         )
 
 
@@ -177,11 +214,15 @@ def run(args: argparse.Namespace) -> int:
     # XLA cache: a rerun skips both; sweep and optimise read the same ones).
     g, grads = gait_mod.gait_gradients(params)
     rec = gait_record(g, grads)
+    if args.robustness and rec["converged"]:
+        rec["robustness"] = robustness.report(params, np.asarray(g.z))
     written, error = _save_gait(folder, args, rec, g, params) if folder is not None else ([], None)
     if args.json:
         print(json.dumps(rec))
     else:
         _print_gait(rec, params)
+        if "robustness" in rec:
+            _print_robustness(rec["robustness"])
         if folder is not None and not rec["converged"]:
             print("no gait: trajectory.png, animation.gif and floquet.png not drawn")
         common.print_written(written if error is None else [], args.out)
