@@ -246,6 +246,6 @@ def test_gait_command_reports_the_robustness(gaits, paper_sensitivity, capsys):
         assert r["gsn"][d]["norm"] == pytest.approx(float(paper_sensitivity.gsn[j]), rel=1e-9)
         parts = [r["gsn"][d][i] for i in robustness.INDICATORS]
         assert np.hypot(*parts) == pytest.approx(r["gsn"][d]["norm"], rel=1e-12)
-    for kind, t in r["tolerance"].items():
+    for t in r["tolerance"].values():
         if t["first_failure"] is not None:
             assert t["first_failure"] == pytest.approx(t["tolerance"] + t["grid"], abs=1e-12)
