@@ -105,7 +105,7 @@ def log(msg: str) -> None:
 
 
 def _now() -> str:
-    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
 
 
 def design_grid(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -214,7 +214,7 @@ def bench_batch(n: int, repeat: int, chunk: int, batch_table: bool) -> dict:
     g = sol_a.gait
     ok = g.status == engine.CONVERGED
     progs_a = engine.programs(NAMES, Settings(), chunk)
-    diff = lambda x, y: float(np.nanmax(np.abs(x - y))) if x.size else float("nan")  # noqa: E731
+    diff = lambda x, y: float(np.nanmax(np.abs(x - y))) if x.size else float("nan")
     return {
         **start,
         "designs": n,
@@ -381,8 +381,8 @@ def bench_scipy(batch: dict, sample: int) -> dict:
             f"  scipy design {i:3d} (K {K:.1f}, B {1e3 * B:.3f} g): {r['status']}, "
             f"{row['time_total_s']:.2f} s, speed rel. diff {row['speed_rel_diff']:.1e}"
         )
-    mean = lambda key: float(np.mean([r[key] for r in rows]))  # noqa: E731
-    worst = lambda key: float(np.max([r[key] for r in rows]))  # noqa: E731
+    mean = lambda key: float(np.mean([r[key] for r in rows]))
+    worst = lambda key: float(np.max([r[key] for r in rows]))
     return {
         "date": _now(),
         "rtol": ref.RTOL,

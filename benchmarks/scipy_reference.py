@@ -287,14 +287,14 @@ def step_map(
         "alpha": nan,
         "nfev": 0,
     }
-    fail = lambda status: (np.full(6, nan), {**info, "status": status})  # noqa: E731
+    fail = lambda status: (np.full(6, nan), {**info, "status": status})
     if not np.all(np.isfinite(z)):
         return fail("non-finite state")
     l0 = p["l0"]
 
     # Stance, on the 6-dim z with the foot fixed at (0, 0).
-    stance = lambda t, y: stance_dynamics(y, p)[0]  # noqa: E731
-    normal_force = lambda t, y: stance_dynamics(y, p)[1][1]  # noqa: E731
+    stance = lambda t, y: stance_dynamics(y, p)[0]
+    normal_force = lambda t, y: stance_dynamics(y, p)[1][1]
     failures = {
         "fall": _event(lambda t, y: y[2] * math.cos(y[0]) - FALL_HEIGHT * l0, -1.0),
         "leg collapse": _event(lambda t, y: y[2] - COLLAPSE_LENGTH * l0, -1.0),
@@ -315,7 +315,7 @@ def step_map(
 
     # Flight, on the full [q, qdot], from the foot at rest on the ground.
     y0 = np.concatenate([y_lo[:3], [0.0, 0.0], y_lo[3:], [0.0, 0.0]])
-    flight = lambda t, y: flight_field(y, alpha, p)  # noqa: E731
+    flight = lambda t, y: flight_field(y, alpha, p)
     failures = {
         "fall": _event(lambda t, y: y[4] + y[2] * math.cos(y[0]) - FALL_HEIGHT * l0, -1.0),
         "leg collapse": _event(lambda t, y: y[2] - COLLAPSE_LENGTH * l0, -1.0),

@@ -52,7 +52,10 @@ RUNS = {
     ),
     "stability_boundary": (
         lambda out: stability_boundary.main(["--out", str(out)]),
-        {"speed_map.png": "sweep_speed_map.png", "stability_boundary.png": "stability_boundary.png"},
+        {
+            "speed_map.png": "sweep_speed_map.png",
+            "stability_boundary.png": "stability_boundary.png",
+        },
     ),
     "optimise": (
         lambda out: cli.main(["optimise", "--out", str(out)]),
@@ -63,10 +66,19 @@ RUNS = {
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--only", nargs="+", choices=list(RUNS), default=list(RUNS),
-                        help="the runs to redraw (default: all)")  # fmt: skip
-    parser.add_argument("--runs", type=Path, default=ROOT / "runs" / "docs",
-                        help="where the runs go (default: runs/docs)")  # fmt: skip
+    parser.add_argument(
+        "--only",
+        nargs="+",
+        choices=list(RUNS),
+        default=list(RUNS),
+        help="the runs to redraw (default: all)",
+    )
+    parser.add_argument(
+        "--runs",
+        type=Path,
+        default=ROOT / "runs" / "docs",
+        help="where the runs go (default: runs/docs)",
+    )
     parser.add_argument("--docs", type=Path, default=ROOT / "docs")
     args = parser.parse_args(argv)
     record_path = args.docs / "figures.json"
@@ -83,8 +95,11 @@ def main(argv: list[str] | None = None) -> int:
             return status
         for source, target in files.items():
             shutil.copyfile(out / source, args.docs / target)
-            figures[target] = {"run": name, "file": source,
-                               "seconds": round(time.perf_counter() - t0, 1)}  # fmt: skip
+            figures[target] = {
+                "run": name,
+                "file": source,
+                "seconds": round(time.perf_counter() - t0, 1),
+            }
     record = rundir.run_record(vars(args), figures=figures)
     rundir.write_json(record_path, record)
     print(f"wrote {args.docs}/: {' '.join(sorted(figures))} figures.json")

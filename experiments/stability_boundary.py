@@ -28,8 +28,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--chunk", default="32", help="K lines per batch")
     args = parser.parse_args(argv)
     out: Path = args.out
-    status = cli.main(["sweep", "--K", args.K, "--B", args.B, "--chunk", args.chunk,
-                       "--out", str(out)])  # fmt: skip
+    status = cli.main(
+        ["sweep", "--K", args.K, "--B", args.B, "--chunk", args.chunk, "--out", str(out)]
+    )
     if status:
         return status
     result = sweep.load_sweep(out)

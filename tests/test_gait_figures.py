@@ -28,11 +28,23 @@ GAIT_FILES = ["config.json", "trajectory.png", "animation.gif", "floquet.png"]
 # steps, no grid and no map: the optimiser's part of the run stays short.
 OPTIMISE_ARGS = [
     "optimise",
-    "--K-range", "1500", "1550",
-    "--B-range", "0.001", "0.004",
-    "--K0", "1500", "--B0", "0.001",
-    "--steps", "6", "--grid", "0", "--map", "0",
-]  # fmt: skip
+    "--K-range",
+    "1500",
+    "1550",
+    "--B-range",
+    "0.001",
+    "0.004",
+    "--K0",
+    "1500",
+    "--B0",
+    "0.001",
+    "--steps",
+    "6",
+    "--grid",
+    "0",
+    "--map",
+    "0",
+]
 GIF_SIZE = (800, 440)
 
 
@@ -93,8 +105,9 @@ def test_gait_writes_its_run_folder(gait_run, paper_gait):
         assert rec[name] == pytest.approx(float(getattr(g, name)), rel=1e-12), name
     np.testing.assert_allclose(rec["z"], np.asarray(g.z), rtol=0, atol=1e-12)
     floquet = np.array([complex(*f) for f in rec["floquet"]])
-    np.testing.assert_allclose(np.sort_complex(floquet), np.sort_complex(np.asarray(g.floquet)),
-                               atol=1e-10)  # fmt: skip
+    np.testing.assert_allclose(
+        np.sort_complex(floquet), np.sort_complex(np.asarray(g.floquet)), atol=1e-10
+    )
     # The drawn step closes the gait (see test_the_drawn_step_closes_the_gait).
     assert config["trajectory"]["closure"] < 1e-9
 

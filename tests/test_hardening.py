@@ -316,19 +316,25 @@ def test_sweep_temporary_files_are_unique_per_process(tmp_path):
 @pytest.mark.parametrize(
     ("argv", "fragments"),
     [
-        (["sweep", "--K", "1:2000:3163", "--B", "0:0.004:3163"],
-         ["10,004,569 designs", "more than the 24 h limit"]),
-        (["sweep", "--K", "1:2000:100000000", "--B", "0:0.004:41"],
-         ["4,100,000,000 designs", "more than the 24 h limit"]),
-        (["sweep", "--K", "1500", "1525", "1550", "--B", "0:0.004:41", "--max-dK", "1e-6"],
-         ["123 designs", "150,000,123 gait solves"]),
+        (
+            ["sweep", "--K", "1:2000:3163", "--B", "0:0.004:3163"],
+            ["10,004,569 designs", "more than the 24 h limit"],
+        ),
+        (
+            ["sweep", "--K", "1:2000:100000000", "--B", "0:0.004:41"],
+            ["4,100,000,000 designs", "more than the 24 h limit"],
+        ),
+        (
+            ["sweep", "--K", "1500", "1525", "1550", "--B", "0:0.004:41", "--max-dK", "1e-6"],
+            ["123 designs", "150,000,123 gait solves"],
+        ),
         (["optimise", "--starts", "100000000"], ["100,000,000 starts"]),
         (["optimise", "--grid", "100000"], ["a 100,000 x 100,000 grid"]),
         (["optimise", "--map", "100000"], ["a 100,000 x 100,000 map"]),
         (["simulate", "--steps", "100000000"], ["100,000,000 steps", "more than the 24 h"]),
         (["translational", "--t-end", "1e7"], ["10,000,000,001 time samples"]),
     ],
-)  # fmt: skip
+)
 def test_jobs_that_cannot_finish_are_refused_at_once(
     argv, fragments, tmp_path, capsys, monkeypatch
 ):

@@ -12,8 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import TraceCounter
 
+from conftest import TraceCounter
 from inerjax import control, hybrid, model
 from inerjax.integrate import integrate
 from inerjax.params import PARAM_FIELDS, Params, Settings, batch_params

@@ -1,16 +1,15 @@
 """Design optimisation: the constrained optimiser on smooth problems with known optima,
 the running model in a small box whose optimum is on a bound and on the stability
 margin (checked against an independent root-find, a fresh re-solve from the paper's
-initial state and a coarse grid), the command line, and the notebook.
+initial state and a coarse grid) and the command line (the notebook: test_notebooks.py).
 
-Compilation dominates: every real-model evaluation in this module (and in the CLI run
-and the notebook's kernel, through the persistent cache) goes through the gait
-engine's one compiled program (:mod:`inerjax.engine`), shared with the other modules.
+Compilation dominates: every real-model evaluation in this module (and in the CLI run,
+through the persistent cache) goes through the gait engine's one compiled program
+(:mod:`inerjax.engine`), shared with the other modules.
 """
 
 import csv
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,9 +17,6 @@ import pytest
 from inerjax import engine, gait
 from inerjax import optimise as opt
 from inerjax.cli import main
-
-ROOT = Path(__file__).resolve().parent.parent
-NOTEBOOK = ROOT / "notebooks" / "optimise.ipynb"
 
 BATCH = 4  # the CLI's default --starts: one batch size, one compiled program
 
@@ -303,7 +299,7 @@ def test_history_follows_the_branch(small_result):
     assert len(first) == BATCH
 
 
-# -- command line and notebook ------------------------------------------------------------
+# -- command line --------------------------------------------------------------------------
 
 CLI_ARGS = [
     "optimise",
@@ -365,20 +361,3 @@ def test_cli_with_other_starts_reuses_the_one_program(small_result, capsys):
 def test_cli_refuses_bad_arguments(args, message, capsys):
     assert main(["optimise", "--no-write", *args]) == 2
     assert message in capsys.readouterr().err
-
-
-@pytest.mark.slow  # a notebook kernel, or several compiled rollouts
-def test_notebook_runs_a_small_optimisation(small_result, tmp_path):
-    import nbformat
-    from nbclient import NotebookClient
-
-    nb = nbformat.read(NOTEBOOK, as_version=4)
-    NotebookClient(nb, timeout=900, kernel_name="python3",
-                   resources={"metadata": {"path": str(tmp_path)}}).execute()  # fmt: skip
-    text = "\n".join(
-        o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
-    )
-    assert "active constraints: stability, K max" in text
-    assert f"{small_result.best.speed:.4f}" in text
-    images = [o for c in nb.cells for o in c.get("outputs", []) if "image/png" in o.get("data", {})]
-    assert len(images) >= 2

@@ -14,9 +14,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import TraceCounter
 from PIL import Image
 
+from conftest import TraceCounter
 from inerjax import (
     NOT_RUN,
     Params,

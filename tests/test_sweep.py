@@ -1,7 +1,7 @@
 """Sweeps over (K, B): rows against find_gait, implicit derivatives against central
 differences, the stability boundary against a bisection on floquet_max, the fold that
 ends a branch, resume after a kill, refused folders and grids, a grid where every
-design fails, sharding over four devices, and the notebook.
+design fails and sharding over four devices (the notebook: test_notebooks.py).
 
 Compilation dominates: every solve goes through the gait engine's one compiled program
 (:mod:`inerjax.engine`, shared with the other modules through the persistent cache),
@@ -13,7 +13,6 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import jax
 import numpy as np
@@ -22,9 +21,6 @@ import pytest
 from inerjax import cli, engine, gait, sweep
 from inerjax.cli import sweep as sweep_cli
 from inerjax.params import Params
-
-ROOT = Path(__file__).resolve().parents[1]
-NOTEBOOK = ROOT / "notebooks" / "sweep.ipynb"
 
 # The main sweep: K = 1500 folds near B = 1.81 g, K = 1525 loses stability by period
 # doubling near B = 3.22 g, K = 1550 stays stable up to 3.6 g.
@@ -304,23 +300,3 @@ def test_four_devices_give_the_same_results_as_one(tmp_path, small_result):
         np.testing.assert_allclose(
             [float(r[column]) for r in rows], small_result.values[column].ravel(), rtol=1e-9
         )
-
-
-@pytest.mark.slow  # a notebook kernel, or several compiled rollouts
-def test_notebook_walks_through_the_main_sweep(main_run, tmp_path):
-    import nbformat
-    from nbclient import NotebookClient
-
-    nb = nbformat.read(NOTEBOOK, as_version=4)
-    (params,) = [c for c in nb.cells if "parameters" in c.metadata.get("tags", [])]
-    # The notebook's sweep resumes the finished main sweep: nothing to compile or solve.
-    params.source = f"K = {[float(k) for k in MAIN_K]}\nB = {MAIN_B!r}\nOUT = {str(main_run)!r}\n"
-    NotebookClient(nb, timeout=900, kernel_name="python3",
-                   resources={"metadata": {"path": str(tmp_path)}}).execute()  # fmt: skip
-    text = "\n".join(
-        o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
-    )
-    assert "designs computed in this run: 0" in text
-    assert "period doubling" in text and "fold" in text
-    images = [o for c in nb.cells for o in c.get("outputs", []) if "image/png" in o.get("data", {})]
-    assert len(images) >= 3

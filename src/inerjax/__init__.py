@@ -7,10 +7,10 @@ inerjax does not switch JAX to float64 on import; call
 
 from inerjax.gait import Gait, find_gait, gait_gradients, solve_gait, status_name
 from inerjax.hybrid import STATUS_NAMES, StepInfo, initial_state, step_map
-from inerjax.params import Params, Settings, batch_params
 
 # ``optimise`` stays the module's name (inerjax.optimise.optimise is the solver).
 from inerjax.optimise import DesignProblem
+from inerjax.params import Params, Settings, batch_params
 from inerjax.simulate import (
     NOT_RUN,
     Rollout,

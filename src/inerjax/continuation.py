@@ -165,8 +165,9 @@ def walk(
         live = np.flatnonzero(active)
         sub = solve(trial[live], guess[live])
         sol = {k: _scatter(v, live, n) for k, v in sub.items()}
-        on_branch, why_live = same_branch(test, sub["status"], sub["z"], guess[live],
-                                          sub["det"], det[live])  # fmt: skip
+        on_branch, why_live = same_branch(
+            test, sub["status"], sub["z"], guess[live], sub["det"], det[live]
+        )
         ok = _scatter(on_branch, live, n)
         why = _scatter(np.array(why_live, dtype=object), live, n)
         accept(ok, trial, sol)
@@ -184,9 +185,12 @@ def walk(
         ds = np.where(rejected, 0.5 * tried, ds)
         if tiny.any():
             reasons = np.array(
-                [why[i] or engine.status_name(sol["status"][i], sol["step_status"][i])
-                 for i in range(n)], dtype="<U400",
-            )  # fmt: skip
+                [
+                    why[i] or engine.status_name(sol["status"][i], sol["step_status"][i])
+                    for i in range(n)
+                ],
+                dtype="<U400",
+            )
             end(tiny, reasons, trial)
             active &= ~tiny
 
@@ -249,7 +253,7 @@ def locate_crossings(
     root, err = np.full(m, np.nan), np.full(m, np.nan)
     dom, speed = np.full(m, np.nan, complex), np.full(m, np.nan)
     z_root = np.full((m, 6), np.nan)
-    safe = lambda d: np.where(d != 0, d, np.nan)  # noqa: E731
+    safe = lambda d: np.where(d != 0, d, np.nan)
     for _ in range(max_iterations):
         e = np.argmin(np.abs(f), axis=1)
         best = np.abs(f[rows, e])

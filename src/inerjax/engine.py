@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from inerjax import exported
+
 # The engine's API includes the one-design solve it batches.
 from inerjax.fixed_point import (
     CONVERGED,
@@ -131,7 +132,7 @@ class _Programs:
     def shapes(self, kind: str):
         """The argument shapes of the program ``kind`` ("solve" or "floquet")."""
         f64, n, k = jnp.result_type(float), self.size, len(self.names)
-        s = lambda *shape, dtype=f64: jax.ShapeDtypeStruct(  # noqa: E731
+        s = lambda *shape, dtype=f64: jax.ShapeDtypeStruct(
             (n, *shape), dtype, sharding=self.sharding
         )
         if kind == "solve":
@@ -162,8 +163,11 @@ class _Programs:
         # The Floquet program first: it takes longest to trace and to compile, and the
         # solve program is traced and compiled meanwhile (2 cores: 52 s, not 58 s one
         # after the other; benchmarks/profile_engine.py).
-        kinds = [k for k, have in (("floquet", self.floquet), ("solve", self.solve))
-                 if have is None and (k == "solve" or floquet)]  # fmt: skip
+        kinds = [
+            k
+            for k, have in (("floquet", self.floquet), ("solve", self.solve))
+            if have is None and (k == "solve" or floquet)
+        ]
         if not kinds:
             return
         t0 = time.perf_counter()
@@ -336,10 +340,10 @@ def solve_vectors(
             fresh[i : i + progs.size],
             opts,
             floquet,
-        )  # fmt: skip
+        )
         for i in range(0, n, progs.size)
     ]
-    cat = lambda *a: np.concatenate(a)  # noqa: E731
+    cat = lambda *a: np.concatenate(a)
     return Solution(
         Gait(*[cat(*[pt.gait[f] for pt in parts]) for f in range(len(Gait._fields))]),
         names,
@@ -350,7 +354,7 @@ def solve_vectors(
 
 def _solve_chunk(progs: _Programs, pm, guess, fresh, opts, floquet: bool) -> Solution:
     m, size = pm.shape[0], progs.size
-    pad = lambda a: np.concatenate([a, np.repeat(a[-1:], size - m, 0)])  # noqa: E731
+    pad = lambda a: np.concatenate([a, np.repeat(a[-1:], size - m, 0)])
     args = [progs.put(np.ascontiguousarray(pad(a))) for a in (pm, guess, fresh)]
     out = progs.solve(*args, opts)
     nf = len(Gait._fields)
@@ -393,4 +397,3 @@ __all__ = [
     "solve_vectors",
     "status_name",
 ]
-

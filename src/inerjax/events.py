@@ -175,7 +175,7 @@ def integrate_to_event(
         turn = (c.d > 0) & (d_new <= 0) & ~crossed
         val = jnp.minimum(s_fn(c.y, args), s_fn(y_new, args))
         better = turn & (val < c.ext_val)
-        keep_old = lambda old, new: jnp.where(crossed, old, new)  # noqa: E731
+        keep_old = lambda old, new: jnp.where(crossed, old, new)
         return _Carry(
             # On a crossing keep the state before it: the event is located from there.
             y=keep_old(c.y, y_new),

@@ -16,12 +16,11 @@ import hashlib
 import os
 import uuid
 import warnings
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import jax
 from jax import export
-
 
 #: The modules a traced gait program is made of: an edit of any of them traces afresh
 #: (the command line, plots, sweeps and the optimiser are not part of the program).

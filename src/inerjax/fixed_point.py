@@ -242,7 +242,7 @@ def _search(ev: _Eval, z0, dz0, p, settings: Settings, opts: NewtonOptions, acti
     Keeping the line search's trials map-only matters in a ``vmap`` batch, whose loops
     run as long as their slowest member: one design's backtracking then costs map
     evaluations, not evaluations of the Jacobian for the whole batch."""
-    const = lambda x: follow(x, z0)  # noqa: E731
+    const = lambda x: follow(x, z0)
     state = _Search(
         a=_minus_eye(ev.jac),
         z=z0,
@@ -317,14 +317,14 @@ def _eval_shapes(z0, p, names, settings) -> _Eval:
     # From the map alone: tracing its Jacobian for the shapes would double the tracing.
     info = jax.eval_shape(lambda z, p: hybrid.step_map(z, p, settings)[1], z0, p)
     n, k, m = z0.shape[0], len(names), len(GAIT_OUTPUTS)
-    s = lambda *shape: jax.ShapeDtypeStruct(shape, z0.dtype)  # noqa: E731
+    s = lambda *shape: jax.ShapeDtypeStruct(shape, z0.dtype)
     return _Eval(s(n), s(n, n), s(m, n), s(n, k), s(m, k), info)
 
 
 def _newton(z0, p: Params, fresh, names, settings: Settings, opts: NewtonOptions) -> _Newton:
     # One call site of the map (the search, and the rollout) and one of the map with its
     # Jacobian (the evaluation) keep the compiled program small.
-    const = lambda x: follow(x, z0)  # noqa: E731
+    const = lambda x: follow(x, z0)
     zeros = jax.tree_util.tree_map(
         lambda a: const(jnp.zeros(a.shape, a.dtype)), _eval_shapes(z0, p, names, settings)
     )
@@ -409,7 +409,7 @@ def implicit_tangents(jac, jp, jout, joutp):
 def _gait(sol: _Newton, ok) -> Gait:
     z, info, jac = sol.z, sol.ev.info, sol.ev.jac
     nan = jnp.asarray(jnp.nan, z.dtype)
-    mask = lambda x: jnp.where(ok, x, nan)  # noqa: E731
+    mask = lambda x: jnp.where(ok, x, nan)
     floquet = jnp.linalg.eigvals(jac)
     rho = mask(jnp.max(jnp.abs(floquet)))
     return Gait(
@@ -483,7 +483,7 @@ def floquet_derivative(z, jac, dz, p: Params, names, settings: Settings) -> jax.
 
     def a_times_basis(x):
         # A(x) [v.real, v.imag]: jvps of the map in z.
-        jvp = lambda u: jax.jvp(lambda y: f(jnp.concatenate([y, x[nz:]])), (x[:nz],), (u,))[1]  # noqa: E731
+        jvp = lambda u: jax.jvp(lambda y: f(jnp.concatenate([y, x[nz:]])), (x[:nz],), (u,))[1]
         return jax.vmap(jvp)(basis)  # (2, 6)
 
     directions = jnp.concatenate([dz, jnp.eye(len(names), dtype=z.dtype)], axis=0).T

@@ -25,6 +25,7 @@ returned without gradient (they are not differentiable where they collide).
 from __future__ import annotations
 
 from collections.abc import Sequence
+
 import jax
 import jax.numpy as jnp
 import numpy as np

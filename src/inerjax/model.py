@@ -193,7 +193,7 @@ def potential_energy(q: jax.Array, p: Params) -> jax.Array:
     """Gravity (along the slope's frame) plus the leg spring [J]."""
     hip = hip_position(q)
     sp, cp = jnp.sin(p.slope), jnp.cos(p.slope)
-    height = lambda x, z: cp * z - sp * x  # noqa: E731 - height against gravity
+    height = lambda x, z: cp * z - sp * x
     grav = p.g * (p.m1 * height(q[3], q[4]) + p.m2 * height(hip[0], hip[1]))
     return grav + 0.5 * p.K * (q[2] - p.l0) ** 2
 

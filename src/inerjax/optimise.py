@@ -33,13 +33,12 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
-from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from inerjax import engine, gait, rundir
+from inerjax import gait, rundir
 from inerjax.active_set import StepPlan, plan_step
 from inerjax.design import (
     ACCEPTED,
@@ -60,6 +59,15 @@ from inerjax.design import (
     halton,
     model_probe,
 )
+from inerjax.design_gaits import (
+    ANIMATION_STEPS,
+    GAIT_FIGURES,
+    PAPER_DESIGN,
+    DesignGait,
+    design_gaits,
+    gaits_summary,
+    stage_gait_figures,
+)
 from inerjax.design_maps import GridResult, branch_map, grid_records, grid_search
 from inerjax.gradient_projection import (
     OptimiserState,
@@ -78,8 +86,7 @@ from inerjax.optimisation_result import (
     history_records,
     summarise,
 )
-from inerjax.params import PAPER_VALUES, PARAM_FIELDS, Params, batch_params
-from inerjax.simulate import step_trajectory
+from inerjax.params import PARAM_FIELDS
 
 __all__ = [
     "ACCEPTED",
@@ -134,17 +141,7 @@ __all__ = [
 
 #: The figures of a run folder, and every file a run may write (with any probe).
 FIGURES = ("paths.png", "progress.png")
-RUN_FILES = ("config.json", "result.json", "history.csv", "grid.csv", "branch_map.csv",
-             *FIGURES)  # fmt: skip
-#: The gait figures, added to those of a run with the running model that found an
-#: optimum: the optimum's gait (one step, the stick figure over ``ANIMATION_STEPS``
-#: steps, its Floquet multipliers) and its comparison with the paper design's gait.
-GAIT_FIGURES = ("gait_trajectory.png", "gait_animation.gif", "gait_floquet.png",
-                "gait_comparison.png")  # fmt: skip
-#: The paper's design (Section V), whose gait is compared with the optimum's [N/m, kg].
-PAPER_DESIGN = (PAPER_VALUES["K"], PAPER_VALUES["B"])
-#: Periodic steps of the optimum's gait in gait_animation.gif.
-ANIMATION_STEPS = 3
+RUN_FILES = ("config.json", "result.json", "history.csv", "grid.csv", "branch_map.csv", *FIGURES)
 
 
 # -- re-evaluation ----------------------------------------------------------------------
@@ -176,112 +173,6 @@ def reevaluate(problem: DesignProblem, probe: ProbeFn, K: float, B: float, z) ->
     same = fresh["z"] is not None and warm["z"] is not None
     out["same_gait"] = bool(same and np.max(np.abs(np.subtract(fresh["z"], warm["z"]))) < 1e-6)
     return out
-
-
-# -- the gaits drawn: the optimum's and the paper design's ------------------------------
-
-
-class DesignGait(NamedTuple):
-    """The periodic gait of one design: its Params, its :class:`inerjax.gait.Gait`
-    (NumPy, one design), its record in result.json and, where asked for and the gait
-    exists, the :class:`inerjax.simulate.StepTrajectory` of one step from its fixed
-    point (for the figures)."""
-
-    params: Params
-    gait: gait.Gait
-    record: dict[str, Any]
-    trajectory: Any = None
-
-
-def _gait_record(g: gait.Gait) -> dict[str, Any]:
-    """A gait of one design as result.json records it (None where there is none)."""
-    ok = int(g.status) == gait.CONVERGED
-    num = lambda a: float(a) if ok else None
-    return {
-        "status": gait.status_name(g.status, g.step_status),
-        **{f: num(getattr(g, f)) for f in gait.GAIT_OUTPUTS},
-        "floquet_max": num(g.floquet_max),
-        "stable": bool(g.stable) and ok,
-        "floquet": [[float(x.real), float(x.imag)] for x in g.floquet] if ok else None,
-        "z": [float(a) for a in g.z] if ok else None,
-        "residual": float(g.residual),
-    }
-
-
-def design_gaits(
-    problem: DesignProblem,
-    optimum: tuple[float, float, Any] | None = None,
-    trajectories: bool = False,
-) -> dict[str, DesignGait]:
-    """The gait of the paper's design (:data:`PAPER_DESIGN`, every other Params field
-    from ``problem.base``) solved as find_gait solves it, from the paper's initial
-    state, and, given ``optimum = (K, B, z)``, the optimum's gait solved warm from its
-    fixed point ``z`` (the very gait the optimiser found, now with its Floquet
-    multipliers): ``{"optimum": ..., "paper_design": ...}``. One call of the gait
-    engine's shared program (no new compilation); ``trajectories`` adds each gait's
-    one-step trajectory (:func:`inerjax.simulate.step_trajectory`)."""
-    designs = {} if optimum is None else {"optimum": optimum}
-    designs["paper_design"] = (*PAPER_DESIGN, None)
-    theta = np.array([[K, B] for K, B, _ in designs.values()], float)
-    guess = np.stack([np.zeros(6) if z is None else np.asarray(z, float)
-                      for _, _, z in designs.values()])  # fmt: skip
-    fresh = np.array([z is None for _, _, z in designs.values()])
-    p = batch_params(problem.base, K=theta[:, 0], B=theta[:, 1])
-    sol = engine.solve(p, guess, fresh, names=VARIABLES, settings=problem.settings,
-                       options=problem.newton, floquet=False)  # fmt: skip
-    out = {}
-    for i, name in enumerate(designs):
-        g = gait.Gait(*[np.asarray(a)[i] for a in sol.gait])
-        params = problem.base.replace(K=float(theta[i, 0]), B=float(theta[i, 1]))
-        record = {"K": float(theta[i, 0]), "B": float(theta[i, 1]), **_gait_record(g)}
-        traj = None
-        if trajectories and int(g.status) == gait.CONVERGED:
-            traj = step_trajectory(g.z, params, problem.settings)
-        out[name] = DesignGait(params, g, record, traj)
-    return out
-
-
-def _gaits_summary(gaits: dict[str, DesignGait]) -> dict[str, Any]:
-    """result.json's ``paper_design`` (with the optimum's speed gain over it) and
-    ``optimum_gait`` (the gait drawn, with its Floquet multipliers)."""
-    paper = dict(gaits["paper_design"].record)
-    out: dict[str, Any] = {"paper_design": paper}
-    if "optimum" in gaits:
-        best = gaits["optimum"].record
-        out["optimum_gait"] = best
-        both = best["speed"] is not None and paper["speed"] is not None
-        gain = best["speed"] - paper["speed"] if both else None
-        paper["optimum_minus_paper_design_speed"] = gain
-    return out
-
-
-def _design_label(name: str, dg: DesignGait) -> str:
-    what = "optimum" if name == "optimum" else "paper design"
-    return f"{what} (K = {float(dg.params.K):.6g} N/m, B = {float(dg.params.B) * 1e3:.4g} g)"
-
-
-def _stage_gait_figures(run: rundir.RunFolder, gaits: dict[str, DesignGait], margin: float):
-    """Stage GAIT_FIGURES: the optimum's gait (one step, the stick figure, its Floquet
-    multipliers) and its comparison with the paper design's."""
-    from inerjax import plots
-
-    best = gaits["optimum"]
-    label = _design_label("optimum", best)
-    title = f"Periodic gait of the {label}: one step"
-    run.write_with("gait_trajectory.png", partial(plots.plot_step_trajectory, best.trajectory,
-                   best.params, title=title, xlabel="time since touch-down [s]"))  # fmt: skip
-    g = best.gait
-    steps = plots.repeat_step(best.trajectory, ANIMATION_STEPS, float(g.step_time),
-                              float(g.step_length))  # fmt: skip
-    run.write_with("gait_animation.gif", partial(plots.animate_steps, steps, best.params,
-                   title=f"{label}: periodic gait"))  # fmt: skip
-    run.write_with("gait_floquet.png", partial(plots.plot_floquet, {"optimum": g.floquet},
-                   margin=margin, title=f"Floquet multipliers of the {label}"))  # fmt: skip
-    shown = {_design_label(n, dg): (dg.trajectory, dg.gait.floquet) for n, dg in gaits.items()
-             if dg.trajectory is not None}  # fmt: skip
-    run.write_with("gait_comparison.png", partial(plots.plot_gait_comparison, shown,
-                   margin=margin, l0=float(best.params.l0),
-                   title="The optimum's periodic gait beside the paper design's"))  # fmt: skip
 
 
 # -- the whole run: optimisation, references, run folder --------------------------------
@@ -357,8 +248,16 @@ def _references(problem, probe, result, settings, grid_points, map_points, repor
     if map_points and best is not None:
         t = time.perf_counter()
         report("branch_map", f"mapping the optimum's branch on {map_points}x{map_points} ...")
-        branch = branch_map(problem, probe, [best.K, best.B], best.z, map_points, map_points,
-                            batch_size=batch, settings=settings)  # fmt: skip
+        branch = branch_map(
+            problem,
+            probe,
+            [best.K, best.B],
+            best.z,
+            map_points,
+            map_points,
+            batch_size=batch,
+            settings=settings,
+        )
         timing["branch_map"] = time.perf_counter() - t
     return reevaluation, grid, branch
 
@@ -380,7 +279,7 @@ def _stage_files(run: rundir.RunFolder, config: dict[str, Any], out: Optimisatio
     )
     run.write_with("progress.png", lambda p: plots.plot_optimisation_progress(result, p))
     if _draws_gaits(out):
-        _stage_gait_figures(run, out.gaits, result.problem.margin)
+        stage_gait_figures(run, out.gaits, result.problem.margin)
 
 
 def _draws_gaits(out: OptimisationRun) -> bool:
@@ -472,15 +371,21 @@ def run_optimisation(
     def callback(k: int, rows: list[Iterate], best: Iterate | None) -> None:
         if progress is not None:
             text = iteration_message(k, settings.steps, rows, best)
-            report("optimise", f"{text} [{time.perf_counter() - t0:.1f} s]", iteration=k,
-                   steps=settings.steps, rows=rows, best=best)  # fmt: skip
+            report(
+                "optimise",
+                f"{text} [{time.perf_counter() - t0:.1f} s]",
+                iteration=k,
+                steps=settings.steps,
+                rows=rows,
+                best=best,
+            )
 
     result = optimise(problem, starts, settings, probe=probe, callback=callback)
     timing = {"optimise": time.perf_counter() - t0}
     refs = _references(problem, probe, result, settings, grid_points, map_points, report, timing)
     summary = summarise(result, grid=refs[1], reevaluation=refs[0], branch=refs[2])
     drawn = _compared_gaits(problem, result, folder is not None, timing) if gaits else None
-    summary.update(_gaits_summary(drawn) if drawn is not None else {})
+    summary.update(gaits_summary(drawn) if drawn is not None else {})
     timing["total"] = time.perf_counter() - t0
     summary["timing_s"] = timing
     run = OptimisationRun(summary, [], None, result, *refs, drawn)

@@ -436,7 +436,7 @@ def report(
             "grad": {
                 out: {n: _number(grads[key][n]) for n in grads[key]}
                 for out, key in (("norm", f"gsn_{d}"), *((i, f"{d}_{i}") for i in INDICATORS))
-            },  # fmt: skip
+            },
         }
     tolerances = {}
     for kind, max_size in REPORT_MAX_SIZES.items():

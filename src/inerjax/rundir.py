@@ -52,8 +52,9 @@ class RunFolderError(Exception):
 class WriteError(OSError):
     """Writing a run's files failed: ``written`` and ``not_written`` name them."""
 
-    def __init__(self, folder: Path, written: Sequence[str], not_written: Sequence[str],
-                 reason: str):  # fmt: skip
+    def __init__(
+        self, folder: Path, written: Sequence[str], not_written: Sequence[str], reason: str
+    ):
         self.folder, self.reason = Path(folder), reason
         self.written, self.not_written = list(written), list(not_written)
         super().__init__(
@@ -277,10 +278,16 @@ def _package_source() -> dict[str, Any]:
     record: dict[str, Any] = {"source_sha256": h.hexdigest()}
     try:
         git = ["git", "-C", str(root)]
-        commit = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True,
-                                timeout=10, check=True).stdout.strip()  # fmt: skip
-        dirty = subprocess.run([*git, "status", "--porcelain", "--", "."], capture_output=True,
-                               text=True, timeout=10, check=True).stdout.strip()  # fmt: skip
+        commit = subprocess.run(
+            [*git, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            [*git, "status", "--porcelain", "--", "."],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
         record.update(commit=commit, dirty=bool(dirty))
     except (OSError, subprocess.SubprocessError):
         record.update(commit=None, dirty=None)
@@ -331,5 +338,5 @@ def records_table(rows: Sequence[dict[str, Any]]):
     if not rows:
         return None, []
     header = list(rows[0])
-    fmt = lambda v: repr(v) if isinstance(v, float) else v  # noqa: E731
+    fmt = lambda v: repr(v) if isinstance(v, float) else v
     return header, ([fmt(row.get(k, "")) for k in header] for row in rows)

@@ -341,8 +341,10 @@ class _Run:
             if saved is not None:
                 self.anchor_gait = saved
             else:
-                self.report("solving the anchor gait (the first solve compiles the batched "
-                            "solver: minutes on a small CPU)")  # fmt: skip
+                self.report(
+                    "solving the anchor gait (the first solve compiles the batched "
+                    "solver: minutes on a small CPU)"
+                )
                 self.anchor_gait = solve_anchor(self.spec, self.solver)
                 if self.out is not None and self.writer:
                     rundir.savez(anchor_path(self.out), **self.anchor_gait)
@@ -427,8 +429,10 @@ class _Progress:
         self.first: tuple[float, int] | None = None
 
     def done(self) -> int:
-        return sum((0 if c is None else max(c.next_col, 0)) * len(k)
-                   for c, k in zip(self.chunks, self.lines))  # fmt: skip
+        return sum(
+            (0 if c is None else max(c.next_col, 0)) * len(k)
+            for c, k in zip(self.chunks, self.lines)
+        )
 
     def __call__(self, message: str, column: bool = False) -> None:
         if self.callback is None:
@@ -441,8 +445,16 @@ class _Progress:
         elif done > self.first[1] and now > self.first[0]:
             rate = (done - self.first[1]) / (now - self.first[0])
             eta = (self.total - done) / rate
-        self.callback({"done": done, "total": self.total, "rate": rate, "eta": eta,
-                       "elapsed": now - self.t0, "message": message})  # fmt: skip
+        self.callback(
+            {
+                "done": done,
+                "total": self.total,
+                "rate": rate,
+                "eta": eta,
+                "elapsed": now - self.t0,
+                "message": message,
+            }
+        )
 
     def column(self, ci: int) -> None:
         c = self.chunks[ci]

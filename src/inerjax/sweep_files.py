@@ -217,9 +217,16 @@ def assemble(spec: SweepSpec, chunks: list[Chunk | None], anchor, complete, stat
         "floquet": grid["floquet"],
     }
     return SweepResult(
-        spec, np.asarray(spec.K), np.asarray(spec.B), status, values, boundary, anchor,
-        complete, stats,
-    )  # fmt: skip
+        spec,
+        np.asarray(spec.K),
+        np.asarray(spec.B),
+        status,
+        values,
+        boundary,
+        anchor,
+        complete,
+        stats,
+    )
 
 
 # -- files -----------------------------------------------------------------------------------
@@ -269,8 +276,11 @@ def write_sweep_csv(result: SweepResult, path: str | Path) -> Path:
                 it = v["iterations"][i, j]
                 row = {"K": K, "B": B, "status": status}
                 row.update({c: v[c][i, j] for c in SWEEP_COLUMNS if c in v})
-                row.update(floquet_dominant_re=dominant.real, floquet_dominant_im=dominant.imag,
-                           iterations=int(it) if np.isfinite(it) else "nan")  # fmt: skip
+                row.update(
+                    floquet_dominant_re=dominant.real,
+                    floquet_dominant_im=dominant.imag,
+                    iterations=int(it) if np.isfinite(it) else "nan",
+                )
                 row.update({f"z_{n}": x for n, x in zip(_Z_NAMES, v["z"][i, j])})
                 row = [row[c] for c in SWEEP_COLUMNS]
                 yield [_fmt(x) for x in row]
@@ -320,8 +330,11 @@ def check_folder(out: Path, record: dict[str, Any]) -> None:
             f"{out} holds a '{old.get('command', 'unknown')}' run, not a sweep: use another --out"
         )
     if old["sweep"] != json.loads(json.dumps(record)):
-        diff = sorted(k for k in set(old["sweep"]) | set(record)
-                      if old["sweep"].get(k) != json.loads(json.dumps(record)).get(k))  # fmt: skip
+        diff = sorted(
+            k
+            for k in set(old["sweep"]) | set(record)
+            if old["sweep"].get(k) != json.loads(json.dumps(record)).get(k)
+        )
         raise ValueError(
             f"{out} holds a sweep with other arguments (they differ in: {', '.join(diff)}); "
             "rerun with the same arguments to resume it, or use another --out"

@@ -344,9 +344,14 @@ def root_solve(solve: Solver, c: Chunk, spec: SweepSpec) -> None:
         return {**sol, "dfloquet_dt": sol["dfloquet_max"][:, 1], "dz_dt": sol["dz"][:, :, 1]}
 
     found = continuation.locate_crossings(
-        solve_B, a["cross_B"][idx], a["cross_f"][idx], a["cross_df"][idx],
-        a["cross_z"][idx], a["cross_dz"][idx], spec.resolution,
-    )  # fmt: skip
+        solve_B,
+        a["cross_B"][idx],
+        a["cross_f"][idx],
+        a["cross_df"][idx],
+        a["cross_z"][idx],
+        a["cross_dz"][idx],
+        spec.resolution,
+    )
     for k, (i, j) in enumerate(pairs):
         a["root_B"][i, j] = found.root[k]
         a["root_err"][i, j] = found.error[k]

@@ -122,8 +122,13 @@ def validate_translational_params(params: TranslationalParams) -> TranslationalP
     for name, v in values.items():
         if v is not None and not np.all(np.isfinite(v)):
             raise ValueError(f"{name} must be finite, got {_show(v)}")
-    for name, bound, strict in (("M1", 0, True), ("K1", 0, True), ("B1", 0, False),
-                                ("D1", 0, False), ("g", 0, False)):  # fmt: skip
+    for name, bound, strict in (
+        ("M1", 0, True),
+        ("K1", 0, True),
+        ("B1", 0, False),
+        ("D1", 0, False),
+        ("g", 0, False),
+    ):
         v = values[name]
         if v is None:
             continue

@@ -164,15 +164,27 @@ def _stage_figures(run: rundir.RunFolder, args, g, traj, params) -> None:
 
     design = f"K = {float(params.K):g} N/m, B = {float(params.B):g} kg"
     title = f"Periodic gait ({design}): one step, {float(g.speed):.4f} m/s"
-    run.write_with("trajectory.png", partial(plots.plot_step_trajectory, traj, params,
-                   title=title, xlabel="time since touch-down [s]"))  # fmt: skip
+    run.write_with(
+        "trajectory.png",
+        partial(
+            plots.plot_step_trajectory,
+            traj,
+            params,
+            title=title,
+            xlabel="time since touch-down [s]",
+        ),
+    )
     n = args.animation_steps
     steps = plots.repeat_step(traj, n, float(g.step_time), float(g.step_length))
-    run.write_with("animation.gif", partial(plots.animate_steps, steps, params,
-                   title=f"periodic gait, {design}, {n} steps"))  # fmt: skip
+    run.write_with(
+        "animation.gif",
+        partial(plots.animate_steps, steps, params, title=f"periodic gait, {design}, {n} steps"),
+    )
     title = f"Floquet multipliers of the gait ({design})"
-    run.write_with("floquet.png", partial(plots.plot_floquet, {"the gait": g.floquet},
-                   margin=args.margin, title=title))  # fmt: skip
+    run.write_with(
+        "floquet.png",
+        partial(plots.plot_floquet, {"the gait": g.floquet}, margin=args.margin, title=title),
+    )
 
 
 def _save_gait(folder, args, rec, g, params):

@@ -50,28 +50,78 @@ def add_parser(subparsers) -> None:
     )
     common.add_output_options(parser, "runs/optimise")
     common.add_force_option(parser)
-    parser.add_argument("--K0", type=float, default=PAPER_VALUES["K"], metavar="K",
-                        help="start: spring constant [N/m] (default: 1500)")  # fmt: skip
-    parser.add_argument("--B0", type=float, default=PAPER_VALUES["B"], metavar="B",
-                        help="start: inertance [kg] (default: 0)")  # fmt: skip
-    parser.add_argument("--K-range", type=float, nargs=2, default=(1400.0, 1800.0),
-                        metavar=("MIN", "MAX"), help="K bounds [N/m] (default: 1400 1800)")  # fmt: skip
-    parser.add_argument("--B-range", type=float, nargs=2, default=(0.0, 0.006),
-                        metavar=("MIN", "MAX"), help="B bounds [kg] (default: 0 0.006)")  # fmt: skip
-    parser.add_argument("--margin", type=float, default=0.99,
-                        help="stability margin: floquet_max <= MARGIN (default: 0.99)")  # fmt: skip
-    parser.add_argument("--max-compression", type=float, default=0.2, metavar="M",
-                        help="limit on the leg's maximum compression [m] (default: 0.2)")  # fmt: skip
-    parser.add_argument("--starts", type=common.positive_int, default=4, metavar="N",
-                        help="starting designs optimised at once (default: 4)")  # fmt: skip
-    parser.add_argument("--steps", type=common.positive_int, default=40, metavar="M",
-                        help="largest number of trial steps per start (default: 40)")  # fmt: skip
-    parser.add_argument("--grid", type=int, default=7, metavar="N",
-                        help="N x N comparison grid solved from the paper's initial state; "
-                        "0 for none (default: 7)")  # fmt: skip
-    parser.add_argument("--map", type=int, default=13, metavar="N",
-                        help="N x N continuation map of the optimum's branch for paths.png; "
-                        "0 for none (default: 13)")  # fmt: skip
+    parser.add_argument(
+        "--K0",
+        type=float,
+        default=PAPER_VALUES["K"],
+        metavar="K",
+        help="start: spring constant [N/m] (default: 1500)",
+    )
+    parser.add_argument(
+        "--B0",
+        type=float,
+        default=PAPER_VALUES["B"],
+        metavar="B",
+        help="start: inertance [kg] (default: 0)",
+    )
+    parser.add_argument(
+        "--K-range",
+        type=float,
+        nargs=2,
+        default=(1400.0, 1800.0),
+        metavar=("MIN", "MAX"),
+        help="K bounds [N/m] (default: 1400 1800)",
+    )
+    parser.add_argument(
+        "--B-range",
+        type=float,
+        nargs=2,
+        default=(0.0, 0.006),
+        metavar=("MIN", "MAX"),
+        help="B bounds [kg] (default: 0 0.006)",
+    )
+    parser.add_argument(
+        "--margin",
+        type=float,
+        default=0.99,
+        help="stability margin: floquet_max <= MARGIN (default: 0.99)",
+    )
+    parser.add_argument(
+        "--max-compression",
+        type=float,
+        default=0.2,
+        metavar="M",
+        help="limit on the leg's maximum compression [m] (default: 0.2)",
+    )
+    parser.add_argument(
+        "--starts",
+        type=common.positive_int,
+        default=4,
+        metavar="N",
+        help="starting designs optimised at once (default: 4)",
+    )
+    parser.add_argument(
+        "--steps",
+        type=common.positive_int,
+        default=40,
+        metavar="M",
+        help="largest number of trial steps per start (default: 40)",
+    )
+    parser.add_argument(
+        "--grid",
+        type=int,
+        default=7,
+        metavar="N",
+        help="N x N comparison grid solved from the paper's initial state; 0 for none (default: 7)",
+    )
+    parser.add_argument(
+        "--map",
+        type=int,
+        default=13,
+        metavar="N",
+        help="N x N continuation map of the optimum's branch for paths.png; "
+        "0 for none (default: 13)",
+    )
     common.add_param_options(parser, exclude=("K", "B"))
     parser.set_defaults(handler=run, K=None, B=None)
 

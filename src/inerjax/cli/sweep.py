@@ -103,12 +103,26 @@ def add_parser(subparsers) -> None:
         action="store_true",
         help="call jax.distributed.initialize() first (one process per host; see README)",
     )
-    parser.add_argument("--coordinator", default=None, metavar="HOST:PORT",
-                        help="with --distributed: the coordinator's address")  # fmt: skip
-    parser.add_argument("--num-processes", type=common.positive_int, default=None, metavar="N",
-                        help="with --distributed: the number of processes")  # fmt: skip
-    parser.add_argument("--process-id", type=int, default=None, metavar="I",
-                        help="with --distributed: this process's index, 0 ... N-1")  # fmt: skip
+    parser.add_argument(
+        "--coordinator",
+        default=None,
+        metavar="HOST:PORT",
+        help="with --distributed: the coordinator's address",
+    )
+    parser.add_argument(
+        "--num-processes",
+        type=common.positive_int,
+        default=None,
+        metavar="N",
+        help="with --distributed: the number of processes",
+    )
+    parser.add_argument(
+        "--process-id",
+        type=int,
+        default=None,
+        metavar="I",
+        help="with --distributed: this process's index, 0 ... N-1",
+    )
     parser.set_defaults(handler=run)
 
 
@@ -127,8 +141,14 @@ def progress(info: dict[str, Any]) -> None:
 
 
 _SWEEP_FIGURES = ("speed.png", "step_length.png", "step_time.png", "floquet_max.png")
-_SWEEP_FILES = ("config.json", "sweep.csv", "boundary.csv", "state/", *_SWEEP_FIGURES,
-                "speed_map.png")  # fmt: skip
+_SWEEP_FILES = (
+    "config.json",
+    "sweep.csv",
+    "boundary.csv",
+    "state/",
+    *_SWEEP_FIGURES,
+    "speed_map.png",
+)
 
 
 def _sweep_figure_names(result) -> list[str]:

@@ -56,8 +56,10 @@ def _print_table(results: dict[str, list[dict[str, Any]]]) -> None:
         f"{'condition':<10} {'M1':>6} {'K1':>7} {'B1':>6} {'D1':>6} {'period [s]':>11} "
         f"{'amplitude [m]':>14} {'offset [m]':>11} {'max |err| [m]':>14}"
     )
-    for title, rows in (("Fig. 5 conditions", results["conditions"]),
-                        ("Fig. 6 inerter sweep", results["sweep"])):  # fmt: skip
+    for title, rows in (
+        ("Fig. 5 conditions", results["conditions"]),
+        ("Fig. 6 inerter sweep", results["sweep"]),
+    ):
         print(title)
         print(header)
         for row in rows:

@@ -49,11 +49,22 @@ def _as_sets(multipliers) -> dict[str, np.ndarray]:
 
 def _circles(ax, margin: float | None) -> None:
     phi = np.linspace(0.0, 2.0 * np.pi, 2001)
-    ax.plot(np.cos(phi), np.sin(phi), color="k", linewidth=1.2,
-            label=r"unit circle $|\lambda| = 1$: the stability boundary")  # fmt: skip
+    ax.plot(
+        np.cos(phi),
+        np.sin(phi),
+        color="k",
+        linewidth=1.2,
+        label=r"unit circle $|\lambda| = 1$: the stability boundary",
+    )
     if margin is not None:
-        ax.plot(margin * np.cos(phi), margin * np.sin(phi), color="C3", linestyle="--",
-                linewidth=1.0, label=rf"margin $|\lambda| = {margin:g}$")  # fmt: skip
+        ax.plot(
+            margin * np.cos(phi),
+            margin * np.sin(phi),
+            color="C3",
+            linestyle="--",
+            linewidth=1.0,
+            label=rf"margin $|\lambda| = {margin:g}$",
+        )
     ax.axhline(0.0, color="0.6", linewidth=0.6)
     ax.axvline(0.0, color="0.6", linewidth=0.6)
     ax.set_aspect("equal")
@@ -67,9 +78,16 @@ def _floquet_axes(plane, zoom, sets: dict[str, np.ndarray], margin: float | None
         _circles(ax, margin)
         for i, (label, lam) in enumerate(sets.items()):
             mods = ", ".join(f"{m:.4f}" for m in np.sort(np.abs(lam))[::-1])
-            ax.plot(lam.real, lam.imag, _MARKERS[i % len(_MARKERS)], color=f"C{i}",
-                    markersize=7, markerfacecolor="none", markeredgewidth=1.6,
-                    label=rf"{label}: $|\lambda|$ = {mods}")  # fmt: skip
+            ax.plot(
+                lam.real,
+                lam.imag,
+                _MARKERS[i % len(_MARKERS)],
+                color=f"C{i}",
+                markersize=7,
+                markerfacecolor="none",
+                markeredgewidth=1.6,
+                label=rf"{label}: $|\lambda|$ = {mods}",
+            )
         ax.set_xlabel(r"Re $\lambda$ [-]")
     plane.set_ylabel(r"Im $\lambda$ [-]")
     plane.set_xlim(-1.2, 1.2)
@@ -176,10 +194,20 @@ def _summary_table(ax, gaits: Mapping) -> None:
         numbers = (n["speed"], n["step_length"], n["step_time"], rho)
         rows.append([label.replace(" (", "\n(", 1), *(f"{x:.4f}" for x in numbers)])
     ax.set_axis_off()
-    columns = ["gait", "speed\n[m/s]", "step length\n[m]", "step time\n[s]",
-               "largest\n" r"$|\lambda|$"]  # fmt: skip
-    table = ax.table(cellText=rows, colLabels=columns, loc="lower center",
-                     colWidths=[0.44, 0.14, 0.14, 0.14, 0.14], cellLoc="center")  # fmt: skip
+    columns = [
+        "gait",
+        "speed\n[m/s]",
+        "step length\n[m]",
+        "step time\n[s]",
+        "largest\n" r"$|\lambda|$",
+    ]
+    table = ax.table(
+        cellText=rows,
+        colLabels=columns,
+        loc="lower center",
+        colWidths=[0.44, 0.14, 0.14, 0.14, 0.14],
+        cellLoc="center",
+    )
     table.auto_set_font_size(False)
     table.set_fontsize(8.5)
     table.scale(1.0, 2.2)
@@ -207,8 +235,14 @@ def plot_gait_comparison(
     axes = left.subgridspec(5, 1).subplots(sharex=True)
     handles = _comparison_panels(axes, gaits, l0)
     # column-major: one column a gait (its step, its stance), then l0
-    axes[0].legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.02), ncols=3,
-                   fontsize="x-small", frameon=False)  # fmt: skip
+    axes[0].legend(
+        handles=handles,
+        loc="lower left",
+        bbox_to_anchor=(0.0, 1.02),
+        ncols=3,
+        fontsize="x-small",
+        frameon=False,
+    )
     fig.align_ylabels(axes)
     grid = right.subgridspec(2, 2, width_ratios=(1.5, 1.0), height_ratios=(1.6, 1.0))
     plane, zoom = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1])

@@ -3,12 +3,224 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from matplotlib.lines import Line2D
-from matplotlib.patches import Patch
+from matplotlib.patches import Patch, Rectangle
+from matplotlib.ticker import MaxNLocator
 
 from inerjax.plots import figure
+
+_NO_GAIT = "0.85"
+_MARGIN_COLOR = "#ff2bd5"  # magenta: visible on every colour of viridis
+
+
+class BranchSurface(NamedTuple):
+    """A branch map's ``speed`` and ``floquet_max`` on a fine grid (arrays indexed
+    ``[iK, iB]``, NaN where the map says nothing): interpolated between the map's nodes
+    and extended by one node past the branch's last stable nodes, so that the margin
+    ``floquet_max = margin`` and the stability boundary ``floquet_max = 1`` are
+    contours of it located between nodes (see :func:`branch_surface`)."""
+
+    K: np.ndarray  # (nK_fine,) [N/m]
+    B: np.ndarray  # (nB_fine,) [kg]
+    speed: np.ndarray  # (nK_fine, nB_fine) [m/s]
+    floquet_max: np.ndarray
+    filled: np.ndarray  # (nK, nB) bool: map nodes off the branch given an estimate
+    bridged: np.ndarray  # (nK, nB) bool: of those, nodes between two stable nodes
+
+
+def _estimate_node(f, v, on, i, j) -> tuple[float, float, bool] | None:
+    """Estimates of ``floquet_max`` and speed at the off-branch node ``(i, j)`` from its
+    stable neighbours along the grid lines: interpolated where a grid line has stable
+    nodes on both sides (the node is bridged), else extrapolated linearly from two
+    stable nodes in a row, else (one stable neighbour, no slope) put so that
+    ``floquet_max = 1`` falls halfway. A node that is not bridged is off the branch, so
+    its estimate is at least 1: an extrapolation below 1 falls back to halfway.
+    ``(floquet, speed, bridged)``, or None without a stable neighbour."""
+    shape = on.shape
+    inside = lambda a, b: 0 <= a < shape[0] and 0 <= b < shape[1] and on[a, b]
+    bridge, line, near = [], [], []
+    for di, dj in ((1, 0), (0, 1)):
+        sides = [(i - s * di, j - s * dj) for s in (1, -1)]
+        if all(inside(*n) for n in sides):
+            bridge.append([(f[n], v[n]) for n in sides])
+        for s in (1, -1):
+            a, b = (i - s * di, j - s * dj), (i - 2 * s * di, j - 2 * s * dj)
+            if inside(*a):
+                near.append((f[a], v[a]))
+                if inside(*b):
+                    line.append((2 * f[a] - f[b], 2 * v[a] - v[b]))
+    if bridge:
+        est = np.mean([np.mean(pair, axis=0) for pair in bridge], axis=0)
+        return float(est[0]), float(est[1]), True
+    if not near:
+        return None
+    halfway = (2.0 - np.mean([n[0] for n in near]), np.mean([n[1] for n in near]))
+    if line:
+        fl, vl = np.mean(line, axis=0)
+        return (float(fl), float(vl), False) if fl >= 1.0 else (*halfway, False)
+    return float(halfway[0]), float(halfway[1]), False
+
+
+def _fill_nodes(f, v, on):
+    """The map's nodes with estimates at the off-branch nodes next to the branch
+    (:func:`_estimate_node`), then at each remaining node that completes a cell with
+    three estimated corners (the plane through them), so that the contour of
+    ``floquet_max = 1`` closes around the corners of the branch."""
+    f, v = np.where(on, f, np.nan), np.where(on, v, np.nan)
+    filled, bridged = np.zeros(on.shape, bool), np.zeros(on.shape, bool)
+    for i, j in zip(*np.nonzero(~on)):
+        est = _estimate_node(f, v, on, i, j)
+        if est is not None:
+            filled[i, j], bridged[i, j] = True, est[2]
+            f[i, j], v[i, j] = est[0], est[1]
+    corners = []
+    for i in range(on.shape[0] - 1):
+        for j in range(on.shape[1] - 1):
+            cell = [(i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1)]
+            missing = [k for k, n in enumerate(cell) if np.isnan(f[n])]
+            if len(missing) == 1:
+                m = missing[0]
+                opposite, sides = cell[(m + 2) % 4], (cell[(m + 1) % 4], cell[(m + 3) % 4])
+                corners.append((cell[m], [sum(x[n] for n in sides) - x[opposite] for x in (f, v)]))
+    for node in {n for n, _ in corners}:
+        est = np.mean([e for n, e in corners if n == node], axis=0)
+        f[node], v[node], filled[node] = est[0], est[1], True
+    return f, v, filled, bridged
+
+
+def _refine(x: np.ndarray, values: np.ndarray, n: int, axis: int):
+    """Linear interpolation along ``axis`` onto ``n`` points per cell (NaN where a
+    cell has a NaN end; a node keeps its own value)."""
+    t = np.arange((len(x) - 1) * n + 1) / n
+    i0 = np.minimum(np.floor(t).astype(int), len(x) - 2)
+    w = t - i0
+    a, b = np.take(values, i0, axis=axis), np.take(values, i0 + 1, axis=axis)
+    w = w.reshape([-1 if k == axis else 1 for k in range(values.ndim)])
+    with np.errstate(invalid="ignore"):
+        out = np.where(w == 0.0, a, (1.0 - w) * a + w * b)
+    return np.interp(t, np.arange(len(x)), x), out
+
+
+def branch_surface(branch, refine: int | None = None) -> BranchSurface:
+    """``branch`` (a continuation :class:`inerjax.design_maps.GridResult`, at least 2 x 2)
+    on a grid ``refine`` times finer (default: about 160 points an axis), bilinear
+    between the map's nodes. The nodes off the branch next to it are first given
+    estimates (:func:`_fill_nodes`): interpolated across a node that lies between two
+    stable nodes (its solve left the branch: another gait, a failed continuation),
+    otherwise extrapolated along the grid lines, at least 1 (the node is off the
+    branch), so that ``floquet_max = 1`` is located between the last stable node and
+    the first unstable one (halfway where no slope is known). Along every grid line
+    between two stable nodes the fine field is their linear interpolation, so a
+    contour at the margin crosses each grid line where the linear interpolation of the
+    map's values does."""
+    K, B = np.asarray(branch.K, float), np.asarray(branch.B, float)
+    if len(K) < 2 or len(B) < 2:
+        raise ValueError("branch_surface needs a map of at least 2 x 2 nodes")
+    on = np.isfinite(branch.floquet_max) & np.isfinite(branch.speed)
+    f, v, filled, bridged = _fill_nodes(branch.floquet_max, branch.speed, on)
+    n = refine or max(2, int(np.ceil(160 / (max(len(K), len(B)) - 1))))
+    fields = np.stack([f, v])
+    K_fine, fields = _refine(K, fields, n, axis=1)
+    B_fine, fields = _refine(B, fields, n, axis=2)
+    return BranchSurface(K_fine, B_fine, fields[1], fields[0], filled, bridged)
+
+
+def _draw_branch(fig, ax, branch, margin: float) -> list:
+    """The branch map under the paths: its speed where the map's (interpolated)
+    floquet_max is below 1, the stability boundary and the margin as contours; the
+    legend handles."""
+    from matplotlib.patheffects import withStroke
+
+    handles = []
+    # Grey where the map has no stable gait; the padding around the map stays white.
+    K, B = branch.K, branch.B * figure.GRAMS
+    ax.add_patch(
+        Rectangle(
+            (K[0], B[0]), K[-1] - K[0], B[-1] - B[0], facecolor=_NO_GAIT, edgecolor="none", zorder=0
+        )
+    )
+    if len(branch.K) < 2 or len(branch.B) < 2:  # a line of designs: one cell a node
+        ax.set_facecolor(_NO_GAIT)
+        KK, BB = np.meshgrid(branch.K, branch.B * figure.GRAMS, indexing="ij")
+        mesh = ax.pcolormesh(
+            KK, BB, np.ma.masked_invalid(branch.speed), shading="nearest", cmap="viridis"
+        )
+    else:
+        s = branch_surface(branch)
+        KK, BB = np.meshgrid(s.K, s.B * figure.GRAMS, indexing="ij")
+        with np.errstate(invalid="ignore"):
+            stable = s.floquet_max < 1.0
+        mesh = ax.pcolormesh(
+            KK,
+            BB,
+            np.ma.masked_where(~stable, s.speed),
+            shading="nearest",
+            cmap="viridis",
+            rasterized=True,
+        )
+        f = np.ma.masked_invalid(s.floquet_max)
+        outline = [withStroke(linewidth=3.2, foreground="w")]
+        if np.any(f >= 1.0) and np.any(f < 1.0):
+            ax.contour(KK, BB, f, levels=[1.0], colors="k", linewidths=1.6)
+            handles.append(
+                Line2D(
+                    [],
+                    [],
+                    color="k",
+                    linewidth=1.6,
+                    label="stability boundary, floquet_max = 1 (extrapolated between map nodes)",
+                )
+            )
+        if np.any(f >= margin) and np.any(f < margin):
+            ax.contour(
+                KK, BB, f, levels=[margin], colors=_MARGIN_COLOR, linestyles="--", linewidths=1.8
+            ).set(path_effects=outline)
+            handles.append(
+                Line2D(
+                    [],
+                    [],
+                    color=_MARGIN_COLOR,
+                    linestyle="--",
+                    linewidth=1.8,
+                    path_effects=outline,
+                    label=f"margin, floquet_max = {margin:g} (interpolated)",
+                )
+            )
+        if s.bridged.any():
+            kb, bb = np.nonzero(s.bridged)
+            ax.plot(
+                branch.K[kb],
+                branch.B[bb] * figure.GRAMS,
+                "D",
+                markersize=5,
+                markerfacecolor="none",
+                markeredgecolor="w",
+                markeredgewidth=1.2,
+            )
+            handles.append(
+                Line2D(
+                    [],
+                    [],
+                    color="0.3",
+                    marker="D",
+                    markerfacecolor="none",
+                    linestyle="",
+                    markersize=5,
+                    label="map node off the branch between stable nodes (interpolated)",
+                )
+            )
+    fig.colorbar(mesh, ax=ax, label="speed of the stable branch's gait [m/s]", shrink=0.8)
+    handles.append(
+        Patch(
+            facecolor=_NO_GAIT,
+            edgecolor="0.6",
+            label="no stable gait on the branch (or not mapped)",
+        )
+    )
+    return handles
 
 
 def plot_optimisation_paths(
@@ -18,88 +230,138 @@ def plot_optimisation_paths(
 
     ``result`` is an :class:`inerjax.optimise.OptimisationResult`. ``branch``
     (optional) is a continuation :class:`~inerjax.optimise.GridResult`, drawn as the
-    speed map of the stable branch (one cell per node), grey where the branch has no
-    stable gait, with the stability boundary (the edge of the stable branch, to the
-    map's resolution) and the margin ``floquet_max = margin`` as lines. ``grid``
-    (optional) is the fresh grid: its feasible points as dots (any branch) and the best
-    of them as a square. Accepted iterates are joined per start (open circle: the
-    start), rejected trials are crosses, the best design a star. Writes a PNG."""
-    from matplotlib.patheffects import withStroke
-
+    speed of the stable branch interpolated between its nodes
+    (:func:`branch_surface`), grey where the branch has no stable gait, with the
+    stability boundary ``floquet_max = 1`` and the margin ``floquet_max = margin`` as
+    contours located between the nodes. ``grid`` (optional) is the fresh grid: its
+    feasible points as dots (any branch) and the best of them as a square. Accepted
+    iterates are joined per start (open circle: the start), rejected trials are
+    crosses, the best design a star. Writes a PNG."""
     pb = result.problem
-    fig = figure.new_figure((7.0, 6.6))
+    fig = figure.new_figure((7.2, 7.8))
     ax = fig.add_subplot()
-    ax.set_facecolor("0.85")
     handles = []
     if branch is not None and np.any(np.isfinite(branch.speed)):
-        KK, BB = np.meshgrid(branch.K, branch.B * figure.GRAMS, indexing="ij")
-        mesh = ax.pcolormesh(KK, BB, np.ma.masked_invalid(branch.speed), shading="nearest",
-                             cmap="viridis")  # fmt: skip
-        fig.colorbar(mesh, ax=ax, label="speed of the stable branch's gait [m/s]", shrink=0.8)
-        if len(branch.K) > 1 and len(branch.B) > 1:
-            on = np.isfinite(branch.floquet_max).astype(float)
-            if 0 < on.sum() < on.size:
-                ax.contour(KK, BB, on, levels=[0.5], colors="k", linewidths=1.6)
-                handles.append(Line2D([], [], color="k", linewidth=1.6,
-                                      label="stability boundary: edge of the stable branch"))  # fmt: skip
-            ax.contour(KK, BB, np.ma.masked_invalid(branch.floquet_max), levels=[pb.margin],
-                       colors="w", linestyles="--", linewidths=1.4)  # fmt: skip
-            handles.append(Line2D([], [], color="w", linestyle="--", linewidth=1.4,
-                                  path_effects=[withStroke(linewidth=3, foreground="0.3")],
-                                  label=f"margin: floquet_max = {pb.margin:g}"))  # fmt: skip
-        handles.append(Patch(facecolor="0.85", edgecolor="0.6",
-                             label="no stable gait on the branch"))  # fmt: skip
+        handles += _draw_branch(fig, ax, branch, pb.margin)
     if grid is not None:
         KK, BB = np.meshgrid(grid.K, grid.B * figure.GRAMS, indexing="ij")
         f = grid.feasible
         ax.plot(KK[f], BB[f], ".", color="k", markersize=5)
         ax.plot(KK[~f], BB[~f], ".", color="0.55", markersize=3)
-        handles.append(Line2D([], [], color="k", marker=".", linestyle="",
-                              label="grid from the paper's initial state: feasible (grey: not)"))  # fmt: skip
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color="k",
+                marker=".",
+                linestyle="",
+                label="grid solved from the paper's initial state: feasible (grey: not)",
+            )
+        )
         bf = grid.best_feasible()
         if bf is not None:
-            ax.plot(bf[0], bf[1] * figure.GRAMS, "s", markerfacecolor="none", markeredgecolor="C3",
-                    markersize=10, markeredgewidth=1.8)  # fmt: skip
-            handles.append(Line2D([], [], color="C3", marker="s", linestyle="",
-                                  markerfacecolor="none", markeredgewidth=1.8,
-                                  label=f"best feasible grid point: {bf[2]:.3f} m/s"))  # fmt: skip
+            ax.plot(
+                bf[0],
+                bf[1] * figure.GRAMS,
+                "s",
+                markerfacecolor="none",
+                markeredgecolor="C3",
+                markersize=10,
+                markeredgewidth=1.8,
+            )
+            handles.append(
+                Line2D(
+                    [],
+                    [],
+                    color="C3",
+                    marker="s",
+                    linestyle="",
+                    markerfacecolor="none",
+                    markeredgewidth=1.8,
+                    label=f"best feasible grid point: {bf[2]:.3f} m/s",
+                )
+            )
     for s in result.per_start:
         rows = [r for r in result.history if r.start == s.start]
         acc = [r for r in rows if r.accepted]
         rej = [r for r in rows if not r.accepted]
         color = _start_color(s.start)
-        ax.plot(s.K0, s.B0 * figure.GRAMS, "o", markerfacecolor="none", markeredgecolor=color,
-                markersize=9, markeredgewidth=1.6)  # fmt: skip
+        ax.plot(
+            s.K0,
+            s.B0 * figure.GRAMS,
+            "o",
+            markerfacecolor="none",
+            markeredgecolor=color,
+            markersize=9,
+            markeredgewidth=1.6,
+        )
         if acc:
-            ax.plot([r.K for r in acc], [r.B * figure.GRAMS for r in acc], "-o", color=color,
-                    markersize=2.5, linewidth=1.2)  # fmt: skip
+            ax.plot(
+                [r.K for r in acc],
+                [r.B * figure.GRAMS for r in acc],
+                "-o",
+                color=color,
+                markersize=2.5,
+                linewidth=1.2,
+            )
         if rej:
-            ax.plot([r.K for r in rej], [r.B * figure.GRAMS for r in rej], "x", color=color,
-                    markersize=6, markeredgewidth=1.4)  # fmt: skip
-        handles.append(Line2D([], [], color=color, marker="o", markersize=3,
-                              label=f"start {s.start} ({s.status}, {s.evaluations} evaluations)"))  # fmt: skip
+            ax.plot(
+                [r.K for r in rej],
+                [r.B * figure.GRAMS for r in rej],
+                "x",
+                color=color,
+                markersize=6,
+                markeredgewidth=1.4,
+            )
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color=color,
+                marker="o",
+                markersize=3,
+                label=f"start {s.start} ({s.status}, {s.evaluations} evaluations)",
+            )
+        )
     best = result.best
     if best is not None:
         ax.plot(
             best.K, best.B * figure.GRAMS, "*", color="gold", markeredgecolor="k", markersize=18
         )
-        handles.append(Line2D([], [], color="gold", marker="*", markeredgecolor="k",
-                              linestyle="", markersize=12,
-                              label=f"optimum: {best.speed:.3f} m/s, K = {best.K:.1f} N/m, "
-                              f"B = {best.B * figure.GRAMS:.2f} g"))  # fmt: skip
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color="gold",
+                marker="*",
+                markeredgecolor="k",
+                linestyle="",
+                markersize=12,
+                label=f"optimum: {best.speed:.3f} m/s, K = {best.K:.1f} N/m, "
+                f"B = {best.B * figure.GRAMS:.2f} g",
+            )
+        )
     handles += [
-        Line2D([], [], color="0.3", marker="o", markerfacecolor="none", linestyle="",
-               label="start"),
+        Line2D(
+            [], [], color="0.3", marker="o", markerfacecolor="none", linestyle="", label="start"
+        ),
         Line2D([], [], color="0.3", marker="x", linestyle="", label="rejected trial"),
-    ]  # fmt: skip
+    ]
     pad_K = 0.02 * max(pb.K_range[1] - pb.K_range[0], 1.0)
     pad_B = 0.02 * max(pb.B_range[1] - pb.B_range[0], 1e-6) * figure.GRAMS
     ax.set_xlim(pb.K_range[0] - pad_K, pb.K_range[1] + pad_K)
     ax.set_ylim(pb.B_range[0] * figure.GRAMS - pad_B, pb.B_range[1] * figure.GRAMS + pad_B)
     ax.set_xlabel("spring constant $K$ [N/m]")
-    ax.set_ylabel("inerter constant $B$ [g]")
-    fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize="x-small",
-               frameon=False)  # fmt: skip
+    ax.set_ylabel(figure.B_LABEL)
+    fig.legend(
+        handles=handles,
+        loc="outside lower center",
+        ncols=2,
+        fontsize="small",
+        frameon=True,
+        framealpha=1.0,
+        edgecolor="0.7",
+    )
     ax.set_title(title or "Design optimisation: paths over the speed map")
     return figure.save(fig, path)
 
@@ -109,37 +371,229 @@ def _start_color(i: int) -> str:
     return ("C0", "C1", "C2", "C9", "C4", "C5", "C6", "C8", "C7")[i % 9]
 
 
+# -- progress ---------------------------------------------------------------------------
+
+
+def _on_bound(problem, r) -> list[str]:
+    """The bounds of the free variables K and B that the design of history row ``r``
+    sits on ("K max", "B min", ...)."""
+    names = []
+    variables = getattr(problem, "variables", ("K", "B"))
+    for j, var in enumerate(variables):
+        if var not in ("K", "B") or not problem.free[j]:
+            continue
+        value, tol = getattr(r, var), 1e-12 * problem.span[j]
+        if value <= problem.lower[j] + tol:
+            names.append(f"{var} min")
+        elif value >= problem.upper[j] - tol:
+            names.append(f"{var} max")
+    return names
+
+
+def step_events(problem, accepted) -> list[tuple[str, str]]:
+    """What brought each accepted iterate of one start (its rows in order) where it is,
+    beyond an ordinary step: ``("bound", "B max")`` where the step reached a bound that
+    the iterate before was not on (the step is clipped there and its other coordinate
+    taken in full, which can leave the margin line), ``("restoration", "")`` after an
+    infeasible iterate (the step restores the violated constraint, and can overshoot
+    into the interior), else ``("", "")``."""
+    events = [("", "")]
+    for prev, r in zip(accepted[:-1], accepted[1:]):
+        new = [b for b in _on_bound(problem, r) if b not in _on_bound(problem, prev)]
+        if new:
+            events.append(("bound", ", ".join(new)))
+        elif not prev.feasible:
+            events.append(("restoration", ""))
+        else:
+            events.append(("", ""))
+    return events
+
+
+def _largest_drop(problem, per_start_rows):
+    """The fall of speed between consecutive accepted iterates of a start that the
+    figure explains in words: the largest from a feasible iterate, if it is more than
+    2% of the range of speeds (a fall after an infeasible iterate is the restoration
+    that the open circle announces), else the largest. ``(start, previous row, row,
+    event)`` or None."""
+    speeds = [r.speed for acc in per_start_rows.values() for r in acc]
+    falls = []
+    for start, acc in per_start_rows.items():
+        for (prev, r), ev in zip(zip(acc[:-1], acc[1:]), step_events(problem, acc)[1:]):
+            drop = prev.speed - r.speed
+            if np.isfinite(drop) and drop > 0:
+                falls.append((drop, start, prev, r, ev))
+    if not falls:
+        return None
+    least = 0.02 * (np.nanmax(speeds) - np.nanmin(speeds))
+    unexplained = [f for f in falls if f[2].feasible and f[0] > least]
+    return max(unexplained or falls, key=lambda fall: fall[0])[1:]
+
+
+def _drop_text(start, prev, r, event) -> str:
+    head = f"start {start}, iteration {r.iteration}: {prev.speed:.3f} -> {r.speed:.3f} m/s"
+    kind, where = event
+    if kind == "bound":
+        return (
+            f"{head}: the step reached {where}, was\nclipped there and its other part "
+            f"taken in full, off\nthe margin (floquet_max {r.floquet_max:.4f}), "
+            "where the speed is lower"
+        )
+    if kind == "restoration":
+        return (
+            f"{head}: the restoration\nfrom an infeasible iterate (floquet_max "
+            f"{prev.floquet_max:.4f})\novershoots into the interior (floquet_max "
+            f"{r.floquet_max:.4f})"
+        )
+    return f"{head}:\nan Rprop step off the margin (floquet_max {r.floquet_max:.4f})"
+
+
+def _columns(left: list, right: list) -> list:
+    # fig.legend fills its columns top to bottom: pad both lists to one length.
+    blank = Line2D([], [], linestyle="", label=" ")
+    n = max(len(left), len(right))
+    return left + [blank] * (n - len(left)) + right + [blank] * (n - len(right))
+
+
 def plot_optimisation_progress(result, path: str | Path, title: str | None = None) -> Path:
     """Speed (top) and floquet_max (bottom) of every start's accepted iterates against
-    the iteration, feasible iterates filled, infeasible open; the margin as a line and
-    the best feasible speed dotted. Writes a PNG at ``path``."""
+    the iteration: feasible iterates filled, infeasible open (the next step restores
+    the margin and can overshoot into the interior), iterates where the step reached a
+    bound (:func:`step_events`) as diamonds; the rejected trials (not iterates: the
+    start stays where it was and its step is halved) as crosses in a strip at the foot
+    of the speed panel; the fall of speed the markers do not explain annotated with its
+    cause. The margin as a line and the best feasible speed dotted. Writes a PNG."""
     pb = result.problem
-    fig = figure.new_figure((6.4, 5.6))
+    fig = figure.new_figure((7.0, 7.4))
     top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
-    for s in result.per_start:
-        acc = [r for r in result.history if r.start == s.start and r.accepted]
+    strip = top.get_xaxis_transform()  # x in data, y in axes fractions
+    per_start, starts = {}, []
+    for n, s in enumerate(result.per_start):
+        rows = [r for r in result.history if r.start == s.start]
+        acc = [r for r in rows if r.accepted]
+        color = _start_color(s.start)
+        starts.append(
+            Line2D([], [], color=color, marker="o", markersize=3, label=f"start {s.start}")
+        )
+        rej = np.array([r.iteration for r in rows if not r.accepted])
+        if rej.size:
+            top.plot(
+                rej,
+                np.full(rej.size, 0.03 + 0.035 * n),
+                "x",
+                color=color,
+                markersize=5,
+                markeredgewidth=1.2,
+                transform=strip,
+                clip_on=False,
+            )
         if not acc:
             continue
-        color = _start_color(s.start)
+        per_start[s.start] = acc
         k = np.array([r.iteration for r in acc])
-        v = np.array([r.speed for r in acc])
-        f = np.array([r.floquet_max for r in acc])
         feas = np.array([r.feasible for r in acc])
-        top.plot(k, v, "-", color=color, linewidth=1.0, label=f"start {s.start}")
-        top.plot(k[feas], v[feas], "o", color=color, markersize=3)
-        top.plot(k[~feas], v[~feas], "o", color=color, markersize=4, markerfacecolor="none")
-        bottom.plot(k, f, "-o", color=color, linewidth=1.0, markersize=2.5)
+        bound = np.array([e[0] == "bound" for e in step_events(pb, acc)])
+        for ax, y in ((top, [r.speed for r in acc]), (bottom, [r.floquet_max for r in acc])):
+            y = np.array(y)
+            ax.plot(k, y, "-", color=color, linewidth=1.0)
+            ax.plot(k[feas], y[feas], "o", color=color, markersize=3)
+            ax.plot(k[~feas], y[~feas], "o", color=color, markersize=4.5, markerfacecolor="w")
+            ax.plot(
+                k[bound],
+                y[bound],
+                "D",
+                color=color,
+                markersize=7,
+                markerfacecolor="none",
+                markeredgewidth=1.3,
+            )
     if result.best is not None:
-        top.axhline(result.best.speed, color="0.3", linestyle=":", linewidth=1.0,
-                    label=f"optimum {result.best.speed:.4f} m/s")  # fmt: skip
-    bottom.axhline(pb.margin, color="C3", linestyle="--", linewidth=1.0,
-                   label=f"margin {pb.margin:g}")  # fmt: skip
+        top.axhline(result.best.speed, color="0.3", linestyle=":", linewidth=1.0)
+        starts.append(
+            Line2D(
+                [],
+                [],
+                color="0.3",
+                linestyle=":",
+                linewidth=1.0,
+                label=f"optimum {result.best.speed:.4f} m/s",
+            )
+        )
+    bottom.axhline(pb.margin, color="C3", linestyle="--", linewidth=1.0)
+    # Room under the lowest iterate for the strip of rejected trials.
+    room = 0.03 + 0.035 * len(result.per_start)
+    lo, hi = top.get_ylim()
+    top.set_ylim(lo - (hi - lo) * room / (1.0 - room), hi)
+    drop = _largest_drop(pb, per_start)
+    if drop is not None:
+        start, prev, r, event = drop
+        top.annotate(
+            _drop_text(start, prev, r, event),
+            xy=(r.iteration, r.speed),
+            xytext=(0.98, room + 0.04),
+            textcoords="axes fraction",
+            ha="right",
+            va="bottom",
+            fontsize="x-small",
+            color="0.15",
+            bbox=dict(boxstyle="round", facecolor="w", edgecolor="0.7", alpha=0.9),
+            arrowprops=dict(arrowstyle="->", color="0.3", shrinkB=5),
+        )
+    kinds = [
+        Line2D(
+            [], [], color="0.3", marker="o", linestyle="", markersize=3, label="feasible iterate"
+        ),
+        Line2D(
+            [],
+            [],
+            color="0.3",
+            marker="o",
+            linestyle="",
+            markersize=4.5,
+            markerfacecolor="w",
+            label="infeasible iterate: the next step restores the margin",
+        ),
+        Line2D(
+            [],
+            [],
+            color="0.3",
+            marker="D",
+            linestyle="",
+            markersize=7,
+            markerfacecolor="none",
+            label="the step reached a bound (clipped there)",
+        ),
+        Line2D(
+            [],
+            [],
+            color="0.3",
+            marker="x",
+            linestyle="",
+            label="rejected trial (foot strip): start stays, step halved",
+        ),
+        Line2D(
+            [],
+            [],
+            color="C3",
+            linestyle="--",
+            linewidth=1.0,
+            label=f"margin: floquet_max = {pb.margin:g}",
+        ),
+    ]
     top.set_ylabel("speed [m/s]")
     bottom.set_ylabel("floquet_max")
-    bottom.set_xlabel("iteration (evaluation of each start)")
+    bottom.set_xlabel("iteration (one trial of each running start)")
     for a in (top, bottom):
         a.grid(True, alpha=0.3)
-        a.legend(loc="best", fontsize="x-small")
-    top.set_title(title or "Speed against iteration (open: infeasible)")
+    bottom.xaxis.set_major_locator(MaxNLocator(integer=True))
+    fig.legend(
+        handles=_columns(starts, kinds),
+        loc="outside lower center",
+        ncols=2,
+        fontsize="small",
+        frameon=True,
+        framealpha=1.0,
+        edgecolor="0.7",
+    )
+    top.set_title(title or "Speed and floquet_max of the accepted iterates")
     fig.align_ylabels((top, bottom))
     return figure.save(fig, path)

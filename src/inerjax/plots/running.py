@@ -71,8 +71,9 @@ def plot_step_trajectory(
         Patch(facecolor=_STANCE_SHADE["color"], label="stance (foot on the ground)"),
         Line2D([], [], color="C3", linestyle="--", linewidth=0.9, label=f"$l_0$ = {l0:g} m"),
     ]
-    fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize="small",
-               frameon=False)  # fmt: skip
+    fig.legend(
+        handles=handles, loc="outside lower center", ncols=2, fontsize="small", frameon=False
+    )
     if title:
         axes[0].set_title(title)
     fig.align_ylabels(axes)
@@ -92,10 +93,16 @@ def plot_speed(
     top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
     top.plot(k, v, marker="o", markersize=2.5, linewidth=1.0, label="speed of step $k$")
     if reference is not None:
-        top.axhline(reference, color="C3", linestyle="--", linewidth=1.0,
-                    label=f"paper, Section V: {reference:g} m/s")  # fmt: skip
-    top.axhline(v[-1], color="0.4", linestyle=":", linewidth=1.0,
-                label=f"step {v.size}: {v[-1]:.4f} m/s")  # fmt: skip
+        top.axhline(
+            reference,
+            color="C3",
+            linestyle="--",
+            linewidth=1.0,
+            label=f"paper, Section V: {reference:g} m/s",
+        )
+    top.axhline(
+        v[-1], color="0.4", linestyle=":", linewidth=1.0, label=f"step {v.size}: {v[-1]:.4f} m/s"
+    )
     top.set_ylabel("speed [m/s]")
     top.grid(True, alpha=0.3)
     top.legend(loc="best", fontsize="small")
@@ -103,8 +110,14 @@ def plot_speed(
         top.set_title(title)
     if v.size > 1:
         change = np.abs(np.diff(v))
-        bottom.semilogy(k[1:], np.where(change > 0, change, np.nan), marker="o", markersize=2.5,
-                        linewidth=1.0, color="C2")  # fmt: skip
+        bottom.semilogy(
+            k[1:],
+            np.where(change > 0, change, np.nan),
+            marker="o",
+            markersize=2.5,
+            linewidth=1.0,
+            color="C2",
+        )
     bottom.set_ylabel(r"$|v_k - v_{k-1}|$ [m/s]")
     bottom.set_xlabel("step $k$")
     bottom.grid(True, which="both", alpha=0.3)
@@ -169,19 +182,32 @@ def _scene(ax, path: dict, slope: float):
     xg = np.arange(np.floor(x.min()) - 3.0, x.max() + 3.0, 0.2)
     ax.plot(*_to_world(xg[[0, -1]], np.zeros(2), slope), color="0.25", linewidth=1.5)
     for xt in xg:
-        ax.plot(*_to_world(np.array([xt, xt - 0.04]), np.array([0.0, -0.05]), slope),
-                color="0.45", linewidth=0.8)  # fmt: skip
+        ax.plot(
+            *_to_world(np.array([xt, xt - 0.04]), np.array([0.0, -0.05]), slope),
+            color="0.45",
+            linewidth=0.8,
+        )
     ax.plot(*path["trail"], color="C0", alpha=0.35, linewidth=0.9)
-    ax.add_artist(AnchoredSizeBar(ax.transData, _SCALE_BAR, f"{_SCALE_BAR:g} m",
-                                  loc="upper right", frameon=False, size_vertical=0.012,
-                                  color="k", fontproperties={"size": 9}))  # fmt: skip
+    ax.add_artist(
+        AnchoredSizeBar(
+            ax.transData,
+            _SCALE_BAR,
+            f"{_SCALE_BAR:g} m",
+            loc="upper right",
+            frameon=False,
+            size_vertical=0.012,
+            color="k",
+            fontproperties={"size": 9},
+        )
+    )
     (leg,) = ax.plot([], [], color="0.15", linewidth=2.6, solid_capstyle="round")
     (foot,) = ax.plot([], [], "o", color="C3", markersize=6)
     body = Circle((0.0, 0.0), 1.0, facecolor="C0", edgecolor="0.15", linewidth=1.0)
     ax.add_patch(body)
     (spoke,) = ax.plot([], [], color="w", linewidth=2.2)
-    label = ax.text(0.01, 0.97, "", transform=ax.transAxes, va="top", family="monospace",
-                    fontsize=9)  # fmt: skip
+    label = ax.text(
+        0.01, 0.97, "", transform=ax.transAxes, va="top", family="monospace", fontsize=9
+    )
     return leg, foot, body, spoke, label
 
 
@@ -234,8 +260,9 @@ def _write_gif(fig, draw, frames: int, path: Path, delay_ms: int) -> None:
         rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
         palette = _palette(rgb) if palette is None else palette
         images.append(_indexed(rgb, palette))
-    images[0].save(path, format="GIF", save_all=True, append_images=images[1:],
-                   duration=delay_ms, loop=0)  # fmt: skip
+    images[0].save(
+        path, format="GIF", save_all=True, append_images=images[1:], duration=delay_ms, loop=0
+    )
 
 
 def animate_steps(

@@ -46,8 +46,9 @@ def _sweep_segments(B, y, on, stable, b_star):
     return pieces
 
 
-def _draw_sweep_line(ax, result, i: int, quantity: str, color, label: str,
-                     mark_boundary: bool = True):  # fmt: skip
+def _draw_sweep_line(
+    ax, result, i: int, quantity: str, color, label: str, mark_boundary: bool = True
+):
     B = np.asarray(result.B) * figure.GRAMS
     y = np.asarray(result.values[quantity][i], float)
     on = np.asarray(result.status[i] == "converged")
@@ -57,8 +58,9 @@ def _draw_sweep_line(ax, result, i: int, quantity: str, color, label: str,
     for xs, ys, st in _sweep_segments(B, y, on, stable, b_star):
         ax.plot(xs, ys, color=color, linestyle="-" if st else "--", linewidth=1.6)
     ax.plot(B[on & stable], y[on & stable], "o", color=color, markersize=3.2)
-    ax.plot(B[on & ~stable], y[on & ~stable], "o", color=color, markersize=3.2,
-            markerfacecolor="white")  # fmt: skip
+    ax.plot(
+        B[on & ~stable], y[on & ~stable], "o", color=color, markersize=3.2, markerfacecolor="white"
+    )
     ax.plot([], [], color=color, linewidth=1.6, label=label)
     fold = str(row.get("boundary_kind", "")).startswith("fold")
     if on.any() and not on[-1] and not fold:
@@ -70,29 +72,69 @@ def _draw_sweep_line(ax, result, i: int, quantity: str, color, label: str,
             "speed": _boundary_value(row, "speed_at_boundary"),
             "floquet_max": abs(complex(row.get("boundary_multiplier") or "nan")),
         }.get(quantity, float(np.interp(b_star, B[on], y[on])))
-        ax.plot(b_star, yb, "*", color=color, markersize=12, markeredgecolor="k",
-                markeredgewidth=0.6)  # fmt: skip
+        ax.plot(
+            b_star, yb, "*", color=color, markersize=12, markeredgecolor="k", markeredgewidth=0.6
+        )
 
 
 def _sweep_style_legend(ax, boundary: bool, ended: bool):
     handles = [
-        Line2D([], [], color="0.3", linestyle="-", marker="o", markersize=3.2,
-               label=r"stable ($|\lambda|_{\max} < 1$)"),
-        Line2D([], [], color="0.3", linestyle="--", marker="o", markersize=3.2,
-               markerfacecolor="white", label="unstable"),
-    ]  # fmt: skip
+        Line2D(
+            [],
+            [],
+            color="0.3",
+            linestyle="-",
+            marker="o",
+            markersize=3.2,
+            label=r"stable ($|\lambda|_{\max} < 1$)",
+        ),
+        Line2D(
+            [],
+            [],
+            color="0.3",
+            linestyle="--",
+            marker="o",
+            markersize=3.2,
+            markerfacecolor="white",
+            label="unstable",
+        ),
+    ]
     if boundary:
-        handles.append(Line2D([], [], color="0.6", marker="*", linestyle="", markersize=11,
-                              markeredgecolor="k",
-                              label="stability boundary (boundary.csv; at a fold, the branch end)"))  # fmt: skip
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color="0.6",
+                marker="*",
+                linestyle="",
+                markersize=11,
+                markeredgecolor="k",
+                label="stability boundary (boundary.csv; at a fold, the branch end)",
+            )
+        )
     if ended:
-        handles.append(Line2D([], [], color="0.3", marker="x", linestyle="", markersize=8,
-                              markeredgewidth=2, label="last gait before the branch ends"))  # fmt: skip
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color="0.3",
+                marker="x",
+                linestyle="",
+                markersize=8,
+                markeredgewidth=2,
+                label="last gait before the branch ends",
+            )
+        )
     return handles
 
 
-def plot_sweep_quantity(result, quantity: str, path: str | Path, title: str | None = None,
-                        lines: Sequence[int] | None = None) -> Path:  # fmt: skip
+def plot_sweep_quantity(
+    result,
+    quantity: str,
+    path: str | Path,
+    title: str | None = None,
+    lines: Sequence[int] | None = None,
+) -> Path:
     """``quantity`` (a sweep.csv column: speed, step_length, step_time, ...) against the
     inertance B, one curve per K, in the style of the paper's Figs 7-15: solid where
     the gait is stable, dashed where it is unstable, a star at the stability boundary
@@ -115,8 +157,13 @@ def plot_sweep_quantity(result, quantity: str, path: str | Path, title: str | No
     ax.set_ylabel(SWEEP_LABELS.get(quantity, quantity))
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
-    fig.legend(handles=_sweep_style_legend(ax, any_boundary, any_end), loc="outside lower center",
-               ncols=2, fontsize="small", frameon=False)  # fmt: skip
+    fig.legend(
+        handles=_sweep_style_legend(ax, any_boundary, any_end),
+        loc="outside lower center",
+        ncols=2,
+        fontsize="small",
+        frameon=False,
+    )
     ax.set_title(title or f"{SWEEP_LABELS.get(quantity, quantity).split(' [')[0]} against $B$")
     return figure.save(fig, path)
 
@@ -125,18 +172,27 @@ def plot_sweep_floquet(result, path: str | Path, title: str | None = None) -> Pa
     """The largest Floquet multiplier modulus against B, one curve per K, with the
     line |lambda| = 1 and the boundaries marked. Writes a PNG."""
     return plot_sweep_quantity(
-        result, "floquet_max", path,
+        result,
+        "floquet_max",
+        path,
         title or r"Stability: largest Floquet multiplier $|\lambda|_{\max}$ against $B$",
-    )  # fmt: skip
+    )
 
 
 _NO_GAIT = "0.82"
-_UNSTABLE_DOT = dict(marker="o", linestyle="", markersize=3.5, markerfacecolor="w",
-                     markeredgecolor="k", markeredgewidth=0.6)  # fmt: skip
+_UNSTABLE_DOT = dict(
+    marker="o",
+    linestyle="",
+    markersize=3.5,
+    markerfacecolor="w",
+    markeredgecolor="k",
+    markeredgewidth=0.6,
+)
 
 
-def plot_sweep_map(result, path: str | Path, quantity: str = "speed",
-                   title: str | None = None) -> Path:  # fmt: skip
+def plot_sweep_map(
+    result, path: str | Path, quantity: str = "speed", title: str | None = None
+) -> Path:
     """A map of ``quantity`` over (B, K), blank where no gait of the branch exists,
     with the stability boundary (boundary.csv; squares at folds, stars at period
     doublings) and the branch ends (crosses) drawn on it, and the unstable gaits
@@ -163,18 +219,40 @@ def plot_sweep_map(result, path: str | Path, quantity: str = "speed",
     flip = np.array([k.startswith("period") for k in kinds])
     other = np.isfinite(b_star) & ~fold & ~flip
     ax.plot(b_star, K, color="0.1", linewidth=1.2)
-    ax.plot(b_star[fold], K[fold], "s", color="w", markeredgecolor="k", markersize=5,
-            label="stability boundary: fold (multiplier +1)")  # fmt: skip
-    ax.plot(b_star[flip], K[flip], "*", color="w", markeredgecolor="k", markersize=9,
-            label="stability boundary: period doubling (-1)")  # fmt: skip
+    ax.plot(
+        b_star[fold],
+        K[fold],
+        "s",
+        color="w",
+        markeredgecolor="k",
+        markersize=5,
+        label="stability boundary: fold (multiplier +1)",
+    )
+    ax.plot(
+        b_star[flip],
+        K[flip],
+        "*",
+        color="w",
+        markeredgecolor="k",
+        markersize=9,
+        label="stability boundary: period doubling (-1)",
+    )
     if other.any():
-        ax.plot(b_star[other], K[other], "D", color="w", markeredgecolor="k", markersize=5,
-                label="stability boundary: other")  # fmt: skip
+        ax.plot(
+            b_star[other],
+            K[other],
+            "D",
+            color="w",
+            markeredgecolor="k",
+            markersize=5,
+            label="stability boundary: other",
+        )
     end = np.array([_boundary_value(r, "branch_end_B") for r in rows]) * figure.GRAMS
     ends = np.isfinite(end) & ~fold
     if ends.any():
-        ax.plot(end[ends], K[ends], "x", color="C3", markersize=7, markeredgewidth=2,
-                label="branch end")  # fmt: skip
+        ax.plot(
+            end[ends], K[ends], "x", color="C3", markersize=7, markeredgewidth=2, label="branch end"
+        )
     handles, _ = ax.get_legend_handles_labels()
     if unstable.any():
         handles.append(Line2D([], [], label="unstable gait", **_UNSTABLE_DOT))
@@ -190,10 +268,16 @@ def plot_sweep_map(result, path: str | Path, quantity: str = "speed",
 
 #: The paper's Figs 7-15: (figure number, K [N/m], quantity).
 PAPER_SWEEP_FIGURES = (
-    (7, 1500.0, "speed"), (8, 1500.0, "step_length"), (9, 1500.0, "step_time"),
-    (10, 1525.0, "speed"), (11, 1525.0, "step_length"), (12, 1525.0, "step_time"),
-    (13, 1550.0, "speed"), (14, 1550.0, "step_length"), (15, 1550.0, "step_time"),
-)  # fmt: skip
+    (7, 1500.0, "speed"),
+    (8, 1500.0, "step_length"),
+    (9, 1500.0, "step_time"),
+    (10, 1525.0, "speed"),
+    (11, 1525.0, "step_length"),
+    (12, 1525.0, "step_time"),
+    (13, 1550.0, "speed"),
+    (14, 1550.0, "step_length"),
+    (15, 1550.0, "step_time"),
+)
 
 
 def plot_paper_sweep_figure(result, number: int, path: str | Path) -> Path:
@@ -208,9 +292,12 @@ def plot_paper_sweep_figure(result, number: int, path: str | Path) -> Path:
         raise ValueError(f"Fig. {number} needs K = {K:g} N/m in the sweep")
     name = SWEEP_LABELS[quantity].split(" [")[0].capitalize()
     return plot_sweep_quantity(
-        result, quantity, path, title=f"Fig. {number}: {name} against $B$ with $K$ = {K:g} N/m",
+        result,
+        quantity,
+        path,
+        title=f"Fig. {number}: {name} against $B$ with $K$ = {K:g} N/m",
         lines=[int(matches[0])],
-    )  # fmt: skip
+    )
 
 
 def plot_stability_boundary(result, path: str | Path, title: str | None = None) -> Path:
@@ -232,21 +319,40 @@ def plot_stability_boundary(result, path: str | Path, title: str | None = None) 
     fig = figure.new_figure()
     ax = fig.add_subplot()
     top = np.where(np.isfinite(b_star), b_star, np.where(inside, B_max, np.nan))
-    ax.fill_between(K, 0.0, top, color="C2", alpha=0.15, linewidth=0,
-                    label="stable gaits of the branch")  # fmt: skip
+    ax.fill_between(
+        K, 0.0, top, color="C2", alpha=0.15, linewidth=0, label="stable gaits of the branch"
+    )
     ax.plot(K, b_star, color="0.3", linewidth=1.0)
     ax.plot(K[fold], b_star[fold], "s", color="C0", label="fold (multiplier +1)")
-    ax.plot(K[flip], b_star[flip], "*", color="C3", markersize=10,
-            label="period doubling (multiplier -1)")  # fmt: skip
+    ax.plot(
+        K[flip],
+        b_star[flip],
+        "*",
+        color="C3",
+        markersize=10,
+        label="period doubling (multiplier -1)",
+    )
     other = np.isfinite(b_star) & ~fold & ~flip
     if other.any():
         ax.plot(K[other], b_star[other], "D", color="C4", label="other crossing")
     if inside.any():
-        ax.plot(K[inside], np.full(inside.sum(), B_max), "^", color="C2",
-                label="stable up to the grid's last B")  # fmt: skip
+        ax.plot(
+            K[inside],
+            np.full(inside.sum(), B_max),
+            "^",
+            color="C2",
+            label="stable up to the grid's last B",
+        )
     if none.any():
-        ax.plot(K[none], np.zeros(none.sum()), "x", color="k", markersize=8,
-                markeredgewidth=2, label="no branch at B = 0")  # fmt: skip
+        ax.plot(
+            K[none],
+            np.zeros(none.sum()),
+            "x",
+            color="k",
+            markersize=8,
+            markeredgewidth=2,
+            label="no branch at B = 0",
+        )
     ax.set_xlabel("spring constant $K$ [N/m]")
     ax.set_ylabel("stability boundary " + figure.B_LABEL)
     ax.set_ylim(0.0, B_max * 1.05)
