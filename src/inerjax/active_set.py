@@ -4,7 +4,7 @@ tangent projector and the restoration step (Rosen's gradient projection).
 Everything is in box units (``x = (theta - lower) / span``, see
 :class:`inerjax.design.DesignProblem`) for the minimisation of ``f = -speed``; the
 constraint normals are those of the normalised ``g_i`` (stability, compression) and of the
-four bounds. Non-negative least squares of ``grad f`` on the normals of the candidate
+two bounds of each of the ``d`` variables. Non-negative least squares of ``grad f`` on the normals of the candidate
 constraints (those within ``active_band`` of their limit, and the bounds the iterate sits
 on) gives the multipliers; their residual is the projected gradient. The constraints with
 a positive multiplier are active: a step is kept in their tangent space, and a
@@ -18,25 +18,38 @@ from typing import NamedTuple
 
 import numpy as np
 
-from inerjax.design import CONSTRAINT_SCALES, DesignProblem, OptimiserSettings
+from inerjax.design import (
+    CONSTRAINT_SCALES,
+    CONSTRAINTS,
+    VARIABLES,
+    DesignProblem,
+    OptimiserSettings,
+)
 
-#: The constraints of a StepPlan's multipliers, in order.
-PLAN_CONSTRAINTS = ("stability", "compression", "K min", "K max", "B min", "B max")
+
+def plan_constraints(variables=VARIABLES) -> tuple[str, ...]:
+    """The constraints of a StepPlan's multipliers, in order: stability, compression,
+    then ``"<name> min"`` and ``"<name> max"`` of each variable."""
+    return CONSTRAINTS + tuple(f"{n} {end}" for n in variables for end in ("min", "max"))
+
+
+#: The constraints of the default (K, B) problem's multipliers.
+PLAN_CONSTRAINTS = plan_constraints(VARIABLES)
 
 
 class StepPlan(NamedTuple):
     """The constraint geometry at an accepted iterate (box units, minimisation of
     ``f = -speed``; constraint normals of the normalised ``g_i`` and of the bounds).
 
-    ``multipliers`` are (stability, compression, K lower, K upper, B lower, B upper),
-    non-negative, chosen by non-negative least squares so that ``projected_gradient =
+    ``multipliers`` are those of :func:`plan_constraints` (stability, compression, then
+    the lower and upper bound of each variable), non-negative, chosen by non-negative least squares so that ``projected_gradient =
     grad f + sum_c multipliers_c * normal_c`` is as small as possible: the KKT residual,
     zero at a constrained stationary point."""
 
-    multipliers: np.ndarray  # (6,)
-    projected_gradient: np.ndarray  # (2,)
-    tangent: np.ndarray  # (2, 2) projector onto the active constraints' tangent space
-    restoration: np.ndarray  # (2,) Gauss-Newton step onto the active/violated constraints
+    multipliers: np.ndarray  # (2 + 2 d,)
+    projected_gradient: np.ndarray  # (d,)
+    tangent: np.ndarray  # (d, d) projector onto the active constraints' tangent space
+    restoration: np.ndarray  # (d,) Gauss-Newton step onto the active/violated constraints
 
 
 def nonnegative_least_squares(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -58,33 +71,28 @@ def nonnegative_least_squares(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def constraint_normals(problem: DesignProblem, jac) -> tuple[np.ndarray, np.ndarray]:
-    """``grad f`` (2,) and the normals (6, 2) of PLAN_CONSTRAINTS in box units, from the
-    SI derivatives ``jac`` (3, 2) of OBJECTIVE_OUTPUTS."""
+    """``grad f`` (d,) and the normals (2 + 2 d, d) of :func:`plan_constraints` in box
+    units, from the SI derivatives ``jac`` (3, d) of OBJECTIVE_OUTPUTS."""
     jac_x = np.asarray(jac, float) * problem.span * problem.free  # d values / d x
     normals = [jac_x[1] / CONSTRAINT_SCALES[0], jac_x[2] / CONSTRAINT_SCALES[1]]
-    eye = np.eye(2)
-    normals += [-eye[0], eye[0], -eye[1], eye[1]]
+    for row in np.eye(len(problem.variables)):
+        normals += [-row, row]
     return -jac_x[0], np.array(normals)
 
 
 def candidates(problem: DesignProblem, settings: OptimiserSettings, x, g) -> np.ndarray:
-    """Which of PLAN_CONSTRAINTS may be active at ``x``: the nonlinear constraints
-    within ``settings.active_band`` of their limit and the bounds ``x`` sits on."""
+    """Which of :func:`plan_constraints` may be active at ``x``: the nonlinear
+    constraints within ``settings.active_band`` of their limit and the bounds ``x`` sits
+    on."""
     free = problem.free
-    return np.array(
-        [
-            g[0] > -settings.active_band,
-            g[1] > -settings.active_band,
-            free[0] and x[0] <= 0.0,
-            free[0] and x[0] >= 1.0,
-            free[1] and x[1] <= 0.0,
-            free[1] and x[1] >= 1.0,
-        ]
-    )
+    out = [g[0] > -settings.active_band, g[1] > -settings.active_band]
+    for j in range(len(free)):
+        out += [free[j] and x[j] <= 0.0, free[j] and x[j] >= 1.0]
+    return np.array(out)
 
 
 def multipliers(normals: np.ndarray, grad_f: np.ndarray, candidate: np.ndarray) -> np.ndarray:
-    """Non-negative multipliers (6,) of the candidate constraints (zero for the others)
+    """Non-negative multipliers (2 + 2 d,) of the candidate constraints (zero for the others)
     that make ``grad_f + normals^T lam`` smallest."""
     lam = np.zeros(len(normals))
     idx = np.flatnonzero(candidate)
@@ -94,22 +102,23 @@ def multipliers(normals: np.ndarray, grad_f: np.ndarray, candidate: np.ndarray) 
 
 
 def _fixed_rows(free: np.ndarray) -> list[np.ndarray]:
-    eye = np.eye(2)
-    return [eye[j] for j in range(2) if not free[j]]
+    eye = np.eye(len(free))
+    return [eye[j] for j in range(len(free)) if not free[j]]
 
 
 def tangent_projector(normals: np.ndarray, active: np.ndarray, free: np.ndarray) -> np.ndarray:
-    """The projector (2, 2) onto the tangent space of the active constraints and of the
+    """The projector (d, d) onto the tangent space of the active constraints and of the
     fixed variables."""
-    eye = np.eye(2)
-    rows = np.array(list(normals[active]) + _fixed_rows(free)).reshape(-1, 2)
+    d = len(free)
+    eye = np.eye(d)
+    rows = np.array(list(normals[active]) + _fixed_rows(free)).reshape(-1, d)
     return eye - np.linalg.pinv(rows) @ rows if rows.size else eye
 
 
 def restoration_step(
     normals: np.ndarray, restore: np.ndarray, g: np.ndarray, free: np.ndarray, offset: float
 ) -> np.ndarray:
-    """The least-norm step (2,) that brings the ``restore`` constraints to ``g =
+    """The least-norm step (d,) that brings the ``restore`` constraints to ``g =
     -offset`` (linearised; the bounds among them and the fixed variables stay put)."""
     fixed = _fixed_rows(free)
     rows = list(normals[restore]) + fixed
@@ -118,14 +127,14 @@ def restoration_step(
     if rows:
         s = np.linalg.pinv(np.array(rows)) @ np.array(target)
     else:
-        s = np.zeros(2)
+        s = np.zeros(len(free))
     return s * free
 
 
 def plan_step(problem: DesignProblem, settings: OptimiserSettings, x, values, jac) -> StepPlan:
     """Multipliers, KKT residual, tangent projector and restoration step at ``x``.
 
-    ``values`` (3,) and ``jac`` (3, 2) are OBJECTIVE_OUTPUTS and their SI derivatives.
+    ``values`` (3,) and ``jac`` (3, d) are OBJECTIVE_OUTPUTS and their SI derivatives.
     Candidates for the active set are the nonlinear constraints within
     ``settings.active_band`` of their limit and the bounds ``x`` sits on; those with a
     positive multiplier are active. The restoration is the least-norm step that brings

@@ -1,14 +1,16 @@
-"""The design problem of the leg's spring ``K`` and inerter ``B``: what is optimised and
-how a design is evaluated.
+"""The design problem: what is optimised and how a design is evaluated.
 
-- :class:`DesignProblem`: maximise the gait's speed over the box ``K_range x B_range``
-  subject to ``floquet_max <= margin`` and ``max_compression <= limit``; its box
-  coordinates (``x = (theta - lower) / span`` in ``[0, 1]^2``) and its normalised
+- :class:`DesignProblem`: maximise the gait's speed over a box of any float Params
+  leaves (``variables``, default ``("K", "B")``; :data:`DEFAULT_RANGES` are their default
+  ranges) subject to ``floquet_max <= margin`` and ``max_compression <= limit``; its box
+  coordinates (``x = (theta - lower) / span`` in ``[0, 1]^d``) and its normalised
   constraints ``g_i <= 0``.
-- :func:`default_starts`: the given start and a Halton set in the box.
+- :func:`default_starts`: the given start (by default the base design's values) and a
+  Halton set in the box.
 - :class:`Probe` and :func:`model_probe`: a batch of designs evaluated by the gait
   engine, with the implicit derivatives of speed, floquet_max, max_compression and of the
-  fixed point in ``(K, B)``; any function of the same shape (:data:`ProbeFn`) can stand in.
+  fixed point in the variables; any function of the same shape (:data:`ProbeFn`) can
+  stand in.
 - :class:`OptimiserSettings`: how the optimiser steps and when it rejects a trial.
 - :func:`trial_verdict` and :func:`branch_test`: whether an evaluated design is a usable
   gait on the branch followed (``ACCEPTED``) or why not; shared by the optimiser
@@ -19,13 +21,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
-from typing import NamedTuple
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from inerjax import continuation, engine, gait
-from inerjax.params import Params, Settings, batch_params
+from inerjax.params import PAPER_VALUES, PARAM_FIELDS, UNITS, Params, Settings, batch_params
 
 #: The outputs whose gradients the optimiser uses, in this order.
 OBJECTIVE_OUTPUTS = ("speed", "floquet_max", "max_compression")
@@ -36,7 +38,40 @@ CONSTRAINTS = ("stability", "compression")
 #: Normalisation of the constraints: 0.01 of floquet_max, 0.01 m of compression.
 CONSTRAINT_SCALES = (0.01, 0.01)
 
+#: The default variables.
 VARIABLES = ("K", "B")
+
+#: Default ranges ``(min, max)`` in SI units (``params.UNITS``) of the Params leaves a
+#: designer would vary; ``DesignProblem(ranges=...)`` overrides any of them.
+#:
+#: ======  ==========  =========  ================  ===========================
+#: name    unit        paper      default range     why
+#: ======  ==========  =========  ================  ===========================
+#: K       N/m         1500       1400 .. 1800      today's box (the paper's
+#:                                                  Fig. 6 region)
+#: B       kg          0          0 .. 0.006        today's box (0 to 6 g)
+#: KP1     N m/rad     1.0        0.5 .. 2.0        paper / 2 .. paper x 2
+#: KD1     N m s/rad   0.1        0.05 .. 0.2       paper / 2 .. paper x 2
+#: KP2     N m/rad     -10        -20 .. -5         paper x 2 .. paper / 2
+#: KD2     N m s/rad   -0.5       -1.0 .. -0.25     paper x 2 .. paper / 2
+#: m1      kg          0.05       0.025 .. 0.1      paper / 2 .. paper x 2
+#: l0      m           0.8        0.7 .. 0.9        paper -/+ 0.1 m
+#: ======  ==========  =========  ================  ===========================
+#:
+#: The gains keep the paper's signs (eqs (17)-(18): the stance gains positive, the
+#: flight gains negative) within a factor of 2 of the paper's values. No default for
+#: the body (m2, I), gravity or the slope: they are the robot's or the world's, not the
+#: leg's design; give their ranges to vary them.
+DEFAULT_RANGES: dict[str, tuple[float, float]] = {
+    "K": (1400.0, 1800.0),
+    "B": (0.0, 0.006),
+    "KP1": (0.5 * PAPER_VALUES["KP1"], 2.0 * PAPER_VALUES["KP1"]),
+    "KD1": (0.5 * PAPER_VALUES["KD1"], 2.0 * PAPER_VALUES["KD1"]),
+    "KP2": (2.0 * PAPER_VALUES["KP2"], 0.5 * PAPER_VALUES["KP2"]),
+    "KD2": (2.0 * PAPER_VALUES["KD2"], 0.5 * PAPER_VALUES["KD2"]),
+    "m1": (0.5 * PAPER_VALUES["m1"], 2.0 * PAPER_VALUES["m1"]),
+    "l0": (0.7, 0.9),
+}
 
 # Why a trial was rejected (or "accepted"), as written to history.csv.
 ACCEPTED = "accepted"
@@ -48,14 +83,78 @@ NO_GRADIENT = "gradient not finite"
 # -- the problem -----------------------------------------------------------------------
 
 
+def check_variables(variables: Sequence[str]) -> tuple[str, ...]:
+    """``variables`` as a tuple: one or more distinct float Params leaves, else a
+    ``ValueError`` naming the first offender."""
+    names = (variables,) if isinstance(variables, str) else tuple(variables)
+    if not names:
+        raise ValueError("the design needs at least one variable")
+    for name in names:
+        if name not in PARAM_FIELDS:
+            raise ValueError(
+                f"variable {name!r} is not a float Params leaf; choose from {PARAM_FIELDS}"
+            )
+        if names.count(name) > 1:
+            raise ValueError(f"variable {name} is listed twice in {names}")
+    return names
+
+
+def check_range(problem_base: Params, name: str, box, label: str) -> tuple[float, float]:
+    """The range ``box`` of variable ``name`` as floats: finite, ``min <= max`` and both
+    ends valid values of the Params leaf (e.g. K > 0, B >= 0), else a ``ValueError``
+    that starts with ``label`` (``"range of KP1"`` or, given as a keyword, ``"K_range"``)."""
+    try:
+        lo, hi = (float(v) for v in box)
+    except (TypeError, ValueError):
+        raise ValueError(f"{label} must be two numbers (min, max), got {box!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
+        raise ValueError(f"{label} must be finite with min <= max, got ({lo!r}, {hi!r})")
+    for end in (lo, hi):
+        try:
+            problem_base.replace(**{name: end})
+        except ValueError as err:
+            raise ValueError(f"{label} must lie in the domain of {name}: {err}") from None
+    return lo, hi
+
+
+def _merged_ranges(variables, ranges, legacy) -> dict[str, tuple[Any, str]]:
+    # name -> (box, label in messages): the defaults, then ``ranges``, then K_range= ...
+    given = dict(ranges or {})
+    for name in given:
+        if name not in variables:
+            raise ValueError(f"a range is given for {name}, which is not a variable {variables}")
+    boxes = {}
+    for name in variables:
+        if name in given:
+            boxes[name] = (given[name], f"range of {name}")
+        elif name in DEFAULT_RANGES:
+            boxes[name] = (DEFAULT_RANGES[name], f"range of {name}")
+        else:
+            raise ValueError(f"variable {name} has no default range; give ranges[{name!r}]")
+    for name, box in legacy.items():
+        if box is None:
+            continue
+        if name not in variables:
+            raise ValueError(f"{name}_range is given but {name} is not a variable {variables}")
+        boxes[name] = (box, f"{name}_range")
+    return boxes
+
+
 @dataclasses.dataclass(frozen=True)
 class DesignProblem:
-    """Maximise the gait's speed over ``(K, B)`` in the box ``K_range x B_range``
-    [N/m, kg] subject to ``floquet_max <= margin`` and ``max_compression <=
-    max_compression`` [m]; every other Params field from ``base``. Validated."""
+    """Maximise the gait's speed over the ``variables`` (float Params leaves, default
+    ``("K", "B")``), each within its range, subject to ``floquet_max <= margin`` and
+    ``max_compression <= max_compression`` [m]; every other Params field from ``base``.
 
-    K_range: tuple[float, float] = (1400.0, 1800.0)
-    B_range: tuple[float, float] = (0.0, 0.006)
+    ``ranges`` maps a variable to its ``(min, max)`` in SI units (``params.UNITS``);
+    a variable not in it gets its :data:`DEFAULT_RANGES` box. ``K_range=`` and
+    ``B_range=`` are the older keywords for the ranges of K and B (they win over
+    ``ranges``). After construction ``variables`` is a tuple, ``ranges`` a dict in the
+    variables' order, and ``K_range`` / ``B_range`` the ranges of K and B (None where
+    not a variable). Validated: a ``ValueError`` names the variable at fault."""
+
+    variables: tuple[str, ...] = VARIABLES
+    ranges: Mapping[str, tuple[float, float]] | None = None
     margin: float = 0.99
     max_compression: float = 0.2
     # A factory, not Params() itself: building JAX arrays at import would initialise the
@@ -63,29 +162,35 @@ class DesignProblem:
     base: Params = dataclasses.field(default_factory=Params)
     settings: Settings = Settings()
     newton: gait.NewtonOptions = gait.NewtonOptions()
+    K_range: tuple[float, float] | None = dataclasses.field(default=None, kw_only=True)
+    B_range: tuple[float, float] | None = dataclasses.field(default=None, kw_only=True)
 
     def __post_init__(self):
-        for name in ("K_range", "B_range"):
-            lo, hi = (float(v) for v in getattr(self, name))
-            if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
-                raise ValueError(f"{name} must be finite with min <= max, got {lo:g} {hi:g}")
-            object.__setattr__(self, name, (lo, hi))
-        if self.K_range[0] <= 0:
-            raise ValueError(f"K_range must be > 0 N/m, got {self.K_range[0]:g}")
-        if self.B_range[0] < 0:
-            raise ValueError(f"B_range must be >= 0 kg, got {self.B_range[0]:g}")
+        variables = check_variables(self.variables)
+        legacy = {"K": self.K_range, "B": self.B_range}
+        boxes = _merged_ranges(variables, self.ranges, legacy)
+        ranges = {n: check_range(self.base, n, *boxes[n]) for n in variables}
         if not (0 < self.margin <= 1):
             raise ValueError(f"margin must be in (0, 1], got {self.margin:g}")
         if not (self.max_compression > 0 and math.isfinite(self.max_compression)):
             raise ValueError(f"max_compression must be > 0 m, got {self.max_compression:g}")
+        object.__setattr__(self, "variables", variables)
+        object.__setattr__(self, "ranges", ranges)
+        object.__setattr__(self, "K_range", ranges.get("K"))
+        object.__setattr__(self, "B_range", ranges.get("B"))
+
+    @property
+    def units(self) -> tuple[str, ...]:
+        """The variables' units (``params.UNITS``)."""
+        return tuple(UNITS[n] for n in self.variables)
 
     @property
     def lower(self) -> np.ndarray:
-        return np.array([self.K_range[0], self.B_range[0]])
+        return np.array([self.ranges[n][0] for n in self.variables])
 
     @property
     def upper(self) -> np.ndarray:
-        return np.array([self.K_range[1], self.B_range[1]])
+        return np.array([self.ranges[n][1] for n in self.variables])
 
     @property
     def span(self) -> np.ndarray:
@@ -97,6 +202,16 @@ class DesignProblem:
     def free(self) -> np.ndarray:
         return self.upper > self.lower
 
+    def base_theta(self) -> np.ndarray:
+        """The base design's values of the variables (d,)."""
+        return np.array([float(getattr(self.base, n)) for n in self.variables])
+
+    def params(self, theta) -> Params:
+        """The designs ``theta`` (n, d) as a batch of Params (the rest from ``base``)."""
+        theta = np.atleast_2d(np.asarray(theta, float))
+        cols = {n: theta[:, j] for j, n in enumerate(self.variables)}
+        return batch_params(self.base, **cols)
+
     def to_box(self, theta) -> np.ndarray:
         return (np.asarray(theta, float) - self.lower) / self.span
 
@@ -106,6 +221,16 @@ class DesignProblem:
     def contains(self, theta) -> np.ndarray:
         theta = np.asarray(theta, float)
         return np.all((theta >= self.lower) & (theta <= self.upper), axis=-1)
+
+    def check_inside(self, theta, what: str = "the start") -> None:
+        """A ``ValueError`` naming the first variable of ``theta`` (d,) outside its range."""
+        for name, value, unit in zip(self.variables, np.asarray(theta, float), self.units):
+            lo, hi = self.ranges[name]
+            if not lo <= value <= hi:
+                raise ValueError(
+                    f"{what}: {name} = {value:g} {unit} is outside its range "
+                    f"[{lo:g}, {hi:g}] {unit}"
+                )
 
     def constraints(self, values) -> np.ndarray:
         """Normalised ``g_i`` of OBJECTIVE_OUTPUTS values ``(..., 3)``: ``<= 0`` holds."""
@@ -125,8 +250,20 @@ def feasible(problem: DesignProblem, status, values) -> np.ndarray:
         )
 
 
-def halton(n: int, bases: tuple[int, int] = (2, 3), skip: int = 1) -> np.ndarray:
-    """The first ``n`` points (after ``skip``) of the Halton sequence in ``[0, 1)^2``."""
+def primes(d: int) -> tuple[int, ...]:
+    """The first ``d`` primes: the Halton bases of a ``d``-dimensional box."""
+    out: list[int] = []
+    k = 2
+    while len(out) < d:
+        if all(k % p for p in out):
+            out.append(k)
+        k += 1
+    return tuple(out)
+
+
+def halton(n: int, bases: Sequence[int] = (2, 3), skip: int = 1) -> np.ndarray:
+    """The first ``n`` points (after ``skip``) of the Halton sequence in
+    ``[0, 1)^len(bases)``, shape (n, len(bases))."""
 
     def radical_inverse(i: int, b: int) -> float:
         f, r = 1.0, 0.0
@@ -136,58 +273,83 @@ def halton(n: int, bases: tuple[int, int] = (2, 3), skip: int = 1) -> np.ndarray
             i //= b
         return r
 
-    return np.array([[radical_inverse(i, b) for b in bases] for i in range(skip, skip + n)])
+    points = [[radical_inverse(i, b) for b in bases] for i in range(skip, skip + n)]
+    return np.array(points, float).reshape(n, len(bases))
 
 
-def default_starts(problem: DesignProblem, n: int, K0: float, B0: float) -> np.ndarray:
-    """``(K0, B0)`` and ``n - 1`` Halton points inside the box, shape (n, 2) [N/m, kg]."""
+def start_design(problem: DesignProblem, start=None, K0=None, B0=None) -> np.ndarray:
+    """The start (d,): ``start`` (a mapping name -> value, or d values in the
+    variables' order; missing names from ``problem.base``), then ``K0`` / ``B0`` for K
+    and B (the older form). ``ValueError`` for an unknown name or a value outside the box."""
+    theta = dict(zip(problem.variables, problem.base_theta()))
+    if start is not None:
+        if not isinstance(start, Mapping):
+            values = np.atleast_1d(np.asarray(start, float))
+            if values.shape != (len(problem.variables),):
+                raise ValueError(
+                    f"a start has {len(problem.variables)} values "
+                    f"{problem.variables}, got {values.shape}"
+                )
+            start = dict(zip(problem.variables, values))
+        theta.update(start)
+    for name, value in (("K", K0), ("B", B0)):
+        if value is not None:
+            theta[name] = value
+    unknown = [n for n in theta if n not in problem.variables]
+    if unknown:
+        raise ValueError(
+            f"the start gives {unknown[0]}, which is not a variable {problem.variables}"
+        )
+    out = np.array([float(theta[n]) for n in problem.variables])
+    problem.check_inside(out)
+    return out
+
+
+def default_starts(problem: DesignProblem, n: int, K0=None, B0=None, *, start=None) -> np.ndarray:
+    """The start (:func:`start_design`: by default the base design's values; the older
+    call ``default_starts(problem, n, K0, B0)`` sets K and B) and ``n - 1`` points of the
+    Halton sequence (bases 2, 3, 5, 7, ...: one a variable) in the box, shape (n, d) [SI]."""
     if n < 1:
         raise ValueError(f"the number of starts must be >= 1, got {n}")
-    start = np.array([[K0, B0]], float)
-    if not problem.contains(start[0]):
-        raise ValueError(
-            f"the start K0 = {K0:g} N/m, B0 = {B0:g} kg is outside K_range {problem.K_range} "
-            f"x B_range {problem.B_range}"
-        )
-    # reshape: halton(0) is an empty (0,) array, which would not broadcast with free.
-    others = problem.from_box(halton(n - 1).reshape(n - 1, 2) * problem.free)
-    return np.concatenate([start, others])[:n]
+    first = start_design(problem, start, K0, B0)
+    d = len(first)
+    others = problem.from_box(halton(n - 1, primes(d)) * problem.free)
+    return np.concatenate([first[None], others])[:n]
 
 
 # -- probes: what the optimiser evaluates ---------------------------------------------
 
 
 class Probe(NamedTuple):
-    """One batch of evaluated designs, host-side (NumPy), SI units."""
+    """One batch of evaluated designs, host-side (NumPy), SI units; ``d`` variables."""
 
     status: np.ndarray  # (n,) gait status code (gait.CONVERGED, ...)
     reason: list[str]  # (n,) readable status
     values: np.ndarray  # (n, 3) OBJECTIVE_OUTPUTS
-    jac: np.ndarray  # (n, 3, 2) d values / d (K, B)
+    jac: np.ndarray  # (n, 3, d) d values / d variables
     z: np.ndarray  # (n, 6) fixed point
-    dz: np.ndarray  # (n, 6, 2) d z* / d (K, B)
+    dz: np.ndarray  # (n, 6, d) d z* / d variables
     extra: dict[str, np.ndarray]  # step_length, step_time, iterations, residual ...
 
 
-#: A probe function: (theta (n, 2) [N/m, kg], guess (n, 6), fresh (n,)) -> Probe.
+#: A probe function: (theta (n, d) [SI], guess (n, 6), fresh (n,)) -> Probe.
 ProbeFn = Callable[[np.ndarray, np.ndarray, np.ndarray], Probe]
 
 
 def model_probe(problem: DesignProblem, batch_size: int = engine.DEFAULT_BATCH) -> ProbeFn:
     """The running model's probe: the gait engine (:func:`inerjax.engine.solve`, the one
-    compiled program that every entry point shares) with the implicit derivatives of
-    ``OBJECTIVE_OUTPUTS`` and of the fixed point in (K, B), ``batch_size`` designs a
-    device a call (the default is the program every other caller uses)."""
+    compiled program a set of names that every entry point shares) with the implicit
+    derivatives of ``OBJECTIVE_OUTPUTS`` and of the fixed point in the problem's
+    variables (the engine's ``names``), ``batch_size`` designs a device a call (the
+    default is the program every other caller uses)."""
     rows = [engine.DERIVATIVE_OUTPUTS.index(o) for o in OBJECTIVE_OUTPUTS]
 
     def probe(theta, guess, fresh) -> Probe:
-        theta = np.asarray(theta, float)
-        p = batch_params(problem.base, K=theta[:, 0], B=theta[:, 1])
         sol = engine.solve(
-            p,
+            problem.params(theta),
             np.asarray(guess, float),
             np.asarray(fresh, bool),
-            names=VARIABLES,
+            names=problem.variables,
             settings=problem.settings,
             options=problem.newton,
             batch=batch_size,

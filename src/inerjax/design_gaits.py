@@ -12,7 +12,7 @@ import numpy as np
 
 from inerjax import engine, gait, rundir
 from inerjax.design import VARIABLES, DesignProblem
-from inerjax.params import PAPER_VALUES, Params, batch_params
+from inerjax.params import PAPER_VALUES, PARAM_FIELDS, Params, batch_params
 from inerjax.simulate import step_trajectory
 
 #: The gait figures, added to those of a run with the running model that found an
@@ -59,24 +59,32 @@ def gait_record(g: gait.Gait) -> dict[str, Any]:
 
 def design_gaits(
     problem: DesignProblem,
-    optimum: tuple[float, float, Any] | None = None,
+    optimum: tuple | None = None,
     trajectories: bool = False,
 ) -> dict[str, DesignGait]:
     """The gait of the paper's design (:data:`PAPER_DESIGN`, every other Params field
     from ``problem.base``) solved as find_gait solves it, from the paper's initial
-    state, and, given ``optimum = (K, B, z)``, the optimum's gait solved warm from its
-    fixed point ``z`` (the very gait the optimiser found, now with its Floquet
-    multipliers): ``{"optimum": ..., "paper_design": ...}``. One call of the gait
+    state, and, given ``optimum = (design, z)`` (``design``: a mapping of Params fields
+    to values, the optimum's variables; or the older ``(K, B, z)``), the optimum's gait
+    solved warm from its fixed point ``z`` (the very gait the optimiser found, now with
+    its Floquet multipliers): ``{"optimum": ..., "paper_design": ...}``. One call of the gait
     engine's shared program (no new compilation); ``trajectories`` adds each gait's
     one-step trajectory (:func:`inerjax.simulate.step_trajectory`)."""
+    if optimum is not None and len(optimum) == 3:  # the older (K, B, z)
+        optimum = ({"K": optimum[0], "B": optimum[1]}, optimum[2])
     designs = {} if optimum is None else {"optimum": optimum}
-    designs["paper_design"] = (*PAPER_DESIGN, None)
-    theta = np.array([[K, B] for K, B, _ in designs.values()], float)
+    designs["paper_design"] = (dict(zip(VARIABLES, PAPER_DESIGN)), None)
+    chosen = {
+        name: problem.base.replace(**{k: float(v) for k, v in d.items()})
+        for name, (d, _) in designs.items()
+    }
+    theta = np.array([[float(q.K), float(q.B)] for q in chosen.values()])
     guess = np.stack(
-        [np.zeros(6) if z is None else np.asarray(z, float) for _, _, z in designs.values()]
+        [np.zeros(6) if z is None else np.asarray(z, float) for _, z in designs.values()]
     )
-    fresh = np.array([z is None for _, _, z in designs.values()])
-    p = batch_params(problem.base, K=theta[:, 0], B=theta[:, 1])
+    fresh = np.array([z is None for _, z in designs.values()])
+    rows = {f: np.array([float(getattr(q, f)) for q in chosen.values()]) for f in PARAM_FIELDS}
+    p = batch_params(problem.base, **rows)
     sol = engine.solve(
         p,
         guess,
@@ -89,8 +97,9 @@ def design_gaits(
     out = {}
     for i, name in enumerate(designs):
         g = gait.Gait(*[np.asarray(a)[i] for a in sol.gait])
-        params = problem.base.replace(K=float(theta[i, 0]), B=float(theta[i, 1]))
-        record = {"K": float(theta[i, 0]), "B": float(theta[i, 1]), **gait_record(g)}
+        params = chosen[name]
+        design = {k: float(v) for k, v in designs[name][0].items()}
+        record = {"K": float(theta[i, 0]), "B": float(theta[i, 1]), **design, **gait_record(g)}
         traj = None
         if trajectories and int(g.status) == gait.CONVERGED:
             traj = step_trajectory(g.z, params, problem.settings)

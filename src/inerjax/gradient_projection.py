@@ -1,19 +1,21 @@
-"""The constrained optimiser of ``(K, B)``, in the optax style: :func:`init` builds an
+"""The constrained optimiser of a design's variables (any float Params leaves; by
+default ``(K, B)``), in the optax style: :func:`init` builds an
 :class:`OptimiserState` for a batch of starts, :func:`step` takes one batched
 iteration (the state in, a new state out; nothing hidden, nothing changed in place) and
 :func:`optimise` is the thin driver that loops until :func:`finished`, calls back and
 returns the :func:`final_result`, an :class:`OptimisationResult`.
 
-Maximise the speed of the periodic gait over ``(K, B)`` subject to the bounds (a box),
+Maximise the speed of the periodic gait over the variables subject to the bounds (a box),
 ``floquet_max <= margin`` and ``max_compression <= limit``
 (:class:`inerjax.design.DesignProblem`). Every iteration is one call of the probe (the
 gait engine's one compiled, vmapped program: the gait, its implicit gradients and the
-implicit tangent ``dz*/d(K, B)``) on one trial per running start; the logic runs on the
+implicit tangent ``dz*/dtheta``) on one trial per running start; the logic runs on the
 host:
 
 - **Scaling.** The optimiser works in box coordinates ``x = (theta - lower) / span``
-  in ``[0, 1]^2``, so one step size means the same fraction of each range (``K`` in
-  hundreds of N/m and ``B`` in grams with the default ranges).
+  in ``[0, 1]^d``, so one step size means the same fraction of each range (``K`` in
+  hundreds of N/m and ``B`` in grams with the default ranges); everything below is
+  dimension-generic (``d`` variables, ``2 d`` bounds).
 - **Bounds** hold exactly: every trial is projected onto the box, so an optimum on a
   bound is reached, not approached.
 - **Stability and compression** are inequality constraints ``g_i(x) <= 0``, normalised
@@ -93,7 +95,7 @@ class Setup(NamedTuple):
 
     problem: DesignProblem
     settings: OptimiserSettings
-    starts: np.ndarray  # (n, 2) [N/m, kg]
+    starts: np.ndarray  # (n, d) [SI]
     probe: ProbeFn
     update: Callable  # the optax update of all starts (see _optimizer_update)
 
@@ -102,21 +104,21 @@ class Iterates(NamedTuple):
     """Per start: the accepted iterate (box units), its gait, the step proposed there
     and the optax state (arrays (n, ...); NaN until a start has an accepted iterate)."""
 
-    x: np.ndarray  # (n, 2)
+    x: np.ndarray  # (n, d)
     has: np.ndarray  # (n,) bool: the start has an accepted iterate
     z: np.ndarray  # (n, 6) its fixed point
-    dz_dx: np.ndarray  # (n, 6, 2) and its tangent in box units
+    dz_dx: np.ndarray  # (n, 6, d) and its tangent in box units
     floquet: np.ndarray  # (n,) its floquet_max
-    dfloquet_dx: np.ndarray  # (n, 2) and d floquet_max / dx
+    dfloquet_dx: np.ndarray  # (n, d) and d floquet_max / dx
     fold: np.ndarray  # (n,) its fold indicator det(I - P_z)
-    step: np.ndarray  # (n, 2) the step proposed there (box units)
+    step: np.ndarray  # (n, d) the step proposed there (box units)
     optax: Any  # the optax state, batched over the starts
 
 
 class Trials(NamedTuple):
     """Per start: the design evaluated next, its warm start and its step halvings."""
 
-    x: np.ndarray  # (n, 2) box units
+    x: np.ndarray  # (n, d) box units
     guess: np.ndarray  # (n, 6) fixed point predicted there
     fresh: np.ndarray  # (n,) bool: solved as find_gait does (the starts themselves)
     fraction: np.ndarray  # (n,) fraction of the proposed step (halved on rejection)
@@ -129,9 +131,9 @@ class Donors(NamedTuple):
     start's accepted iterate at the time."""
 
     index: np.ndarray  # (n,)
-    x: np.ndarray  # (n, 2)
+    x: np.ndarray  # (n, d)
     z: np.ndarray  # (n, 6)
-    dz_dx: np.ndarray  # (n, 6, 2)
+    dz_dx: np.ndarray  # (n, 6, d)
     fold: np.ndarray  # (n,)
 
 
@@ -176,31 +178,33 @@ def init(
     probe: ProbeFn | None = None,
     optimizer: optax.GradientTransformation | None = None,
 ) -> OptimiserState:
-    """The state before the first iteration, whose trials are the ``starts`` (n, 2)
-    [N/m, kg] themselves, solved as ``find_gait`` solves them. ``probe`` defaults to the
-    running model (:func:`inerjax.design.model_probe`), ``optimizer`` to
-    :func:`default_optimizer`."""
+    """The state before the first iteration, whose trials are the ``starts`` (n, d)
+    [SI, the problem's variables in order] themselves, solved as ``find_gait`` solves
+    them. ``probe`` defaults to the running model (:func:`inerjax.design.model_probe`),
+    ``optimizer`` to :func:`default_optimizer`."""
     starts = np.atleast_2d(np.asarray(starts, float))
-    n = starts.shape[0]
-    if starts.shape != (n, 2):
-        raise ValueError(f"starts must have shape (n, 2), got {starts.shape}")
-    if not np.all(problem.contains(starts)):
-        raise ValueError("every start must lie inside K_range x B_range")
+    n, d = starts.shape[0], len(problem.variables)
+    if starts.shape != (n, d):
+        raise ValueError(f"starts must have shape (n, {d}) {problem.variables}, got {starts.shape}")
+    for i, theta in enumerate(starts):
+        problem.check_inside(theta, f"start {i}")
     probe = model_probe(problem) if probe is None else probe
     optimizer = default_optimizer(settings) if optimizer is None else optimizer
     x = problem.to_box(starts)
-    nan = lambda *shape: np.full((n, *shape), np.nan)  # noqa: E731
-    iterates = Iterates(x, np.zeros(n, bool), nan(6), nan(6, 2), nan(), nan(2), nan(),
-                        np.zeros((n, 2)), jax.vmap(optimizer.init)(jnp.asarray(x)))  # fmt: skip
-    trials = Trials(x.copy(), np.zeros((n, 6)), np.ones(n, bool), np.ones(n),
-                    np.zeros(n, int), np.zeros(n, int))  # fmt: skip
+    nan = lambda *shape: np.full((n, *shape), np.nan)
+    gaits = (nan(6), nan(6, d), nan(), nan(d), nan())  # z, dz_dx, floquet, dfloquet_dx, fold
+    opt_state = jax.vmap(optimizer.init)(jnp.asarray(x))
+    iterates = Iterates(x, np.zeros(n, bool), *gaits, np.zeros((n, d)), opt_state)
+    trials = Trials(
+        x.copy(), np.zeros((n, 6)), np.ones(n, bool), np.ones(n), np.zeros(n, int), np.zeros(n, int)
+    )
     return OptimiserState(
         setup=Setup(problem, settings, starts, probe, _optimizer_update(optimizer)),
         iteration=0,
         status=np.array(["running"] * n, dtype=object),
         iterates=iterates,
         trials=trials,
-        donors=Donors(np.full(n, -1), nan(2), nan(6), nan(6, 2), nan()),
+        donors=Donors(np.full(n, -1), nan(d), nan(6), nan(6, d), nan()),
         counts=np.zeros((n, 3), int),
         history=(),
         rows=(),
@@ -218,7 +222,7 @@ def init(
 class Evaluation(NamedTuple):
     """The trials of one iteration, evaluated and judged."""
 
-    theta: np.ndarray  # (n, 2) [N/m, kg]
+    theta: np.ndarray  # (n, d) [SI]
     probe: Probe
     reasons: list[str]  # ACCEPTED or why not
     accepted: np.ndarray  # (n,) bool (running starts only)
@@ -295,7 +299,7 @@ def accept_trials(state: OptimiserState, ev: Evaluation):
     it, tr, pr, ok = state.iterates, state.trials, ev.probe, ev.accepted
     free, n = problem.free, len(ok)
     plans: list[StepPlan | None] = [None] * n
-    resid = np.zeros((n, 2))
+    resid = np.zeros((n, len(free)))
     for i in np.flatnonzero(ok):
         plans[i] = plan_step(problem, settings, tr.x[i], pr.values[i], pr.jac[i])
         resid[i] = plans[i].projected_gradient
@@ -329,8 +333,9 @@ def record(state: OptimiserState, ev: Evaluation, plans) -> OptimiserState:
     rows = []
     for i in np.flatnonzero(state.status == "running"):
         ok = ev.accepted[i]
-        row = iterate_row(i, k, ok, ev.reasons[i], ev.theta[i], ev.probe, i, ev.g[i], plans[i],
-                          state.trials.fraction[i], ev.branch_error[i], ev.floquet_error[i])  # fmt: skip
+        errors = (state.trials.fraction[i], ev.branch_error[i], ev.floquet_error[i])
+        args = (ev.reasons[i], ev.theta[i], ev.probe, i, ev.g[i], plans[i], *errors)
+        row = iterate_row(i, k, ok, *args, variables=state.setup.problem.variables)
         rows.append(row)
         counts[i, 0] += 1
         counts[i, 1 if ok else 2] += 1
@@ -444,8 +449,8 @@ def final_result(state: OptimiserState) -> OptimisationResult:
     per_start = [
         StartResult(
             start=i,
-            K0=float(setup.starts[i, 0]),
-            B0=float(setup.starts[i, 1]),
+            variables=setup.problem.variables,
+            theta0=tuple(float(v) for v in setup.starts[i]),
             status=str(status[i]),
             evaluations=int(state.counts[i, 0]),
             accepted=int(state.counts[i, 1]),
@@ -475,7 +480,7 @@ def optimise(
     optimizer: optax.GradientTransformation | None = None,
     callback: Callable[[int, list[Iterate], Iterate | None], None] | None = None,
 ) -> OptimisationResult:
-    """Maximise speed from every design of ``starts`` (n, 2) [N/m, kg] at once.
+    """Maximise speed from every design of ``starts`` (n, d) [SI] at once.
 
     Every iteration is one batched evaluation (``probe``; default: the running model,
     :func:`inerjax.design.model_probe`, the gait engine's one compiled program): the

@@ -1,8 +1,9 @@
 """The result of a design optimisation and its report: the history rows
 (:class:`Iterate`, one per evaluated design of every start, as written to history.csv),
 each start's outcome (:class:`StartResult`), the whole :class:`OptimisationResult`,
-:func:`history_records` (history.csv), :func:`active_constraints` and :func:`summarise`
-(result.json).
+:func:`history_records` (history.csv: one column a variable, :func:`gradient_columns`,
+their units :func:`history_units`), :func:`active_constraints` and :func:`summarise`
+(result.json, the variables' units from ``params.UNITS`` in ``problem.units``).
 """
 
 from __future__ import annotations
@@ -12,20 +13,40 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from inerjax.active_set import PLAN_CONSTRAINTS, StepPlan
-from inerjax.design import CONSTRAINTS, VARIABLES, DesignProblem, OptimiserSettings
+from inerjax.active_set import StepPlan, plan_constraints
+from inerjax.design import (
+    CONSTRAINTS,
+    OBJECTIVE_OUTPUTS,
+    VARIABLES,
+    DesignProblem,
+    OptimiserSettings,
+)
 from inerjax.design_maps import GridResult
+from inerjax.params import UNITS
+
+#: The short names of OBJECTIVE_OUTPUTS in the gradient columns (``dspeed_dK``,
+#: ``dfloquet_dB``, ``dcompression_dKP1``, ...).
+GRADIENT_LABELS = ("speed", "floquet", "compression")
+
+
+def _value(names: tuple[str, ...], values: tuple[float, ...], name: str) -> float:
+    if name not in names:
+        raise ValueError(f"{name} is not a variable of this design {names}")
+    return values[names.index(name)]
 
 
 class Iterate(NamedTuple):
-    """One evaluated design of one start, as recorded in history.csv."""
+    """One evaluated design of one start, as recorded in history.csv. ``theta`` holds
+    the values of ``variables``; ``value(name)`` (and ``K``, ``B`` where they are
+    variables) reads one, ``gradient(output, name)`` (and ``dspeed_dK`` ...) one SI
+    derivative of an OBJECTIVE_OUTPUTS output."""
 
     start: int
     iteration: int  # 0: the start itself; k: the trial of iteration k
     accepted: bool
     reason: str
-    K: float
-    B: float
+    variables: tuple[str, ...]
+    theta: tuple[float, ...]  # the design [SI], one value a variable
     speed: float
     floquet_max: float
     max_compression: float
@@ -41,25 +62,44 @@ class Iterate(NamedTuple):
     step_length: float
     step_time: float
     newton_iterations: int
-    dspeed_dK: float
-    dspeed_dB: float
-    dfloquet_dK: float
-    dfloquet_dB: float
-    dcompression_dK: float
-    dcompression_dB: float
+    gradients: tuple[tuple[float, ...], ...]  # (3, d) d OBJECTIVE_OUTPUTS / d theta [SI]
     z: tuple[float, ...]
+
+    def value(self, name: str) -> float:
+        return _value(self.variables, self.theta, name)
+
+    def gradient(self, output: str, name: str) -> float:
+        """d output / d name [SI]; ``output`` one of OBJECTIVE_OUTPUTS or GRADIENT_LABELS."""
+        labels = OBJECTIVE_OUTPUTS if output in OBJECTIVE_OUTPUTS else GRADIENT_LABELS
+        return _value(self.variables, self.gradients[labels.index(output)], name)
+
+    K = property(lambda self: self.value("K"))
+    B = property(lambda self: self.value("B"))
+    dspeed_dK = property(lambda self: self.gradient("speed", "K"))
+    dspeed_dB = property(lambda self: self.gradient("speed", "B"))
+    dfloquet_dK = property(lambda self: self.gradient("floquet", "K"))
+    dfloquet_dB = property(lambda self: self.gradient("floquet", "B"))
+    dcompression_dK = property(lambda self: self.gradient("compression", "K"))
+    dcompression_dB = property(lambda self: self.gradient("compression", "B"))
 
 
 class StartResult(NamedTuple):
     start: int
-    K0: float
-    B0: float
+    variables: tuple[str, ...]
+    theta0: tuple[float, ...]  # the start's design [SI]
     status: str  # "converged", "steps exhausted", "stalled", "no gait"
     evaluations: int
     accepted: int
     rejected: int
     best: Iterate | None  # best feasible accepted iterate of this start
     last: Iterate | None  # last accepted iterate
+
+    def value(self, name: str) -> float:
+        """The start's value of variable ``name``."""
+        return _value(self.variables, self.theta0, name)
+
+    K0 = property(lambda self: self.value("K"))
+    B0 = property(lambda self: self.value("B"))
 
 
 class OptimisationResult(NamedTuple):
@@ -73,18 +113,20 @@ class OptimisationResult(NamedTuple):
     best_plan: StepPlan | None  # multipliers and KKT residual at the best iterate
 
 
-def iterate_row(start, k, accepted, reason, theta, probe, i, g, plan, frac, err, ferr) -> Iterate:
-    """The history row of design ``i`` of ``probe``, the trial of ``start`` at
-    iteration ``k``."""
+def iterate_row(
+    start, k, accepted, reason, theta, probe, i, g, plan, frac, err, ferr, variables=VARIABLES
+) -> Iterate:
+    """The history row of design ``i`` of ``probe`` (``theta``: the values of
+    ``variables``), the trial of ``start`` at iteration ``k``."""
     v, j = probe.values[i], probe.jac[i]
-    extra = lambda name, default: probe.extra[name][i] if name in probe.extra else default  # noqa: E731
+    extra = lambda name, default: probe.extra[name][i] if name in probe.extra else default
     return Iterate(
         start=int(start),
         iteration=k,
         accepted=bool(accepted),
         reason=reason,
-        K=float(theta[0]),
-        B=float(theta[1]),
+        variables=tuple(variables),
+        theta=tuple(float(a) for a in theta),
         speed=float(v[0]),
         floquet_max=float(v[1]),
         max_compression=float(v[2]),
@@ -100,12 +142,7 @@ def iterate_row(start, k, accepted, reason, theta, probe, i, g, plan, frac, err,
         step_length=float(extra("step_length", math.nan)),
         step_time=float(extra("step_time", math.nan)),
         newton_iterations=int(extra("newton_iterations", 0)),
-        dspeed_dK=float(j[0, 0]),
-        dspeed_dB=float(j[0, 1]),
-        dfloquet_dK=float(j[1, 0]),
-        dfloquet_dB=float(j[1, 1]),
-        dcompression_dK=float(j[2, 0]),
-        dcompression_dB=float(j[2, 1]),
+        gradients=tuple(tuple(float(a) for a in row) for row in j),
         z=tuple(float(a) for a in probe.z[i]),
     )
 
@@ -118,18 +155,19 @@ def active_constraints(
 ) -> list[str]:
     """Names of the constraints active at ``best``: ``stability`` / ``compression``
     where the normalised ``g`` is within ``tol`` of zero (0.01 x tol of floquet_max, of a
-    metre) and, given ``plan``, its multiplier is positive; and the bounds it sits on."""
+    metre) and, given ``plan``, its multiplier is positive; and the bounds it sits on
+    (``"K max"``, ``"KP1 min"``, ...; ``"B fixed"`` for a variable with min == max)."""
     names = []
     g = (best.g_stability, best.g_compression)
     for i, name in enumerate(CONSTRAINTS):
         near = g[i] >= -tol
         if near and (plan is None or plan.multipliers[i] > 0):
             names.append(name)
-    for j, var in enumerate(VARIABLES):
+    for j, var in enumerate(problem.variables):
         if not problem.free[j]:
             names.append(f"{var} fixed")
             continue
-        value = (best.K, best.B)[j]
+        value = best.value(var)
         if value <= problem.lower[j]:
             names.append(f"{var} min")
         elif value >= problem.upper[j]:
@@ -137,56 +175,86 @@ def active_constraints(
     return names
 
 
+def gradient_columns(variables=VARIABLES) -> list[str]:
+    """The gradient columns of history.csv: ``d<output>_d<variable>``, by output."""
+    return [f"d{label}_d{v}" for label in GRADIENT_LABELS for v in variables]
+
+
 def history_records(result: OptimisationResult) -> list[dict[str, Any]]:
-    """history.csv as records: one row per evaluated design of every start."""
+    """history.csv as records: one row per evaluated design of every start. Columns:
+    start, iteration, accepted, reason, one a variable (its name, SI units as in
+    :func:`history_units`), the gait and the optimiser's numbers, the gradient columns
+    (:func:`gradient_columns`) and z0 ... z5. For the default variables (K, B) these
+    are the columns of the (K, B) optimiser."""
     rows = []
     for it in result.history:
         rec = it._asdict()
-        z = rec.pop("z")
-        rec.update({f"z{i}": v for i, v in enumerate(z)})
-        rows.append(rec)
+        names, theta = rec.pop("variables"), rec.pop("theta")
+        grads, z = rec.pop("gradients"), rec.pop("z")
+        out = {k: rec.pop(k) for k in ("start", "iteration", "accepted", "reason")}
+        out.update(zip(names, theta))
+        out.update(rec)
+        out.update(zip(gradient_columns(names), (g for row in grads for g in row)))
+        out.update({f"z{i}": v for i, v in enumerate(z)})
+        rows.append(out)
     return rows
+
+
+def history_units(variables=VARIABLES) -> dict[str, str]:
+    """The SI units of history.csv's variable and gradient columns (``params.UNITS``)."""
+    out_units = dict(zip(GRADIENT_LABELS, ("m/s", "1", "m")))
+    units = {v: UNITS[v] for v in variables}
+    for label in GRADIENT_LABELS:
+        units.update({f"d{label}_d{v}": f"({out_units[label]})/({UNITS[v]})" for v in variables})
+    return units
 
 
 def _best_summary(result: OptimisationResult) -> dict[str, Any]:
     best = result.best
-    return {
-        "start": result.best_start,
-        "iteration": best.iteration,
-        "K": best.K,
-        "B": best.B,
-        "speed": best.speed,
-        "step_length": best.step_length,
-        "step_time": best.step_time,
-        "floquet_max": best.floquet_max,
-        "max_compression": best.max_compression,
-        "z": list(best.z),
-        "gradients": {
-            "speed": {"K": best.dspeed_dK, "B": best.dspeed_dB},
-            "floquet_max": {"K": best.dfloquet_dK, "B": best.dfloquet_dB},
-            "max_compression": {"K": best.dcompression_dK, "B": best.dcompression_dB},
-        },
-    }
+    names = best.variables
+    out = {"start": result.best_start, "iteration": best.iteration}
+    out.update(zip(names, best.theta))
+    out.update(
+        {
+            "speed": best.speed,
+            "step_length": best.step_length,
+            "step_time": best.step_time,
+            "floquet_max": best.floquet_max,
+            "max_compression": best.max_compression,
+            "z": list(best.z),
+            "gradients": {
+                o: dict(zip(names, row)) for o, row in zip(OBJECTIVE_OUTPUTS, best.gradients)
+            },
+        }
+    )
+    return out
 
 
 def _constraints_summary(result: OptimisationResult) -> dict[str, Any]:
     pb, best = result.problem, result.best
     return {
-        "stability": {"floquet_max": best.floquet_max, "limit": pb.margin,
-                      "slack": pb.margin - best.floquet_max},
-        "compression": {"max_compression": best.max_compression, "limit": pb.max_compression,
-                        "slack": pb.max_compression - best.max_compression},
+        "stability": {
+            "floquet_max": best.floquet_max,
+            "limit": pb.margin,
+            "slack": pb.margin - best.floquet_max,
+        },
+        "compression": {
+            "max_compression": best.max_compression,
+            "limit": pb.max_compression,
+            "slack": pb.max_compression - best.max_compression,
+        },
         "active": active_constraints(pb, best, result.best_plan),
-    }  # fmt: skip
+    }
 
 
 def _kkt_summary(result: OptimisationResult) -> dict[str, Any]:
     best, plan = result.best, result.best_plan
     grad = plan.projected_gradient
-    speed_grad = -np.array([best.dspeed_dK, best.dspeed_dB]) * result.problem.span
+    speed_grad = -np.array(best.gradients[0]) * result.problem.span
     scale = max(float(np.linalg.norm(speed_grad)), 1e-300)
+    names = plan_constraints(result.problem.variables)
     return {
-        "multipliers": {n: float(v) for n, v in zip(PLAN_CONSTRAINTS, plan.multipliers)},
+        "multipliers": {n: float(v) for n, v in zip(names, plan.multipliers)},
         "projected_gradient_box_units": [float(v) for v in grad],
         "relative_projected_gradient": float(np.linalg.norm(grad) / scale),
         "note": "grad(-speed) + sum of multipliers x constraint normals, box units "
@@ -194,39 +262,64 @@ def _kkt_summary(result: OptimisationResult) -> dict[str, Any]:
     }
 
 
+def start_key(name: str) -> str:
+    """result.json's key of a start's value of variable ``name``: ``K0``, ``B0``, and
+    ``KP1_0`` for a name that ends in a digit."""
+    return f"{name}_0" if name[-1].isdigit() else f"{name}0"
+
+
+def _start_summary(s: StartResult) -> dict[str, Any]:
+    out: dict[str, Any] = {"start": s.start}
+    out.update({start_key(v): x for v, x in zip(s.variables, s.theta0)})
+    out.update(
+        {
+            "status": s.status,
+            "evaluations": s.evaluations,
+            "accepted": s.accepted,
+            "rejected": s.rejected,
+            "best_speed": s.best.speed if s.best else None,
+        }
+    )
+    out.update({f"best_{v}": s.best.value(v) if s.best else None for v in s.variables})
+    return out
+
+
 def _iterations_summary(result: OptimisationResult) -> dict[str, Any]:
     return {
         "total_evaluations": len(result.history),
         "batched_calls": 1 + max((it.iteration for it in result.history), default=0),
-        "per_start": [
-            {
-                "start": s.start,
-                "K0": s.K0,
-                "B0": s.B0,
-                "status": s.status,
-                "evaluations": s.evaluations,
-                "accepted": s.accepted,
-                "rejected": s.rejected,
-                "best_speed": s.best.speed if s.best else None,
-                "best_K": s.best.K if s.best else None,
-                "best_B": s.best.B if s.best else None,
-            }
-            for s in result.per_start
-        ],
+        "per_start": [_start_summary(s) for s in result.per_start],
     }
 
 
 def _map_summary(g: GridResult, best: Iterate | None) -> dict[str, Any]:
     bf = g.best_feasible()
     compared = bf is not None and best is not None
+    best_feasible = None if bf is None else {g.axes[0]: bf[0], g.axes[1]: bf[1], "speed": bf[2]}
     return {
         "method": g.method,
-        "shape": [len(g.K), len(g.B)],
+        "shape": [len(g.first), len(g.second)],
         "feasible_points": int(np.sum(g.feasible)),
-        "best_feasible": None if bf is None else {"K": bf[0], "B": bf[1], "speed": bf[2]},
+        "best_feasible": best_feasible,
         "optimum_minus_best_feasible_speed": best.speed - bf[2] if compared else None,
         "optimum_beats_grid": best.speed >= bf[2] if compared else None,
+        "axes": list(g.axes),
+        "fixed": dict(g.fixed),
     }
+
+
+def _problem_summary(pb: DesignProblem) -> dict[str, Any]:
+    out: dict[str, Any] = {f"{n}_range": list(pb.ranges[n]) for n in ("K", "B") if n in pb.ranges}
+    out.update(
+        {
+            "margin": pb.margin,
+            "max_compression": pb.max_compression,
+            "variables": list(pb.variables),
+            "ranges": {n: list(r) for n, r in pb.ranges.items()},
+            "units": {n: UNITS[n] for n in pb.variables},
+        }
+    )
+    return out
 
 
 def summarise(
@@ -239,16 +332,8 @@ def summarise(
     the fresh re-evaluation and the comparison with the grids. ``reevaluation`` (from
     :func:`reevaluate`) is included as it is, with ``fresh_minus_optimiser_speed``
     added to it."""
-    pb, best = result.problem, result.best
-    out: dict[str, Any] = {
-        "problem": {
-            "K_range": list(pb.K_range),
-            "B_range": list(pb.B_range),
-            "margin": pb.margin,
-            "max_compression": pb.max_compression,
-        },
-        "found": best is not None,
-    }
+    best = result.best
+    out: dict[str, Any] = {"problem": _problem_summary(result.problem), "found": best is not None}
     if best is not None:
         out["best"] = _best_summary(result)
         out["constraints"] = _constraints_summary(result)

@@ -68,7 +68,7 @@ from inerjax.design_gaits import (
     gaits_summary,
     stage_gait_figures,
 )
-from inerjax.design_maps import GridResult, branch_map, grid_records, grid_search
+from inerjax.design_maps import GridResult, branch_map, grid_records, grid_search, map_axes
 from inerjax.gradient_projection import (
     OptimiserState,
     default_optimizer,
@@ -86,7 +86,7 @@ from inerjax.optimisation_result import (
     history_records,
     summarise,
 )
-from inerjax.params import PARAM_FIELDS
+from inerjax.params import PARAM_FIELDS, UNITS
 
 __all__ = [
     "ACCEPTED",
@@ -147,11 +147,15 @@ RUN_FILES = ("config.json", "result.json", "history.csv", "grid.csv", "branch_ma
 # -- re-evaluation ----------------------------------------------------------------------
 
 
-def reevaluate(problem: DesignProblem, probe: ProbeFn, K: float, B: float, z) -> dict[str, Any]:
-    """The design ``(K, B)`` solved afresh as ``find_gait(p)`` solves it (from the
-    paper's initial state) and, for comparison, warm from the optimiser's fixed point
-    ``z``: both gaits with their constraint values."""
-    theta = np.array([[K, B], [K, B]])
+def reevaluate(problem: DesignProblem, probe: ProbeFn, *design_and_z) -> dict[str, Any]:
+    """The design solved afresh as ``find_gait(p)`` solves it (from the paper's initial
+    state) and, for comparison, warm from the optimiser's fixed point ``z``: both gaits
+    with their constraint values. ``reevaluate(problem, probe, theta, z)`` with
+    ``theta`` (d,) the problem's variables, or ``reevaluate(problem, probe, K, B, z)``
+    for the (K, B) problem."""
+    *design, z = design_and_z
+    theta = np.asarray(design[0] if len(design) == 1 else design, float).reshape(-1)
+    theta = np.stack([theta, theta])
     guess = np.stack([np.zeros(6), np.asarray(z, float)])
     pr = probe(theta, guess, np.array([True, False]))
     out = {}
@@ -212,6 +216,13 @@ def optimisation_record(
     }
 
 
+def _design_text(best: Iterate) -> str:
+    """The design of ``best`` on one line: K in N/m and B in g for the (K, B) problem."""
+    if best.variables == VARIABLES:
+        return f"K = {best.K:.3f} N/m, B = {best.B * 1e3:.4f} g"
+    return ", ".join(f"{n} = {v:.6g} {UNITS[n]}" for n, v in zip(best.variables, best.theta))
+
+
 def iteration_message(k: int, steps: int, rows: list[Iterate], best: Iterate | None) -> str:
     """The progress line of iteration ``k`` (0: the starts) of ``steps``: the best
     feasible design so far, and how many of the trials were accepted and why not."""
@@ -223,8 +234,7 @@ def iteration_message(k: int, steps: int, rows: list[Iterate], best: Iterate | N
     rejected = ", ".join(f"{n} {why}" for why, n in reasons.items()) or "none"
     head = "starts" if k == 0 else f"iteration {k}/{steps}"
     best_text = (
-        f"best feasible {best.speed:.5f} m/s at K = {best.K:.3f} N/m, B = {best.B * 1e3:.4f} g "
-        f"(start {best.start})"
+        f"best feasible {best.speed:.5f} m/s at {_design_text(best)} (start {best.start})"
         if best is not None
         else "no feasible design yet"
     )
@@ -238,12 +248,17 @@ def _references(problem, probe, result, settings, grid_points, map_points, repor
     reevaluation = grid = branch = None
     if best is not None:
         t = time.perf_counter()
-        reevaluation = reevaluate(problem, probe, best.K, best.B, best.z)
+        reevaluation = reevaluate(problem, probe, best.theta, best.z)
         timing["reevaluation"] = time.perf_counter() - t
+    if map_axes(problem) is None:  # one variable: no map (result.json's maps_skipped)
+        grid_points = map_points = 0
+    # More than two variables: the maps are over the first two, the others held at the
+    # optimum (at the first start without one).
+    at = result.starts[0] if best is None else best.theta
     if grid_points:
         t = time.perf_counter()
         report("grid", f"solving the {grid_points}x{grid_points} comparison grid ...")
-        grid = grid_search(problem, probe, grid_points, grid_points)
+        grid = grid_search(problem, probe, grid_points, grid_points, at=at)
         timing["grid"] = time.perf_counter() - t
     if map_points and best is not None:
         t = time.perf_counter()
@@ -251,7 +266,7 @@ def _references(problem, probe, result, settings, grid_points, map_points, repor
         branch = branch_map(
             problem,
             probe,
-            [best.K, best.B],
+            best.theta,
             best.z,
             map_points,
             map_points,
@@ -319,7 +334,7 @@ def _compared_gaits(problem, result, trajectories: bool, timing) -> dict[str, De
     """:func:`design_gaits` for the optimum (if any) and the paper design, timed."""
     t = time.perf_counter()
     best = result.best
-    optimum = None if best is None else (best.K, best.B, best.z)
+    optimum = None if best is None else (dict(zip(best.variables, best.theta)), best.z)
     gaits = design_gaits(problem, optimum, trajectories=trajectories)
     timing["gaits"] = time.perf_counter() - t
     return gaits
@@ -384,6 +399,8 @@ def run_optimisation(
     timing = {"optimise": time.perf_counter() - t0}
     refs = _references(problem, probe, result, settings, grid_points, map_points, report, timing)
     summary = summarise(result, grid=refs[1], reevaluation=refs[0], branch=refs[2])
+    if map_axes(problem) is None and (grid_points or map_points):
+        summary["maps_skipped"] = f"a map needs two variables; the problem has {problem.variables}"
     drawn = _compared_gaits(problem, result, folder is not None, timing) if gaits else None
     summary.update(gaits_summary(drawn) if drawn is not None else {})
     timing["total"] = time.perf_counter() - t0
