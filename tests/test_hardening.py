@@ -523,7 +523,7 @@ def test_negative_numbers_parse_as_values():
         (["simulate", "--no-write", "--K", "-inf"], "K must be finite, got -inf"),
         (["simulate", "--no-write", "--B", "-1e-3"], "B must be >= 0, got -0.001"),
         (["sweep", "--no-write", "--K", "1500", "-inf", "--B", "0"], "K must be finite"),
-        (["optimise", "--no-write", "--K-range", "-inf", "1500"], "K_range must be finite"),
+        (["optimise", "--no-write", "--K-range", "-inf", "1500"], "--K-range must be finite"),
     ],
 )
 def test_negative_infinity_is_refused_as_a_bad_value(argv, message, capsys):

@@ -352,9 +352,12 @@ def test_cli_with_other_starts_reuses_the_one_program(small_result, capsys):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--K-range", "1600", "1500"], "K_range"),
-        (["--margin", "1.2"], "margin"),
-        (["--K0", "1300"], "outside"),
+        (["--K-range", "1600", "1500"], "--K-range must be finite with min <= max"),
+        (["--margin", "1.2"], "--margin must be in (0, 1]"),
+        (["--K0", "1300"], "the start (--K0 or --K): K = 1300 N/m is outside"),
+        (["--vars", "K", "KP9"], "--vars: variable 'KP9' is not a float Params leaf"),
+        (["--vars", "KP1", "--range", "KP1", "2", "1"], "--range KP1 must be finite"),
+        (["--vars", "m2"], "give --range m2 LO HI"),
         (["--grid", "1"], "--grid"),
     ],
 )

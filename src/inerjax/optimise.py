@@ -277,6 +277,12 @@ def _references(problem, probe, result, settings, grid_points, map_points, repor
     return reevaluation, grid, branch
 
 
+def draws_paths(problem: DesignProblem) -> bool:
+    """paths.png is drawn over the (K, B) plane: where K and B are the first two
+    variables (the maps' axes); otherwise it is left out (result.json says so)."""
+    return tuple(problem.variables[:2]) == ("K", "B")
+
+
 def _stage_files(run: rundir.RunFolder, config: dict[str, Any], out: OptimisationRun) -> None:
     from inerjax import plots  # matplotlib only when figures are drawn
 
@@ -289,9 +295,11 @@ def _stage_files(run: rundir.RunFolder, config: dict[str, Any], out: Optimisatio
         run.csv("grid.csv", *rundir.records_table(grid_records(grid)))
     if branch is not None:
         run.csv("branch_map.csv", *rundir.records_table(grid_records(branch)))
-    run.write_with(
-        "paths.png", lambda p: plots.plot_optimisation_paths(result, p, branch=branch, grid=grid)
-    )
+    if draws_paths(result.problem):
+        run.write_with(
+            "paths.png",
+            lambda p: plots.plot_optimisation_paths(result, p, branch=branch, grid=grid),
+        )
     run.write_with("progress.png", lambda p: plots.plot_optimisation_progress(result, p))
     if _draws_gaits(out):
         stage_gait_figures(run, out.gaits, result.problem.margin)
@@ -310,7 +318,7 @@ def _save(folder: rundir.RunFolder | None, config: dict[str, Any], out: Optimisa
     expected = ["config.json", "result.json", "history.csv"]
     expected += ["grid.csv"] if out.grid is not None else []
     expected += ["branch_map.csv"] if out.branch is not None else []
-    expected += list(FIGURES)
+    expected += [f for f in FIGURES if f != "paths.png" or draws_paths(out.result.problem)]
     expected += list(GAIT_FIGURES) if _draws_gaits(out) else []
     try:
         return folder.save(lambda run: _stage_files(run, config, out), expected), None
@@ -401,6 +409,8 @@ def run_optimisation(
     summary = summarise(result, grid=refs[1], reevaluation=refs[0], branch=refs[2])
     if map_axes(problem) is None and (grid_points or map_points):
         summary["maps_skipped"] = f"a map needs two variables; the problem has {problem.variables}"
+    if not draws_paths(problem):
+        summary["paths_png"] = "not drawn: it is drawn over (K, B) as the first two variables"
     drawn = _compared_gaits(problem, result, folder is not None, timing) if gaits else None
     summary.update(gaits_summary(drawn) if drawn is not None else {})
     timing["total"] = time.perf_counter() - t0

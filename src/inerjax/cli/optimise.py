@@ -4,7 +4,9 @@ stability and compression limits."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -12,7 +14,8 @@ from typing import Any
 from inerjax import budget
 from inerjax import optimise as opt
 from inerjax.cli import common
-from inerjax.params import PAPER_VALUES
+from inerjax.design import DEFAULT_RANGES
+from inerjax.params import UNITS
 
 
 def add_parser(subparsers) -> None:
@@ -51,34 +54,51 @@ def add_parser(subparsers) -> None:
     common.add_output_options(parser, "runs/optimise")
     common.add_force_option(parser)
     parser.add_argument(
+        "--vars",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="the design variables, any float Params leaves (default: K B), e.g. "
+        "--vars K B KP1 KD1 KP2 KD2; each starts at its --NAME value (the paper's by default)",
+    )
+    parser.add_argument(
+        "--range",
+        nargs=3,
+        action="append",
+        default=None,
+        metavar=("NAME", "LO", "HI"),
+        help="the box of a variable, in its units (repeatable); defaults: "
+        + ", ".join(f"{n} {lo:g} {hi:g} {UNITS[n]}" for n, (lo, hi) in DEFAULT_RANGES.items()),
+    )
+    parser.add_argument(
         "--K0",
         type=float,
-        default=PAPER_VALUES["K"],
+        default=None,
         metavar="K",
-        help="start: spring constant [N/m] (default: 1500)",
+        help="start: spring constant [N/m] (default: --K, 1500)",
     )
     parser.add_argument(
         "--B0",
         type=float,
-        default=PAPER_VALUES["B"],
+        default=None,
         metavar="B",
-        help="start: inertance [kg] (default: 0)",
+        help="start: inertance [kg] (default: --B, 0)",
     )
     parser.add_argument(
         "--K-range",
         type=float,
         nargs=2,
-        default=(1400.0, 1800.0),
+        default=None,
         metavar=("MIN", "MAX"),
-        help="K bounds [N/m] (default: 1400 1800)",
+        help="K bounds [N/m], the same as --range K MIN MAX (default: 1400 1800)",
     )
     parser.add_argument(
         "--B-range",
         type=float,
         nargs=2,
-        default=(0.0, 0.006),
+        default=None,
         metavar=("MIN", "MAX"),
-        help="B bounds [kg] (default: 0 0.006)",
+        help="B bounds [kg], the same as --range B MIN MAX (default: 0 0.006)",
     )
     parser.add_argument(
         "--margin",
@@ -122,8 +142,8 @@ def add_parser(subparsers) -> None:
         help="N x N continuation map of the optimum's branch for paths.png; "
         "0 for none (default: 13)",
     )
-    common.add_param_options(parser, exclude=("K", "B"))
-    parser.set_defaults(handler=run, K=None, B=None)
+    common.add_param_options(parser)
+    parser.set_defaults(handler=run)
 
 
 def _progress(info: dict[str, Any]) -> None:
@@ -153,14 +173,29 @@ def _print_gaits(summary: dict[str, Any]) -> None:
         )
 
 
+def _design_text(best: dict[str, Any], variables) -> str:
+    """"K = 1611.0618 N/m, B = 0.006 kg (6.0000 g)" for the default variables; every
+    variable with its unit otherwise."""
+    if tuple(variables) == ("K", "B"):
+        return f"K = {best['K']:.4f} N/m, B = {best['B']:.6g} kg ({best['B'] * 1e3:.4f} g)"
+    return ", ".join(f"{n} = {best[n]:.6g} {UNITS[n]}" for n in variables)
+
+
+def _map_point(bf: dict[str, Any]) -> str:
+    names = [k for k in bf if k != "speed"]
+    if names == ["K", "B"]:
+        return f"K = {bf['K']:g}, B = {bf['B'] * 1e3:.4g} g"
+    return ", ".join(f"{n} = {bf[n]:g}" for n in names)
+
+
 def _print_optimise(summary: dict[str, Any], written: list[str], out: Path) -> None:
     if not summary["found"]:
         print("optimise: no feasible design found (see history.csv for why each start failed)")
     else:
         b, c = summary["best"], summary["constraints"]
         print(
-            f"optimise: best design K = {b['K']:.4f} N/m, B = {b['B']:.6g} kg "
-            f"({b['B'] * 1e3:.4f} g): speed {b['speed']:.5f} m/s, step length "
+            f"optimise: best design {_design_text(b, summary['problem']['variables'])}: "
+            f"speed {b['speed']:.5f} m/s, step length "
             f"{b['step_length']:.4f} m, step time {b['step_time']:.4f} s"
         )
         print(
@@ -189,11 +224,58 @@ def _print_optimise(summary: dict[str, Any], written: list[str], out: Path) -> N
         else:
             print(
                 f"  {label} {g['shape'][0]}x{g['shape'][1]}: {g['feasible_points']} feasible, "
-                f"best {bf['speed']:.5f} m/s at K = {bf['K']:g}, B = {bf['B'] * 1e3:.4g} g; "
+                f"best {bf['speed']:.5f} m/s at {_map_point(bf)}; "
                 f"optimum is {g['optimum_minus_best_feasible_speed']:+.5f} m/s faster"
             )
     if written:
         print(f"wrote {out}/: {' '.join(written)}")
+
+
+#: The library's names in its errors, and the options that set them.
+_OPTION_NAMES = (
+    (re.compile(r"\b([KB])_range\b"), r"--\1-range"),
+    (re.compile(r"\brange of (\w+)"), r"--range \1"),
+    (re.compile(r"ranges\['(\w+)'\]"), r"--range \1 LO HI"),
+    (re.compile(r"^(variable|the design needs)"), r"--vars: \1"),
+    (re.compile(r"^max_compression\b"), "--max-compression"),
+    (re.compile(r"^margin\b"), "--margin"),
+    (re.compile(r"^the start: (\w+) ="), lambda m: f"the start ({_start_option(m[1])}): {m[1]} ="),
+)
+
+
+def _start_option(name: str) -> str:
+    return f"--{name}0 or --{name}" if name in ("K", "B") else f"--{name}"
+
+
+@contextlib.contextmanager
+def _named_options():
+    """A ValueError of the design problem, said with the options' names."""
+    try:
+        yield
+    except ValueError as err:
+        message = str(err)
+        for pattern, option in _OPTION_NAMES:
+            message = pattern.sub(option, message)
+        raise ValueError(message) from None
+
+
+def _problem(args: argparse.Namespace) -> opt.DesignProblem:
+    ranges = {}
+    for name, lo, hi in args.range or []:
+        try:
+            ranges[name] = (float(lo), float(hi))
+        except ValueError:
+            raise ValueError(f"--range {name} needs two numbers LO HI, got {lo!r} {hi!r}") from None
+    with _named_options():
+        return opt.DesignProblem(
+            variables=tuple(args.vars) if args.vars else opt.VARIABLES,
+            ranges=ranges,
+            K_range=None if args.K_range is None else tuple(args.K_range),
+            B_range=None if args.B_range is None else tuple(args.B_range),
+            margin=args.margin,
+            max_compression=args.max_compression,
+            base=common.params_from_args(args),
+        )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -201,17 +283,12 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--grid and --map must be >= 0")
     if args.grid == 1 or args.map == 1:
         raise ValueError("--grid and --map need at least 2 points per axis (or 0 for none)")
-    problem = opt.DesignProblem(
-        K_range=tuple(args.K_range),
-        B_range=tuple(args.B_range),
-        margin=args.margin,
-        max_compression=args.max_compression,
-        base=common.params_from_args(args),
-    )
+    problem = _problem(args)
     # Refused before the starts are built; the estimate printed once they are valid.
     estimate = budget.optimise_estimate(args.starts, args.steps, args.grid, args.map)
     budget.check("optimise", estimate, args.force, quiet=True)
-    starts = opt.default_starts(problem, args.starts, args.K0, args.B0)
+    with _named_options():
+        starts = opt.default_starts(problem, args.starts, args.K0, args.B0)
     budget.check("optimise", estimate, args.force)
     # checked before computing
     folder = common.run_folder(args, (*opt.RUN_FILES, *opt.GAIT_FIGURES))
