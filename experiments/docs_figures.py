@@ -59,7 +59,17 @@ RUNS = {
     ),
     "optimise": (
         lambda out: cli.main(["optimise", "--out", str(out)]),
-        {"paths.png": "optimise_paths.png", "progress.png": "optimise_progress.png"},
+        {
+            "paths.png": "optimise_paths.png",
+            "progress.png": "optimise_progress.png",
+            "gait_comparison.png": "optimise_gait_comparison.png",
+        },
+    ),
+    "gait": (
+        lambda out: cli.main(
+            ["gait", "--K", "1611.062", "--B", "0.006", "--margin", "0.99", "--out", str(out)]
+        ),
+        {"trajectory.png": "gait_trajectory.png", "floquet.png": "gait_floquet.png"},
     ),
 }
 

@@ -190,29 +190,9 @@ _UNSTABLE_DOT = dict(
 )
 
 
-def plot_sweep_map(
-    result, path: str | Path, quantity: str = "speed", title: str | None = None
-) -> Path:
-    """A map of ``quantity`` over (B, K), blank where no gait of the branch exists,
-    with the stability boundary (boundary.csv; squares at folds, stars at period
-    doublings) and the branch ends (crosses) drawn on it, and the unstable gaits
-    dotted. Writes a PNG."""
-    K = np.asarray(result.K, float)
-    order = np.argsort(K)
-    K = K[order]
-    B = np.asarray(result.B, float) * figure.GRAMS
-    on = np.asarray(result.status == "converged")[order]
-    v = np.where(on, np.asarray(result.values[quantity], float)[order], np.nan)
-    unstable = on & ~np.asarray(result.values["stable"], bool)[order]
-    fig = figure.new_figure((7.0, 5.0))
-    ax = fig.add_subplot()
-    mesh = ax.pcolormesh(B, K, np.ma.masked_invalid(v), shading="nearest", cmap="viridis")
-    fig.colorbar(mesh, ax=ax, label=SWEEP_LABELS.get(quantity, quantity))
-    bb, kk = np.meshgrid(B, K)
-    # Where the branch has no gait the axes show through, in the legend's grey.
-    ax.set_facecolor(_NO_GAIT)
-    ax.plot(bb[unstable], kk[unstable], **_UNSTABLE_DOT)
-    rows = [result.boundary[i] for i in order]
+def _draw_map_boundary(ax, rows: list[dict], K: np.ndarray) -> None:
+    """The stability boundary of each K line (squares at folds, stars at period
+    doublings, diamonds otherwise) and the branch ends (crosses)."""
     b_star = np.array([_boundary_value(r, "B_boundary") for r in rows]) * figure.GRAMS
     kinds = [str(r.get("boundary_kind", "")) for r in rows]
     fold = np.array([k.startswith("fold") for k in kinds])
@@ -253,6 +233,31 @@ def plot_sweep_map(
         ax.plot(
             end[ends], K[ends], "x", color="C3", markersize=7, markeredgewidth=2, label="branch end"
         )
+
+
+def plot_sweep_map(
+    result, path: str | Path, quantity: str = "speed", title: str | None = None
+) -> Path:
+    """A map of ``quantity`` over (B, K), blank where no gait of the branch exists,
+    with the stability boundary (boundary.csv; squares at folds, stars at period
+    doublings) and the branch ends (crosses) drawn on it, and the unstable gaits
+    dotted. Writes a PNG."""
+    K = np.asarray(result.K, float)
+    order = np.argsort(K)
+    K = K[order]
+    B = np.asarray(result.B, float) * figure.GRAMS
+    on = np.asarray(result.status == "converged")[order]
+    v = np.where(on, np.asarray(result.values[quantity], float)[order], np.nan)
+    unstable = on & ~np.asarray(result.values["stable"], bool)[order]
+    fig = figure.new_figure((7.0, 5.0))
+    ax = fig.add_subplot()
+    mesh = ax.pcolormesh(B, K, np.ma.masked_invalid(v), shading="nearest", cmap="viridis")
+    fig.colorbar(mesh, ax=ax, label=SWEEP_LABELS.get(quantity, quantity))
+    bb, kk = np.meshgrid(B, K)
+    # Where the branch has no gait the axes show through, in the legend's grey.
+    ax.set_facecolor(_NO_GAIT)
+    ax.plot(bb[unstable], kk[unstable], **_UNSTABLE_DOT)
+    _draw_map_boundary(ax, [result.boundary[i] for i in order], K)
     handles, _ = ax.get_legend_handles_labels()
     if unstable.any():
         handles.append(Line2D([], [], label="unstable gait", **_UNSTABLE_DOT))
