@@ -5,14 +5,16 @@ canvas (:mod:`inerjax.plots.figure`), so importing or calling this package never
 changes the user's matplotlib backend or opens a window. One module a subject, ordered
 like the paper: ``translational`` (Section IV), ``running`` (a step, the speed per step,
 the animation), ``gait`` (the periodic gait and its Floquet multipliers), ``sweep``
-(Section V's sweeps and the stability boundary), ``optimise`` (design optimisation).
+(Section V's sweeps and the stability boundary), ``optimise`` and ``progress`` (design
+optimisation).
 """
 
 from __future__ import annotations
 
 from inerjax.plots.figure import DPI
 from inerjax.plots.gait import plot_floquet, plot_gait_comparison, repeat_step
-from inerjax.plots.optimise import plot_optimisation_paths, plot_optimisation_progress
+from inerjax.plots.optimise import plot_optimisation_paths
+from inerjax.plots.progress import plot_optimisation_progress
 from inerjax.plots.running import animate_steps, plot_speed, plot_step_trajectory
 from inerjax.plots.sweep import (
     PAPER_SWEEP_FIGURES,

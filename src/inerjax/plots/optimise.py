@@ -1,4 +1,9 @@
-"""Design optimisation: the paths over the speed map, the progress of each start."""
+"""Design optimisation, the paths over the speed map (paths.png): the branch map
+interpolated between its nodes (:func:`branch_surface`) with its stability boundary
+and margin, the grid, every start's iterates and the optimum; and what both of the
+optimisation's figures read from the history (:func:`start_color`,
+:func:`step_events`). The progress of each start (progress.png):
+:mod:`inerjax.plots.progress`."""
 
 from __future__ import annotations
 
@@ -8,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
-from matplotlib.ticker import MaxNLocator
+from matplotlib.patheffects import withStroke
 
 from inerjax.plots import figure
 
@@ -128,13 +133,92 @@ def branch_surface(branch, refine: int | None = None) -> BranchSurface:
     return BranchSurface(K_fine, B_fine, fields[1], fields[0], filled, bridged)
 
 
+def _draw_contours(ax, KK, BB, f, margin: float) -> list:
+    """The stability boundary ``floquet_max = 1`` and the margin as contours of the
+    interpolated ``f``, each where it crosses the map; their legend handles."""
+    handles = []
+    outline = [withStroke(linewidth=3.2, foreground="w")]
+    if np.any(f >= 1.0) and np.any(f < 1.0):
+        ax.contour(KK, BB, f, levels=[1.0], colors="k", linewidths=1.6)
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color="k",
+                linewidth=1.6,
+                label="stability boundary, floquet_max = 1 (extrapolated between map nodes)",
+            )
+        )
+    if np.any(f >= margin) and np.any(f < margin):
+        ax.contour(
+            KK, BB, f, levels=[margin], colors=_MARGIN_COLOR, linestyles="--", linewidths=1.8
+        ).set(path_effects=outline)
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color=_MARGIN_COLOR,
+                linestyle="--",
+                linewidth=1.8,
+                path_effects=outline,
+                label=f"margin, floquet_max = {margin:g} (interpolated)",
+            )
+        )
+    return handles
+
+
+def _draw_bridged(ax, branch, bridged) -> list:
+    """The map's nodes off the branch between stable nodes, as open diamonds; their
+    legend handle (none without such nodes)."""
+    if not bridged.any():
+        return []
+    kb, bb = np.nonzero(bridged)
+    ax.plot(
+        branch.K[kb],
+        branch.B[bb] * figure.GRAMS,
+        "D",
+        markersize=5,
+        markerfacecolor="none",
+        markeredgecolor="w",
+        markeredgewidth=1.2,
+    )
+    return [
+        Line2D(
+            [],
+            [],
+            color="0.3",
+            marker="D",
+            markerfacecolor="none",
+            linestyle="",
+            markersize=5,
+            label="map node off the branch between stable nodes (interpolated)",
+        )
+    ]
+
+
+def _draw_surface(ax, branch, margin: float):
+    """A map of at least 2 x 2 nodes: the speed of :func:`branch_surface` where its
+    floquet_max is below 1, the contours and the bridged nodes; ``(mesh, handles)``."""
+    s = branch_surface(branch)
+    KK, BB = np.meshgrid(s.K, s.B * figure.GRAMS, indexing="ij")
+    with np.errstate(invalid="ignore"):
+        stable = s.floquet_max < 1.0
+    mesh = ax.pcolormesh(
+        KK,
+        BB,
+        np.ma.masked_where(~stable, s.speed),
+        shading="nearest",
+        cmap="viridis",
+        rasterized=True,
+    )
+    handles = _draw_contours(ax, KK, BB, np.ma.masked_invalid(s.floquet_max), margin)
+    return mesh, handles + _draw_bridged(ax, branch, s.bridged)
+
+
 def _draw_branch(fig, ax, branch, margin: float) -> list:
     """The branch map under the paths: its speed where the map's (interpolated)
     floquet_max is below 1, the stability boundary and the margin as contours; the
     legend handles."""
-    from matplotlib.patheffects import withStroke
-
-    handles = []
     # Grey where the map has no stable gait; the padding around the map stays white.
     K, B = branch.K, branch.B * figure.GRAMS
     ax.add_patch(
@@ -148,70 +232,9 @@ def _draw_branch(fig, ax, branch, margin: float) -> list:
         mesh = ax.pcolormesh(
             KK, BB, np.ma.masked_invalid(branch.speed), shading="nearest", cmap="viridis"
         )
+        handles = []
     else:
-        s = branch_surface(branch)
-        KK, BB = np.meshgrid(s.K, s.B * figure.GRAMS, indexing="ij")
-        with np.errstate(invalid="ignore"):
-            stable = s.floquet_max < 1.0
-        mesh = ax.pcolormesh(
-            KK,
-            BB,
-            np.ma.masked_where(~stable, s.speed),
-            shading="nearest",
-            cmap="viridis",
-            rasterized=True,
-        )
-        f = np.ma.masked_invalid(s.floquet_max)
-        outline = [withStroke(linewidth=3.2, foreground="w")]
-        if np.any(f >= 1.0) and np.any(f < 1.0):
-            ax.contour(KK, BB, f, levels=[1.0], colors="k", linewidths=1.6)
-            handles.append(
-                Line2D(
-                    [],
-                    [],
-                    color="k",
-                    linewidth=1.6,
-                    label="stability boundary, floquet_max = 1 (extrapolated between map nodes)",
-                )
-            )
-        if np.any(f >= margin) and np.any(f < margin):
-            ax.contour(
-                KK, BB, f, levels=[margin], colors=_MARGIN_COLOR, linestyles="--", linewidths=1.8
-            ).set(path_effects=outline)
-            handles.append(
-                Line2D(
-                    [],
-                    [],
-                    color=_MARGIN_COLOR,
-                    linestyle="--",
-                    linewidth=1.8,
-                    path_effects=outline,
-                    label=f"margin, floquet_max = {margin:g} (interpolated)",
-                )
-            )
-        if s.bridged.any():
-            kb, bb = np.nonzero(s.bridged)
-            ax.plot(
-                branch.K[kb],
-                branch.B[bb] * figure.GRAMS,
-                "D",
-                markersize=5,
-                markerfacecolor="none",
-                markeredgecolor="w",
-                markeredgewidth=1.2,
-            )
-            handles.append(
-                Line2D(
-                    [],
-                    [],
-                    color="0.3",
-                    marker="D",
-                    markerfacecolor="none",
-                    linestyle="",
-                    markersize=5,
-                    label="map node off the branch between stable nodes (interpolated)",
-                )
-            )
+        mesh, handles = _draw_surface(ax, branch, margin)
     fig.colorbar(mesh, ax=ax, label="speed of the stable branch's gait [m/s]", shrink=0.8)
     handles.append(
         Patch(
@@ -221,6 +244,137 @@ def _draw_branch(fig, ax, branch, margin: float) -> list:
         )
     )
     return handles
+
+
+def _draw_grid(ax, grid) -> list:
+    """The fresh grid's points (feasible black, the others grey) and its best feasible
+    point as a red square; the legend handles."""
+    KK, BB = np.meshgrid(grid.K, grid.B * figure.GRAMS, indexing="ij")
+    f = grid.feasible
+    ax.plot(KK[f], BB[f], ".", color="k", markersize=5)
+    ax.plot(KK[~f], BB[~f], ".", color="0.55", markersize=3)
+    handles = [
+        Line2D(
+            [],
+            [],
+            color="k",
+            marker=".",
+            linestyle="",
+            label="grid solved from the paper's initial state: feasible (grey: not)",
+        )
+    ]
+    bf = grid.best_feasible()
+    if bf is None:
+        return handles
+    ax.plot(
+        bf[0],
+        bf[1] * figure.GRAMS,
+        "s",
+        markerfacecolor="none",
+        markeredgecolor="C3",
+        markersize=10,
+        markeredgewidth=1.8,
+    )
+    handles.append(
+        Line2D(
+            [],
+            [],
+            color="C3",
+            marker="s",
+            linestyle="",
+            markerfacecolor="none",
+            markeredgewidth=1.8,
+            label=f"best feasible grid point: {bf[2]:.3f} m/s",
+        )
+    )
+    return handles
+
+
+def _draw_path(ax, s, rows) -> Line2D:
+    """One start ``s`` (a per-start summary) and its history ``rows``: the start as an
+    open circle, the accepted iterates joined, the rejected trials as crosses; its
+    legend handle."""
+    acc = [r for r in rows if r.accepted]
+    rej = [r for r in rows if not r.accepted]
+    color = start_color(s.start)
+    ax.plot(
+        s.K0,
+        s.B0 * figure.GRAMS,
+        "o",
+        markerfacecolor="none",
+        markeredgecolor=color,
+        markersize=9,
+        markeredgewidth=1.6,
+    )
+    if acc:
+        ax.plot(
+            [r.K for r in acc],
+            [r.B * figure.GRAMS for r in acc],
+            "-o",
+            color=color,
+            markersize=2.5,
+            linewidth=1.2,
+        )
+    if rej:
+        ax.plot(
+            [r.K for r in rej],
+            [r.B * figure.GRAMS for r in rej],
+            "x",
+            color=color,
+            markersize=6,
+            markeredgewidth=1.4,
+        )
+    return Line2D(
+        [],
+        [],
+        color=color,
+        marker="o",
+        markersize=3,
+        label=f"start {s.start} ({s.status}, {s.evaluations} evaluations)",
+    )
+
+
+def _draw_best(ax, best) -> list:
+    """The optimum as a gold star; its legend handle (none without an optimum)."""
+    if best is None:
+        return []
+    ax.plot(best.K, best.B * figure.GRAMS, "*", color="gold", markeredgecolor="k", markersize=18)
+    return [
+        Line2D(
+            [],
+            [],
+            color="gold",
+            marker="*",
+            markeredgecolor="k",
+            linestyle="",
+            markersize=12,
+            label=f"optimum: {best.speed:.3f} m/s, K = {best.K:.1f} N/m, "
+            f"B = {best.B * figure.GRAMS:.2f} g",
+        )
+    ]
+
+
+def _set_design_axes(ax, pb) -> None:
+    """The problem's box of ``(K, B)`` with 2% padding, and the axis labels."""
+    pad_K = 0.02 * max(pb.K_range[1] - pb.K_range[0], 1.0)
+    pad_B = 0.02 * max(pb.B_range[1] - pb.B_range[0], 1e-6) * figure.GRAMS
+    ax.set_xlim(pb.K_range[0] - pad_K, pb.K_range[1] + pad_K)
+    ax.set_ylim(pb.B_range[0] * figure.GRAMS - pad_B, pb.B_range[1] * figure.GRAMS + pad_B)
+    ax.set_xlabel("spring constant $K$ [N/m]")
+    ax.set_ylabel(figure.B_LABEL)
+
+
+def legend_below(fig, handles: list) -> None:
+    """The figure's legend in two columns under its axes (both optimisation figures)."""
+    fig.legend(
+        handles=handles,
+        loc="outside lower center",
+        ncols=2,
+        fontsize="small",
+        frameon=True,
+        framealpha=1.0,
+        edgecolor="0.7",
+    )
 
 
 def plot_optimisation_paths(
@@ -244,134 +398,29 @@ def plot_optimisation_paths(
     if branch is not None and np.any(np.isfinite(branch.speed)):
         handles += _draw_branch(fig, ax, branch, pb.margin)
     if grid is not None:
-        KK, BB = np.meshgrid(grid.K, grid.B * figure.GRAMS, indexing="ij")
-        f = grid.feasible
-        ax.plot(KK[f], BB[f], ".", color="k", markersize=5)
-        ax.plot(KK[~f], BB[~f], ".", color="0.55", markersize=3)
-        handles.append(
-            Line2D(
-                [],
-                [],
-                color="k",
-                marker=".",
-                linestyle="",
-                label="grid solved from the paper's initial state: feasible (grey: not)",
-            )
-        )
-        bf = grid.best_feasible()
-        if bf is not None:
-            ax.plot(
-                bf[0],
-                bf[1] * figure.GRAMS,
-                "s",
-                markerfacecolor="none",
-                markeredgecolor="C3",
-                markersize=10,
-                markeredgewidth=1.8,
-            )
-            handles.append(
-                Line2D(
-                    [],
-                    [],
-                    color="C3",
-                    marker="s",
-                    linestyle="",
-                    markerfacecolor="none",
-                    markeredgewidth=1.8,
-                    label=f"best feasible grid point: {bf[2]:.3f} m/s",
-                )
-            )
+        handles += _draw_grid(ax, grid)
     for s in result.per_start:
-        rows = [r for r in result.history if r.start == s.start]
-        acc = [r for r in rows if r.accepted]
-        rej = [r for r in rows if not r.accepted]
-        color = _start_color(s.start)
-        ax.plot(
-            s.K0,
-            s.B0 * figure.GRAMS,
-            "o",
-            markerfacecolor="none",
-            markeredgecolor=color,
-            markersize=9,
-            markeredgewidth=1.6,
-        )
-        if acc:
-            ax.plot(
-                [r.K for r in acc],
-                [r.B * figure.GRAMS for r in acc],
-                "-o",
-                color=color,
-                markersize=2.5,
-                linewidth=1.2,
-            )
-        if rej:
-            ax.plot(
-                [r.K for r in rej],
-                [r.B * figure.GRAMS for r in rej],
-                "x",
-                color=color,
-                markersize=6,
-                markeredgewidth=1.4,
-            )
-        handles.append(
-            Line2D(
-                [],
-                [],
-                color=color,
-                marker="o",
-                markersize=3,
-                label=f"start {s.start} ({s.status}, {s.evaluations} evaluations)",
-            )
-        )
-    best = result.best
-    if best is not None:
-        ax.plot(
-            best.K, best.B * figure.GRAMS, "*", color="gold", markeredgecolor="k", markersize=18
-        )
-        handles.append(
-            Line2D(
-                [],
-                [],
-                color="gold",
-                marker="*",
-                markeredgecolor="k",
-                linestyle="",
-                markersize=12,
-                label=f"optimum: {best.speed:.3f} m/s, K = {best.K:.1f} N/m, "
-                f"B = {best.B * figure.GRAMS:.2f} g",
-            )
-        )
+        handles.append(_draw_path(ax, s, [r for r in result.history if r.start == s.start]))
+    handles += _draw_best(ax, result.best)
     handles += [
         Line2D(
             [], [], color="0.3", marker="o", markerfacecolor="none", linestyle="", label="start"
         ),
         Line2D([], [], color="0.3", marker="x", linestyle="", label="rejected trial"),
     ]
-    pad_K = 0.02 * max(pb.K_range[1] - pb.K_range[0], 1.0)
-    pad_B = 0.02 * max(pb.B_range[1] - pb.B_range[0], 1e-6) * figure.GRAMS
-    ax.set_xlim(pb.K_range[0] - pad_K, pb.K_range[1] + pad_K)
-    ax.set_ylim(pb.B_range[0] * figure.GRAMS - pad_B, pb.B_range[1] * figure.GRAMS + pad_B)
-    ax.set_xlabel("spring constant $K$ [N/m]")
-    ax.set_ylabel(figure.B_LABEL)
-    fig.legend(
-        handles=handles,
-        loc="outside lower center",
-        ncols=2,
-        fontsize="small",
-        frameon=True,
-        framealpha=1.0,
-        edgecolor="0.7",
-    )
+    _set_design_axes(ax, pb)
+    legend_below(fig, handles)
     ax.set_title(title or "Design optimisation: paths over the speed map")
     return figure.save(fig, path)
 
 
-def _start_color(i: int) -> str:
-    # C3 (red) is kept for the grid's best point.
+# -- what both figures read from the history --------------------------------------------
+
+
+def start_color(i: int) -> str:
+    """The colour of start ``i`` in both figures (C3, red, is kept for the grid's best
+    point)."""
     return ("C0", "C1", "C2", "C9", "C4", "C5", "C6", "C8", "C7")[i % 9]
-
-
-# -- progress ---------------------------------------------------------------------------
 
 
 def _on_bound(problem, r) -> list[str]:
@@ -407,193 +456,3 @@ def step_events(problem, accepted) -> list[tuple[str, str]]:
         else:
             events.append(("", ""))
     return events
-
-
-def _largest_drop(problem, per_start_rows):
-    """The fall of speed between consecutive accepted iterates of a start that the
-    figure explains in words: the largest from a feasible iterate, if it is more than
-    2% of the range of speeds (a fall after an infeasible iterate is the restoration
-    that the open circle announces), else the largest. ``(start, previous row, row,
-    event)`` or None."""
-    speeds = [r.speed for acc in per_start_rows.values() for r in acc]
-    falls = []
-    for start, acc in per_start_rows.items():
-        for (prev, r), ev in zip(zip(acc[:-1], acc[1:]), step_events(problem, acc)[1:]):
-            drop = prev.speed - r.speed
-            if np.isfinite(drop) and drop > 0:
-                falls.append((drop, start, prev, r, ev))
-    if not falls:
-        return None
-    least = 0.02 * (np.nanmax(speeds) - np.nanmin(speeds))
-    unexplained = [f for f in falls if f[2].feasible and f[0] > least]
-    return max(unexplained or falls, key=lambda fall: fall[0])[1:]
-
-
-def _drop_text(start, prev, r, event) -> str:
-    head = f"start {start}, iteration {r.iteration}: {prev.speed:.3f} -> {r.speed:.3f} m/s"
-    kind, where = event
-    if kind == "bound":
-        return (
-            f"{head}: the step reached {where}, was\nclipped there and its other part "
-            f"taken in full, off\nthe margin (floquet_max {r.floquet_max:.4f}), "
-            "where the speed is lower"
-        )
-    if kind == "restoration":
-        return (
-            f"{head}: the restoration\nfrom an infeasible iterate (floquet_max "
-            f"{prev.floquet_max:.4f})\novershoots into the interior (floquet_max "
-            f"{r.floquet_max:.4f})"
-        )
-    return f"{head}:\nan Rprop step off the margin (floquet_max {r.floquet_max:.4f})"
-
-
-def _columns(left: list, right: list) -> list:
-    # fig.legend fills its columns top to bottom: pad both lists to one length.
-    blank = Line2D([], [], linestyle="", label=" ")
-    n = max(len(left), len(right))
-    return left + [blank] * (n - len(left)) + right + [blank] * (n - len(right))
-
-
-def plot_optimisation_progress(result, path: str | Path, title: str | None = None) -> Path:
-    """Speed (top) and floquet_max (bottom) of every start's accepted iterates against
-    the iteration: feasible iterates filled, infeasible open (the next step restores
-    the margin and can overshoot into the interior), iterates where the step reached a
-    bound (:func:`step_events`) as diamonds; the rejected trials (not iterates: the
-    start stays where it was and its step is halved) as crosses in a strip at the foot
-    of the speed panel; the fall of speed the markers do not explain annotated with its
-    cause. The margin as a line and the best feasible speed dotted. Writes a PNG."""
-    pb = result.problem
-    fig = figure.new_figure((7.0, 7.4))
-    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
-    strip = top.get_xaxis_transform()  # x in data, y in axes fractions
-    per_start, starts = {}, []
-    for n, s in enumerate(result.per_start):
-        rows = [r for r in result.history if r.start == s.start]
-        acc = [r for r in rows if r.accepted]
-        color = _start_color(s.start)
-        starts.append(
-            Line2D([], [], color=color, marker="o", markersize=3, label=f"start {s.start}")
-        )
-        rej = np.array([r.iteration for r in rows if not r.accepted])
-        if rej.size:
-            top.plot(
-                rej,
-                np.full(rej.size, 0.03 + 0.035 * n),
-                "x",
-                color=color,
-                markersize=5,
-                markeredgewidth=1.2,
-                transform=strip,
-                clip_on=False,
-            )
-        if not acc:
-            continue
-        per_start[s.start] = acc
-        k = np.array([r.iteration for r in acc])
-        feas = np.array([r.feasible for r in acc])
-        bound = np.array([e[0] == "bound" for e in step_events(pb, acc)])
-        for ax, y in ((top, [r.speed for r in acc]), (bottom, [r.floquet_max for r in acc])):
-            y = np.array(y)
-            ax.plot(k, y, "-", color=color, linewidth=1.0)
-            ax.plot(k[feas], y[feas], "o", color=color, markersize=3)
-            ax.plot(k[~feas], y[~feas], "o", color=color, markersize=4.5, markerfacecolor="w")
-            ax.plot(
-                k[bound],
-                y[bound],
-                "D",
-                color=color,
-                markersize=7,
-                markerfacecolor="none",
-                markeredgewidth=1.3,
-            )
-    if result.best is not None:
-        top.axhline(result.best.speed, color="0.3", linestyle=":", linewidth=1.0)
-        starts.append(
-            Line2D(
-                [],
-                [],
-                color="0.3",
-                linestyle=":",
-                linewidth=1.0,
-                label=f"optimum {result.best.speed:.4f} m/s",
-            )
-        )
-    bottom.axhline(pb.margin, color="C3", linestyle="--", linewidth=1.0)
-    # Room under the lowest iterate for the strip of rejected trials.
-    room = 0.03 + 0.035 * len(result.per_start)
-    lo, hi = top.get_ylim()
-    top.set_ylim(lo - (hi - lo) * room / (1.0 - room), hi)
-    drop = _largest_drop(pb, per_start)
-    if drop is not None:
-        start, prev, r, event = drop
-        top.annotate(
-            _drop_text(start, prev, r, event),
-            xy=(r.iteration, r.speed),
-            xytext=(0.98, room + 0.04),
-            textcoords="axes fraction",
-            ha="right",
-            va="bottom",
-            fontsize="x-small",
-            color="0.15",
-            bbox=dict(boxstyle="round", facecolor="w", edgecolor="0.7", alpha=0.9),
-            arrowprops=dict(arrowstyle="->", color="0.3", shrinkB=5),
-        )
-    kinds = [
-        Line2D(
-            [], [], color="0.3", marker="o", linestyle="", markersize=3, label="feasible iterate"
-        ),
-        Line2D(
-            [],
-            [],
-            color="0.3",
-            marker="o",
-            linestyle="",
-            markersize=4.5,
-            markerfacecolor="w",
-            label="infeasible iterate: the next step restores the margin",
-        ),
-        Line2D(
-            [],
-            [],
-            color="0.3",
-            marker="D",
-            linestyle="",
-            markersize=7,
-            markerfacecolor="none",
-            label="the step reached a bound (clipped there)",
-        ),
-        Line2D(
-            [],
-            [],
-            color="0.3",
-            marker="x",
-            linestyle="",
-            label="rejected trial (foot strip): start stays, step halved",
-        ),
-        Line2D(
-            [],
-            [],
-            color="C3",
-            linestyle="--",
-            linewidth=1.0,
-            label=f"margin: floquet_max = {pb.margin:g}",
-        ),
-    ]
-    top.set_ylabel("speed [m/s]")
-    bottom.set_ylabel("floquet_max")
-    bottom.set_xlabel("iteration (one trial of each running start)")
-    for a in (top, bottom):
-        a.grid(True, alpha=0.3)
-    bottom.xaxis.set_major_locator(MaxNLocator(integer=True))
-    fig.legend(
-        handles=_columns(starts, kinds),
-        loc="outside lower center",
-        ncols=2,
-        fontsize="small",
-        frameon=True,
-        framealpha=1.0,
-        edgecolor="0.7",
-    )
-    top.set_title(title or "Speed and floquet_max of the accepted iterates")
-    fig.align_ylabels((top, bottom))
-    return figure.save(fig, path)
