@@ -171,20 +171,27 @@ def test_maps_are_over_two_variables_with_the_others_held():
         ({"variables": ("K", "settings")}, "variable 'settings' is not a float Params leaf"),
         ({"variables": ("K", "K")}, "variable K is listed twice"),
         ({"variables": ()}, "at least one variable"),
-        ({"variables": NAMES, "ranges": {"KP1": (2.0, 1.0)}},
-         r"range of KP1 must be finite with min <= max, got (2.0, 1.0)"),
-        ({"variables": NAMES, "ranges": {"KD2": (-1.0, math.inf)}},
-         "range of KD2 must be finite with min <= max, got (-1.0, inf)"),
+        (
+            {"variables": NAMES, "ranges": {"KP1": (2.0, 1.0)}},
+            r"range of KP1 must be finite with min <= max, got (2.0, 1.0)",
+        ),
+        (
+            {"variables": NAMES, "ranges": {"KD2": (-1.0, math.inf)}},
+            "range of KD2 must be finite with min <= max, got (-1.0, inf)",
+        ),
         ({"variables": NAMES, "ranges": {"KD1": (math.nan, 1.0)}}, "range of KD1 must be finite"),
         ({"variables": NAMES, "ranges": {"KP2": (-1.0,)}}, "range of KP2 must be two numbers"),
         ({"ranges": {"K": (0.0, 1800.0)}}, "range of K must lie in the domain of K: K must be > 0"),
-        ({"ranges": {"B": (-0.001, 0.0)}}, "range of B must lie in the domain of B: B must be >= 0"),
+        (
+            {"ranges": {"B": (-0.001, 0.0)}},
+            "range of B must lie in the domain of B: B must be >= 0",
+        ),
         ({"K_range": (1800.0, 1400.0)}, "K_range must be finite with min <= max"),
         ({"variables": ("K", "B"), "ranges": {"KP1": (0.5, 2.0)}}, "range is given for KP1"),
         ({"variables": ("KP1",), "B_range": (0.0, 0.001)}, "B_range is given but B is not"),
         ({"variables": ("K", "m2")}, "variable m2 has no default range"),
     ],
-)  # fmt: skip
+)
 def test_bad_problems_are_refused_naming_the_variable(kwargs, message):
     with pytest.raises(ValueError) as err:
         opt.DesignProblem(**kwargs)
@@ -225,8 +232,14 @@ def test_default_ranges_keep_the_papers_signs_and_contain_its_design():
 # -- the running model over the spring, the inerter and the four gains -----------------
 
 #: A small box around the paper's design (Table II's gains, K = 1500 N/m, B = 0 .. 1 g).
-SMALL = {"K": (1480.0, 1520.0), "B": (0.0, 0.001), "KP1": (0.9, 1.1), "KD1": (0.09, 0.11),
-         "KP2": (-11.0, -9.0), "KD2": (-0.55, -0.45)}  # fmt: skip
+SMALL = {
+    "K": (1480.0, 1520.0),
+    "B": (0.0, 0.001),
+    "KP1": (0.9, 1.1),
+    "KD1": (0.09, 0.11),
+    "KP2": (-11.0, -9.0),
+    "KD2": (-0.55, -0.45),
+}
 STEPS = 4
 
 

@@ -99,8 +99,13 @@ def test_stepping_by_hand_is_the_driver():
     starts = np.concatenate([opt.default_starts(problem, 4, 1500.0, 0.0), [[1450.0, 0.006]]])
     settings = opt.OptimiserSettings(steps=80)
     called = []
-    driven = opt.optimise(problem, starts, settings, probe=_smooth_probe,
-                          callback=lambda k, rows, best: called.append((k, rows, best)))  # fmt: skip
+    driven = opt.optimise(
+        problem,
+        starts,
+        settings,
+        probe=_smooth_probe,
+        callback=lambda k, rows, best: called.append((k, rows, best)),
+    )
     state = opt.init(problem, starts, settings, _smooth_probe)
     assert state.iteration == 0 and state.history == () and state.best is None
     assert list(state.status) == ["running"] * 5 and np.all(state.trials.fresh)
@@ -131,8 +136,12 @@ def _smooth_probe_with_gaits(theta, guess, fresh):
     """The smooth probe with the gait fields that the report reads."""
     pr = _smooth_probe(theta, guess, fresh)
     n = len(theta)
-    extra = {"step_length": np.full(n, 0.5), "step_time": np.full(n, 0.4),
-             "residual": np.zeros(n), "newton_iterations": np.full(n, 3)}  # fmt: skip
+    extra = {
+        "step_length": np.full(n, 0.5),
+        "step_time": np.full(n, 0.4),
+        "residual": np.zeros(n),
+        "newton_iterations": np.full(n, 3),
+    }
     return pr._replace(extra=extra)
 
 
@@ -142,9 +151,17 @@ def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
     settings = opt.OptimiserSettings(steps=40)
     probe = _smooth_probe_with_gaits
     seen = []
-    run = opt.run_optimisation(problem, starts, settings, grid_points=3, map_points=4,
-                               out=tmp_path / "run", config={"note": "a test"},
-                               progress=seen.append, probe=probe)  # fmt: skip
+    run = opt.run_optimisation(
+        problem,
+        starts,
+        settings,
+        grid_points=3,
+        map_points=4,
+        out=tmp_path / "run",
+        config={"note": "a test"},
+        progress=seen.append,
+        probe=probe,
+    )
     assert run.error is None and run.written == list(opt.RUN_FILES)
     assert run.summary["found"] and run.branch is not None
     # The same as its parts, called one by one.
@@ -153,16 +170,23 @@ def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
     assert repr(run.result.history) == repr(result.history)
     reevaluation = opt.reevaluate(problem, probe, best.K, best.B, best.z)
     grid = opt.grid_search(problem, probe, 3, 3)
-    branch = opt.branch_map(problem, probe, [best.K, best.B], best.z, 4, 4, batch_size=3,
-                            settings=settings)  # fmt: skip
+    branch = opt.branch_map(
+        problem, probe, [best.K, best.B], best.z, 4, 4, batch_size=3, settings=settings
+    )
     summary = opt.summarise(result, grid=grid, reevaluation=reevaluation, branch=branch)
     folder = tmp_path / "run"
     written = json.loads((folder / "result.json").read_text())
-    assert set(written.pop("timing_s")) == {"optimise", "reevaluation", "grid", "branch_map",
-                                            "total"}  # fmt: skip
+    assert set(written.pop("timing_s")) == {
+        "optimise",
+        "reevaluation",
+        "grid",
+        "branch_map",
+        "total",
+    }
     assert written == json.loads(json.dumps(summary))
-    assert written == json.loads(json.dumps({k: v for k, v in run.summary.items()
-                                             if k != "timing_s"}))  # fmt: skip
+    assert written == json.loads(
+        json.dumps({k: v for k, v in run.summary.items() if k != "timing_s"})
+    )
     # history.csv: every evaluated design, every digit.
     with (folder / "history.csv").open() as f:
         rows = list(csv.DictReader(f))
@@ -184,8 +208,9 @@ def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
     assert seen[1]["message"].startswith("iteration 1/40: ") and seen[1]["iteration"] == 1
     assert seen[-1]["message"] == "mapping the optimum's branch on 4x4 ..."
     # No folder: nothing written; a bad map size: refused before anything is computed.
-    quiet = opt.run_optimisation(problem, starts, settings, grid_points=0, map_points=0,
-                                 probe=probe)  # fmt: skip
+    quiet = opt.run_optimisation(
+        problem, starts, settings, grid_points=0, map_points=0, probe=probe
+    )
     assert quiet.written == [] and quiet.error is None and quiet.grid is None
     assert repr(quiet.result.history) == repr(result.history)
     with pytest.raises(ValueError, match="map_points"):
@@ -284,8 +309,11 @@ def test_real_model_optimum_beats_a_coarse_grid(small_problem, probe, small_resu
             )
         else:
             assert grid.reason[i, j] != "converged" and grid.reason[i, j].split(":")[0] in {
-                "no gait", "step failure", "not converged", "invalid parameter"
-            }  # fmt: skip
+                "no gait",
+                "step failure",
+                "not converged",
+                "invalid parameter",
+            }
 
 
 def test_history_follows_the_branch(small_result):
@@ -318,8 +346,15 @@ def test_cli_writes_the_run_folder(small_result, tmp_path, capsys):
     summary = json.loads(captured.out)
     progress = [line for line in captured.err.splitlines() if line.startswith("optimise: ")]
     assert any("iteration 1/6" in line for line in progress)
-    for name in ("config.json", "result.json", "history.csv", "grid.csv", "branch_map.csv",
-                 "paths.png", "progress.png"):  # fmt: skip
+    for name in (
+        "config.json",
+        "result.json",
+        "history.csv",
+        "grid.csv",
+        "branch_map.csv",
+        "paths.png",
+        "progress.png",
+    ):
         assert (cli_run / name).stat().st_size > 0, name
     assert json.loads((cli_run / "result.json").read_text()) == summary
     # The reported best is the fastest feasible accepted row of the history.
@@ -333,8 +368,18 @@ def test_cli_writes_the_run_folder(small_result, tmp_path, capsys):
     assert summary["grid"]["shape"] == [2, 2]
     with (cli_run / "history.csv").open() as f:
         rows = list(csv.DictReader(f))
-    assert {"start", "iteration", "K", "B", "speed", "floquet_max", "g_stability",
-            "g_compression", "z0", "z5"} <= set(rows[0])  # fmt: skip
+    assert {
+        "start",
+        "iteration",
+        "K",
+        "B",
+        "speed",
+        "floquet_max",
+        "g_stability",
+        "g_compression",
+        "z0",
+        "z5",
+    } <= set(rows[0])
     config = json.loads((cli_run / "config.json").read_text())
     assert config["command"] == "optimise" and config["K_range"] == [1500.0, 1550.0]
 

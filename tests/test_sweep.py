@@ -57,8 +57,9 @@ def _row(rows, K, B):
 
 
 def _z(row):
-    return np.array([float(row[c]) for c in ("z_th1", "z_th2", "z_l1", "z_th1dot", "z_th2dot",
-                                             "z_l1dot")])  # fmt: skip
+    return np.array(
+        [float(row[c]) for c in ("z_th1", "z_th2", "z_l1", "z_th1dot", "z_th2dot", "z_l1dot")]
+    )
 
 
 def test_run_folder_holds_config_csvs_and_figures(main_run):
@@ -275,8 +276,16 @@ def test_parse_grid_and_spec_record_round_trip():
 
 
 def test_progress_line_format(capsys):
-    sweep_cli.progress({"done": 30, "total": 123, "rate": 2.5, "eta": 37.2, "elapsed": 80.0,
-                         "message": "chunk 1/1, B column 10/41"})  # fmt: skip
+    sweep_cli.progress(
+        {
+            "done": 30,
+            "total": 123,
+            "rate": 2.5,
+            "eta": 37.2,
+            "elapsed": 80.0,
+            "message": "chunk 1/1, B column 10/41",
+        }
+    )
     err = capsys.readouterr().err
     assert (
         err == "sweep: 30/123 designs (chunk 1/1, B column 10/41), 2.5 designs/s, about 37 s left\n"
@@ -287,8 +296,19 @@ def test_progress_line_format(capsys):
 def test_four_devices_give_the_same_results_as_one(tmp_path, small_result):
     out = tmp_path / "sharded"
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
-    cmd = [sys.executable, "-m", "inerjax", "sweep", "--K", *SMALL_K, "--B", SMALL_B,
-           "--out", str(out), "--no-figures"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "inerjax",
+        "sweep",
+        "--K",
+        *SMALL_K,
+        "--B",
+        SMALL_B,
+        "--out",
+        str(out),
+        "--no-figures",
+    ]
     subprocess.run(cmd, env=env, check=True, capture_output=True, timeout=1200)
     config = json.loads((out / "config.json").read_text())
     # The engine's batch: DEFAULT_BATCH designs a device, sharded over the four devices.
