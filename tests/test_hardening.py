@@ -532,3 +532,10 @@ def test_negative_infinity_is_refused_as_a_bad_value(argv, message, capsys):
     line = _one_line(captured.err)
     assert message in line and "expected one argument" not in line
     assert captured.out == ""
+
+
+def test_an_unknown_option_points_to_its_subcommands_help(capsys):
+    assert main(["gait", "--k", "1500"]) == 2
+    err = capsys.readouterr().err
+    assert "inerjax gait: error: unrecognized arguments: --k 1500" in err
+    assert "(see 'inerjax gait --help')" in err
