@@ -2,9 +2,10 @@
 
 - :class:`DesignProblem`: maximise the gait's speed over a box of any float Params
   leaves (``variables``, default ``("K", "B")``; :data:`DEFAULT_RANGES` are their default
-  ranges) subject to ``floquet_max <= margin`` and ``max_compression <= limit``; its box
-  coordinates (``x = (theta - lower) / span`` in ``[0, 1]^d``) and its normalised
-  constraints ``g_i <= 0``.
+  ranges) subject to ``floquet_max <= margin`` and ``max_compression <= limit`` and,
+  with ``max_gsn``, the gait sensitivity norm of a step down ``gsn_step_down <=
+  max_gsn`` (a scalar, or one limit a start); its box coordinates (``x = (theta -
+  lower) / span`` in ``[0, 1]^d``) and its normalised constraints ``g_i <= 0``.
 - :func:`default_starts`: the given start (by default the base design's values) and a
   Halton set in the box.
 - :class:`Probe` and :func:`model_probe`: a batch of designs evaluated by the gait
@@ -26,7 +27,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from inerjax import continuation, engine, gait
+from inerjax import continuation, engine, gait, robustness
 from inerjax.params import PAPER_VALUES, PARAM_FIELDS, UNITS, Params, Settings, batch_params
 
 #: The outputs whose gradients the optimiser uses, in this order.
@@ -37,6 +38,12 @@ CONSTRAINTS = ("stability", "compression")
 
 #: Normalisation of the constraints: 0.01 of floquet_max, 0.01 m of compression.
 CONSTRAINT_SCALES = (0.01, 0.01)
+
+#: The robustness constraint (``DesignProblem(max_gsn=...)``): its name, the output it
+#: bounds (a fourth column of a Probe's values and jac) and its normalisation (1 m/m).
+ROBUSTNESS = "robustness"
+GSN_OUTPUT = "gsn_step_down"
+GSN_SCALE = 1.0
 
 #: The default variables.
 VARIABLES = ("K", "B")
@@ -151,7 +158,16 @@ class DesignProblem:
     ``B_range=`` are the older keywords for the ranges of K and B (they win over
     ``ranges``). After construction ``variables`` is a tuple, ``ranges`` a dict in the
     variables' order, and ``K_range`` / ``B_range`` the ranges of K and B (None where
-    not a variable). Validated: a ``ValueError`` names the variable at fault."""
+    not a variable). Validated: a ``ValueError`` names the variable at fault.
+
+    ``max_gsn`` [m/m] (keyword): a third smooth constraint ``gsn_step_down <= max_gsn``
+    (:func:`inerjax.robustness.sensitivity_gradients` gives its implicit gradient); a
+    scalar, or one limit a start (stored as a tuple; the optimiser's batch must then
+    have that many starts: N epsilon-constraint problems as N starts of one run).
+    ``min_step_down`` [m] (keyword): not a constraint but a verification of the result:
+    the final best is the fastest feasible accepted iterate whose nonlinear step-down
+    tolerance (:func:`inerjax.robustness.tolerance`) reaches it
+    (:func:`inerjax.optimisation_result.verify_step_down`)."""
 
     variables: tuple[str, ...] = VARIABLES
     ranges: Mapping[str, tuple[float, float]] | None = None
@@ -164,6 +180,8 @@ class DesignProblem:
     newton: gait.NewtonOptions = gait.NewtonOptions()
     K_range: tuple[float, float] | None = dataclasses.field(default=None, kw_only=True)
     B_range: tuple[float, float] | None = dataclasses.field(default=None, kw_only=True)
+    max_gsn: float | tuple[float, ...] | None = dataclasses.field(default=None, kw_only=True)
+    min_step_down: float | None = dataclasses.field(default=None, kw_only=True)
 
     def __post_init__(self):
         variables = check_variables(self.variables)
@@ -178,6 +196,26 @@ class DesignProblem:
         object.__setattr__(self, "ranges", ranges)
         object.__setattr__(self, "K_range", ranges.get("K"))
         object.__setattr__(self, "B_range", ranges.get("B"))
+        object.__setattr__(self, "max_gsn", check_max_gsn(self.max_gsn))
+        if self.min_step_down is not None:
+            value = float(self.min_step_down)
+            if not (value > 0 and math.isfinite(value)):
+                raise ValueError(f"min_step_down must be > 0 m, got {self.min_step_down!r}")
+            object.__setattr__(self, "min_step_down", value)
+
+    @property
+    def constraint_names(self) -> tuple[str, ...]:
+        """The smooth constraints: CONSTRAINTS, then ROBUSTNESS with ``max_gsn``."""
+        return CONSTRAINTS + ((ROBUSTNESS,) if self.max_gsn is not None else ())
+
+    @property
+    def constraint_scales(self) -> tuple[float, ...]:
+        return CONSTRAINT_SCALES + ((GSN_SCALE,) if self.max_gsn is not None else ())
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        """The probe's outputs: OBJECTIVE_OUTPUTS, then GSN_OUTPUT with ``max_gsn``."""
+        return OBJECTIVE_OUTPUTS + ((GSN_OUTPUT,) if self.max_gsn is not None else ())
 
     @property
     def units(self) -> tuple[str, ...]:
@@ -233,21 +271,48 @@ class DesignProblem:
                 )
 
     def constraints(self, values) -> np.ndarray:
-        """Normalised ``g_i`` of OBJECTIVE_OUTPUTS values ``(..., 3)``: ``<= 0`` holds."""
+        """Normalised ``g_i`` (:attr:`constraint_names`) of the :attr:`outputs` values
+        ``(..., 3 or 4)``: ``<= 0`` holds. With one ``max_gsn`` a start, ``values`` must
+        be ``(n_starts, 4)``, one row a start."""
         values = np.asarray(values, float)
         limits = np.array([self.margin, self.max_compression])
-        return (values[..., 1:3] - limits) / np.array(CONSTRAINT_SCALES)
+        g = (values[..., 1:3] - limits) / np.array(CONSTRAINT_SCALES)
+        if self.max_gsn is None:
+            return g
+        limit = np.asarray(self.max_gsn, float)
+        if limit.ndim and values.shape[:-1] != limit.shape:
+            raise ValueError(
+                f"max_gsn has one limit a start ({limit.size}); the values must be one "
+                f"row a start, got shape {values.shape}"
+            )
+        return np.concatenate([g, ((values[..., 3] - limit) / GSN_SCALE)[..., None]], -1)
+
+
+def check_max_gsn(max_gsn) -> float | tuple[float, ...] | None:
+    """``max_gsn`` as None, a float or a tuple of floats, each finite and > 0, else a
+    ``ValueError`` naming it."""
+    if max_gsn is None:
+        return None
+    limit = np.asarray(max_gsn, float)
+    if limit.ndim > 1 or limit.size == 0 or not np.all(np.isfinite(limit) & (limit > 0)):
+        raise ValueError(f"max_gsn must be > 0 m/m (a scalar or one a start), got {max_gsn!r}")
+    return float(limit) if limit.ndim == 0 else tuple(float(v) for v in limit)
 
 
 def feasible(problem: DesignProblem, status, values) -> np.ndarray:
     """Which designs are feasible: a converged gait, stable with the margin, the
-    compression within its limit (``status`` (...), OBJECTIVE_OUTPUTS ``values`` (..., 3))."""
+    compression within its limit (``status`` (...), OBJECTIVE_OUTPUTS ``values`` (..., 3))
+    and, with one scalar ``max_gsn`` and values (..., 4), the GSN within it (one limit
+    a start is not checked here: the optimiser's rows are, with their start's limit)."""
     with np.errstate(invalid="ignore"):
-        return (
+        ok = (
             (status == gait.CONVERGED)
             & (values[..., 1] <= problem.margin)
             & (values[..., 2] <= problem.max_compression)
         )
+        if isinstance(problem.max_gsn, float) and values.shape[-1] > 3:
+            ok = ok & (values[..., 3] <= problem.max_gsn)
+        return ok
 
 
 def primes(d: int) -> tuple[int, ...]:
@@ -325,8 +390,8 @@ class Probe(NamedTuple):
 
     status: np.ndarray  # (n,) gait status code (gait.CONVERGED, ...)
     reason: list[str]  # (n,) readable status
-    values: np.ndarray  # (n, 3) OBJECTIVE_OUTPUTS
-    jac: np.ndarray  # (n, 3, d) d values / d variables
+    values: np.ndarray  # (n, 3) OBJECTIVE_OUTPUTS (n, 4): + GSN_OUTPUT with max_gsn
+    jac: np.ndarray  # (n, 3 or 4, d) d values / d variables
     z: np.ndarray  # (n, 6) fixed point
     dz: np.ndarray  # (n, 6, d) d z* / d variables
     extra: dict[str, np.ndarray]  # step_length, step_time, iterations, residual ...
@@ -345,6 +410,7 @@ def model_probe(problem: DesignProblem, batch_size: int = engine.DEFAULT_BATCH) 
     rows = [engine.DERIVATIVE_OUTPUTS.index(o) for o in OBJECTIVE_OUTPUTS]
 
     def probe(theta, guess, fresh) -> Probe:
+        theta = np.atleast_2d(np.asarray(theta, float))
         sol = engine.solve(
             problem.params(theta),
             np.asarray(guess, float),
@@ -356,11 +422,17 @@ def model_probe(problem: DesignProblem, batch_size: int = engine.DEFAULT_BATCH) 
         )
         g = sol.gait
         status = np.asarray(g.status, int)
+        values = np.stack([np.asarray(getattr(g, o), float) for o in OBJECTIVE_OUTPUTS], 1)
+        jac = sol.doutputs[:, rows, :]
+        if problem.max_gsn is not None:
+            gsn, dgsn = gsn_columns(problem, theta, status, np.asarray(g.z, float))
+            values = np.concatenate([values, gsn[:, None]], 1)
+            jac = np.concatenate([np.asarray(jac, float), dgsn[:, None, :]], 1)
         return Probe(
             status=status,
             reason=[gait.status_name(s, t) for s, t in zip(status, g.step_status)],
-            values=np.stack([np.asarray(getattr(g, o), float) for o in OBJECTIVE_OUTPUTS], 1),
-            jac=sol.doutputs[:, rows, :],
+            values=values,
+            jac=jac,
             z=np.asarray(g.z, float),
             dz=sol.dz,
             extra={
@@ -375,6 +447,29 @@ def model_probe(problem: DesignProblem, batch_size: int = engine.DEFAULT_BATCH) 
         )
 
     return probe
+
+
+def design_params(problem: DesignProblem, theta) -> Params:
+    """One design ``theta`` (d,) [SI] as (unbatched) Params, the rest from ``base``."""
+    return problem.base.replace(**{n: float(v) for n, v in zip(problem.variables, theta)})
+
+
+def gsn_columns(problem: DesignProblem, theta, status, z) -> tuple[np.ndarray, np.ndarray]:
+    """GSN_OUTPUT of each design (n,) and its implicit gradient (n, d) in the variables
+    [SI], by :func:`inerjax.robustness.sensitivity_gradients` (one call a converged
+    design, one compiled program per variables and settings); NaN where the gait did
+    not converge or the norm's status is not OK (inf where the gait is unstable)."""
+    theta = np.atleast_2d(np.asarray(theta, float))
+    gsn = np.full(len(theta), np.nan)
+    jac = np.full(theta.shape, np.nan)
+    column = robustness.DISTURBANCES.index("step_down")
+    for i in np.flatnonzero(np.asarray(status) == gait.CONVERGED):
+        sens, grads = robustness.sensitivity_gradients(
+            design_params(problem, theta[i]), z[i], problem.variables, problem.settings
+        )
+        gsn[i] = float(sens.gsn[column])
+        jac[i] = [float(grads[GSN_OUTPUT][n]) for n in problem.variables]
+    return gsn, jac
 
 
 # -- the optimiser's settings and its verdict on a trial ------------------------------

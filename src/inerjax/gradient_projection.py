@@ -42,7 +42,9 @@ host:
   from the nearest start that has one (:func:`continue_from_donor`: the same design
   warm, then halfway toward that start, and so on).
 - **Result.** The fastest *feasible* accepted iterate over all starts and iterations
-  (feasible exactly: no tolerance on the constraints).
+  (feasible exactly: no tolerance on the constraints); with ``min_step_down``, the
+  fastest that also passes the nonlinear step-down check (a filter, not a constraint:
+  :func:`inerjax.optimisation_result.verify_step_down`).
 
 Each start's first evaluation is ``find_gait``'s own: a rollout from the paper's initial
 state, then Newton.
@@ -71,7 +73,13 @@ from inerjax.design import (
     model_probe,
     trial_verdict,
 )
-from inerjax.optimisation_result import Iterate, OptimisationResult, StartResult, iterate_row
+from inerjax.optimisation_result import (
+    Iterate,
+    OptimisationResult,
+    StartResult,
+    iterate_row,
+    verify_step_down,
+)
 
 
 def default_optimizer(settings: OptimiserSettings) -> optax.GradientTransformation:
@@ -177,15 +185,20 @@ def init(
     settings: OptimiserSettings = DEFAULT_SETTINGS,
     probe: ProbeFn | None = None,
     optimizer: optax.GradientTransformation | None = None,
+    guesses=None,
 ) -> OptimiserState:
     """The state before the first iteration, whose trials are the ``starts`` (n, d)
     [SI, the problem's variables in order] themselves, solved as ``find_gait`` solves
-    them. ``probe`` defaults to the running model (:func:`inerjax.design.model_probe`),
-    ``optimizer`` to :func:`default_optimizer`."""
+    them or, given ``guesses`` (n, 6), by Newton warm from those fixed points (a jump
+    of more than ``jump_tolerance`` from them rejects the start's trial). ``probe``
+    defaults to the running model (:func:`inerjax.design.model_probe`), ``optimizer``
+    to :func:`default_optimizer`. With one ``max_gsn`` a start, n must match it."""
     starts = np.atleast_2d(np.asarray(starts, float))
     n, d = starts.shape[0], len(problem.variables)
     if starts.shape != (n, d):
         raise ValueError(f"starts must have shape (n, {d}) {problem.variables}, got {starts.shape}")
+    if isinstance(problem.max_gsn, tuple) and len(problem.max_gsn) != n:
+        raise ValueError(f"max_gsn has {len(problem.max_gsn)} limits (one a start), got {n} starts")
     for i, theta in enumerate(starts):
         problem.check_inside(theta, f"start {i}")
     probe = model_probe(problem) if probe is None else probe
@@ -195,9 +208,10 @@ def init(
     gaits = (nan(6), nan(6, d), nan(), nan(d), nan())  # z, dz_dx, floquet, dfloquet_dx, fold
     opt_state = jax.vmap(optimizer.init)(jnp.asarray(x))
     iterates = Iterates(x, np.zeros(n, bool), *gaits, np.zeros((n, d)), opt_state)
-    trials = Trials(
-        x.copy(), np.zeros((n, 6)), np.ones(n, bool), np.ones(n), np.zeros(n, int), np.zeros(n, int)
-    )
+    warm = guesses is not None
+    guess = np.broadcast_to(np.asarray(guesses, float), (n, 6)).copy() if warm else np.zeros((n, 6))
+    fresh = np.full(n, not warm)
+    trials = Trials(x.copy(), guess, fresh, np.ones(n), np.zeros(n, int), np.zeros(n, int))
     return OptimiserState(
         setup=Setup(problem, settings, starts, probe, _optimizer_update(optimizer)),
         iteration=0,
@@ -226,7 +240,7 @@ class Evaluation(NamedTuple):
     probe: Probe
     reasons: list[str]  # ACCEPTED or why not
     accepted: np.ndarray  # (n,) bool (running starts only)
-    g: np.ndarray  # (n, 2) normalised constraints
+    g: np.ndarray  # (n, m) normalised constraints (problem.constraint_names)
     branch_error: np.ndarray  # (n,) max |z* - predicted z*|
     floquet_error: np.ndarray  # (n,) |floquet_max - linear prediction|
     fold: np.ndarray  # (n,) fold indicator
@@ -301,7 +315,7 @@ def accept_trials(state: OptimiserState, ev: Evaluation):
     plans: list[StepPlan | None] = [None] * n
     resid = np.zeros((n, len(free)))
     for i in np.flatnonzero(ok):
-        plans[i] = plan_step(problem, settings, tr.x[i], pr.values[i], pr.jac[i])
+        plans[i] = plan_step(problem, settings, tr.x[i], pr.values[i], pr.jac[i], ev.g[i])
         resid[i] = plans[i].projected_gradient
     x = np.where(ok[:, None], tr.x, it.x)
     up, optax_state = state.setup.update(
@@ -460,7 +474,7 @@ def final_result(state: OptimiserState) -> OptimisationResult:
         )
         for i in range(len(status))
     ]
-    return OptimisationResult(
+    result = OptimisationResult(
         problem=setup.problem,
         settings=setup.settings,
         starts=setup.starts,
@@ -470,6 +484,7 @@ def final_result(state: OptimiserState) -> OptimisationResult:
         best_start=state.best_start,
         best_plan=state.best_plan,
     )
+    return result if setup.problem.min_step_down is None else verify_step_down(result)
 
 
 def optimise(

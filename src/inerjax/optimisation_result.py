@@ -13,13 +13,16 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from inerjax.active_set import StepPlan, plan_constraints
+from inerjax import robustness
+from inerjax.active_set import StepPlan, plan_constraints, plan_step
 from inerjax.design import (
-    CONSTRAINTS,
+    GSN_OUTPUT,
+    GSN_SCALE,
     OBJECTIVE_OUTPUTS,
     VARIABLES,
     DesignProblem,
     OptimiserSettings,
+    design_params,
 )
 from inerjax.design_maps import GridResult
 from inerjax.params import UNITS
@@ -27,6 +30,9 @@ from inerjax.params import UNITS
 #: The short names of OBJECTIVE_OUTPUTS in the gradient columns (``dspeed_dK``,
 #: ``dfloquet_dB``, ``dcompression_dKP1``, ...).
 GRADIENT_LABELS = ("speed", "floquet", "compression")
+#: The robustness columns of history.csv, written only where the problem has max_gsn
+#: (with the gradient columns ``dgsn_d<variable>``).
+ROBUSTNESS_COLUMNS = ("gsn_step_down", "g_robustness", "lam_robustness")
 
 
 def _value(names: tuple[str, ...], values: tuple[float, ...], name: str) -> float:
@@ -64,6 +70,10 @@ class Iterate(NamedTuple):
     newton_iterations: int
     gradients: tuple[tuple[float, ...], ...]  # (3, d) d OBJECTIVE_OUTPUTS / d theta [SI]
     z: tuple[float, ...]
+    # With max_gsn only (NaN otherwise; gradients then has a 4th row, d gsn / d theta):
+    gsn_step_down: float = math.nan  # gait sensitivity norm of a step down [m/m]
+    g_robustness: float = math.nan  # (gsn_step_down - this start's max_gsn) / 1 m/m
+    lam_robustness: float = math.nan
 
     def value(self, name: str) -> float:
         return _value(self.variables, self.theta, name)
@@ -71,6 +81,7 @@ class Iterate(NamedTuple):
     def gradient(self, output: str, name: str) -> float:
         """d output / d name [SI]; ``output`` one of OBJECTIVE_OUTPUTS or GRADIENT_LABELS."""
         labels = OBJECTIVE_OUTPUTS if output in OBJECTIVE_OUTPUTS else GRADIENT_LABELS
+        labels = (*labels, GSN_OUTPUT) if output == GSN_OUTPUT else labels
         return _value(self.variables, self.gradients[labels.index(output)], name)
 
     K = property(lambda self: self.value("K"))
@@ -111,6 +122,7 @@ class OptimisationResult(NamedTuple):
     best: Iterate | None  # best feasible accepted iterate over all starts
     best_start: int | None
     best_plan: StepPlan | None  # multipliers and KKT residual at the best iterate
+    verification: dict[str, Any] | None = None  # the min_step_down check (verify_step_down)
 
 
 def iterate_row(
@@ -120,6 +132,8 @@ def iterate_row(
     ``variables``), the trial of ``start`` at iteration ``k``."""
     v, j = probe.values[i], probe.jac[i]
     extra = lambda name, default: probe.extra[name][i] if name in probe.extra else default
+    robust = len(g) > 2
+    lam_r = float(plan.multipliers[2]) if (plan and robust) else math.nan
     return Iterate(
         start=int(start),
         iteration=k,
@@ -144,6 +158,9 @@ def iterate_row(
         newton_iterations=int(extra("newton_iterations", 0)),
         gradients=tuple(tuple(float(a) for a in row) for row in j),
         z=tuple(float(a) for a in probe.z[i]),
+        gsn_step_down=float(v[3]) if robust else math.nan,
+        g_robustness=float(g[2]) if robust else math.nan,
+        lam_robustness=lam_r,
     )
 
 
@@ -158,8 +175,8 @@ def active_constraints(
     metre) and, given ``plan``, its multiplier is positive; and the bounds it sits on
     (``"K max"``, ``"KP1 min"``, ...; ``"B fixed"`` for a variable with min == max)."""
     names = []
-    g = (best.g_stability, best.g_compression)
-    for i, name in enumerate(CONSTRAINTS):
+    g = (best.g_stability, best.g_compression, best.g_robustness)
+    for i, name in enumerate(problem.constraint_names):
         near = g[i] >= -tol
         if near and (plan is None or plan.multipliers[i] > 0):
             names.append(name)
@@ -175,9 +192,11 @@ def active_constraints(
     return names
 
 
-def gradient_columns(variables=VARIABLES) -> list[str]:
-    """The gradient columns of history.csv: ``d<output>_d<variable>``, by output."""
-    return [f"d{label}_d{v}" for label in GRADIENT_LABELS for v in variables]
+def gradient_columns(variables=VARIABLES, robust: bool = False) -> list[str]:
+    """The gradient columns of history.csv: ``d<output>_d<variable>``, by output
+    (``dgsn_d<variable>`` too where ``robust``: a problem with max_gsn)."""
+    labels = (*GRADIENT_LABELS, "gsn") if robust else GRADIENT_LABELS
+    return [f"d{label}_d{v}" for label in labels for v in variables]
 
 
 def history_records(result: OptimisationResult) -> list[dict[str, Any]]:
@@ -186,25 +205,28 @@ def history_records(result: OptimisationResult) -> list[dict[str, Any]]:
     :func:`history_units`), the gait and the optimiser's numbers, the gradient columns
     (:func:`gradient_columns`) and z0 ... z5. For the default variables (K, B) these
     are the columns of the (K, B) optimiser."""
-    rows = []
+    rows, robust = [], result.problem.max_gsn is not None
     for it in result.history:
         rec = it._asdict()
         names, theta = rec.pop("variables"), rec.pop("theta")
         grads, z = rec.pop("gradients"), rec.pop("z")
+        kept = {k: rec.pop(k) for k in ROBUSTNESS_COLUMNS}
         out = {k: rec.pop(k) for k in ("start", "iteration", "accepted", "reason")}
         out.update(zip(names, theta))
         out.update(rec)
-        out.update(zip(gradient_columns(names), (g for row in grads for g in row)))
+        out.update(kept if robust else {})
+        out.update(zip(gradient_columns(names, robust), (g for row in grads for g in row)))
         out.update({f"z{i}": v for i, v in enumerate(z)})
         rows.append(out)
     return rows
 
 
-def history_units(variables=VARIABLES) -> dict[str, str]:
+def history_units(variables=VARIABLES, robust: bool = False) -> dict[str, str]:
     """The SI units of history.csv's variable and gradient columns (``params.UNITS``)."""
-    out_units = dict(zip(GRADIENT_LABELS, ("m/s", "1", "m")))
+    out_units = dict(zip((*GRADIENT_LABELS, "gsn"), ("m/s", "1", "m", "m/m")))
     units = {v: UNITS[v] for v in variables}
-    for label in GRADIENT_LABELS:
+    units.update({"gsn_step_down": "m/m"} if robust else {})
+    for label in (*GRADIENT_LABELS, "gsn") if robust else GRADIENT_LABELS:
         units.update({f"d{label}_d{v}": f"({out_units[label]})/({UNITS[v]})" for v in variables})
     return units
 
@@ -223,7 +245,7 @@ def _best_summary(result: OptimisationResult) -> dict[str, Any]:
             "max_compression": best.max_compression,
             "z": list(best.z),
             "gradients": {
-                o: dict(zip(names, row)) for o, row in zip(OBJECTIVE_OUTPUTS, best.gradients)
+                o: dict(zip(names, row)) for o, row in zip(result.problem.outputs, best.gradients)
             },
         }
     )
@@ -243,6 +265,17 @@ def _constraints_summary(result: OptimisationResult) -> dict[str, Any]:
             "limit": pb.max_compression,
             "slack": pb.max_compression - best.max_compression,
         },
+        **(
+            {}
+            if pb.max_gsn is None
+            else {
+                "robustness": {
+                    "gsn_step_down": best.gsn_step_down,
+                    "limit": best.gsn_step_down - best.g_robustness * GSN_SCALE,
+                    "slack": -best.g_robustness * GSN_SCALE,
+                }
+            }
+        ),
         "active": active_constraints(pb, best, result.best_plan),
     }
 
@@ -319,6 +352,8 @@ def _problem_summary(pb: DesignProblem) -> dict[str, Any]:
             "units": {n: UNITS[n] for n in pb.variables},
         }
     )
+    out.update({"max_gsn": pb.max_gsn} if pb.max_gsn is not None else {})
+    out.update({"min_step_down": pb.min_step_down} if pb.min_step_down is not None else {})
     return out
 
 
@@ -339,6 +374,8 @@ def summarise(
         out["constraints"] = _constraints_summary(result)
         out["kkt"] = _kkt_summary(result)
     out["iterations"] = _iterations_summary(result)
+    if result.verification is not None:
+        out["step_down_check"] = result.verification
     if reevaluation is not None:
         out["reevaluation"] = reevaluation
         if best is not None and reevaluation["fresh"]["speed"] is not None:
@@ -349,3 +386,79 @@ def summarise(
         if g is not None:
             out[key] = _map_summary(g, best)
     return out
+
+
+# -- the min_step_down verification ----------------------------------------------------
+
+#: The step-down grid of the verification: 2 mm (robustness.TOLERANCE_KINDS), shrunk so
+#: that the grid ends at min_step_down.
+STEP_DOWN_GRID = 2e-3
+
+
+def step_down_passes(problem: DesignProblem, row: Iterate) -> dict[str, Any]:
+    """The nonlinear step-down test of ``row`` at its fixed point: every step down on
+    the grid up to ``problem.min_step_down`` survived (:func:`robustness.tolerance`)."""
+    limit = problem.min_step_down
+    spacing = limit / math.ceil(limit / STEP_DOWN_GRID - 1e-9)
+    tol = robustness.tolerance(
+        design_params(problem, row.theta),
+        np.asarray(row.z),
+        "step_down",
+        step=spacing,
+        max_size=limit,
+        settings=problem.settings,
+    )
+    ok = tol.status == robustness.OK and tol.tolerance is not None
+    return {
+        "start": row.start,
+        "iteration": row.iteration,
+        "speed": row.speed,
+        "step_down_tolerance": tol.tolerance,
+        "first_failure": tol.first_failure,
+        "failure_reason": tol.failure_reason or (None if ok else tol.reason),
+        "passed": bool(ok and tol.tolerance >= limit - 1e-12),
+    }
+
+
+def verify_step_down(result: OptimisationResult, max_checks: int = 60) -> OptimisationResult:
+    """The result with ``best`` the fastest feasible accepted iterate that passes
+    :func:`step_down_passes` (feasible iterates checked in decreasing speed, distinct
+    designs only, at most ``max_checks``, until one passes; None if none does) and
+    ``verification`` saying what was checked. A filter applied after the optimisation,
+    not a constraint: the optimiser never sees the rollouts."""
+    problem = result.problem
+    rows, seen = sorted((r for r in result.history if r.feasible), key=lambda r: -r.speed), set()
+    checks: list[dict[str, Any]] = []
+    chosen = None
+    for row in rows:
+        if row.theta in seen or len(checks) >= max_checks:
+            continue
+        seen.add(row.theta)
+        checks.append(step_down_passes(problem, row))
+        if checks[-1]["passed"]:
+            chosen = row
+            break
+    verification = {
+        "min_step_down": problem.min_step_down,
+        "method": "a filter, not a smooth constraint: feasible accepted iterates checked "
+        "in decreasing speed by nonlinear step-down rollouts (robustness.tolerance, grid "
+        f"spacing <= {STEP_DOWN_GRID} m up to min_step_down) until one passes",
+        "optimiser_best_speed": None if result.best is None else result.best.speed,
+        "feasible_iterates": len(rows),
+        "checked": checks,
+        "passed": chosen is not None,
+    }
+    plan = None if chosen is None else row_plan(problem, result.settings, chosen)
+    start = None if chosen is None else chosen.start
+    return result._replace(best=chosen, best_start=start, best_plan=plan, verification=verification)
+
+
+def row_plan(problem: DesignProblem, settings: OptimiserSettings, row: Iterate) -> StepPlan:
+    """The StepPlan at a history row (its values, SI gradients and constraints)."""
+    g = [row.g_stability, row.g_compression]
+    values = [row.speed, row.floquet_max, row.max_compression]
+    if problem.max_gsn is not None:
+        g.append(row.g_robustness)
+        values.append(row.gsn_step_down)
+    x = problem.to_box(np.asarray(row.theta))
+    return plan_step(problem, settings, x, np.array(values), np.array(row.gradients), np.array(g))

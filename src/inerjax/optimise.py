@@ -383,7 +383,12 @@ def run_optimisation(
     starts = np.atleast_2d(np.asarray(starts, float))
     gaits = probe is None if gaits is None else bool(gaits)
     folder = _as_folder(out, gaits)
+    # The maps are of speed and stability: with max_gsn they get the probe without the
+    # GSN column (branch_map's nodes hold the 3 OBJECTIVE_OUTPUTS; no sensitivity calls).
+    plain = dataclasses.replace(problem, max_gsn=None, min_step_down=None)
+    map_probe = model_probe(plain) if probe is None and problem.max_gsn is not None else probe
     probe = model_probe(problem) if probe is None else probe  # the engine's shared program
+    map_probe = probe if map_probe is None else map_probe
     t0 = time.perf_counter()
 
     def report(stage: str, message: str, **info: Any) -> None:
@@ -405,7 +410,7 @@ def run_optimisation(
 
     result = optimise(problem, starts, settings, probe=probe, callback=callback)
     timing = {"optimise": time.perf_counter() - t0}
-    refs = _references(problem, probe, result, settings, grid_points, map_points, report, timing)
+    refs = _references(plain, map_probe, result, settings, grid_points, map_points, report, timing)
     summary = summarise(result, grid=refs[1], reevaluation=refs[0], branch=refs[2])
     if map_axes(problem) is None and (grid_points or map_points):
         summary["maps_skipped"] = f"a map needs two variables; the problem has {problem.variables}"

@@ -17,9 +17,9 @@ from collections.abc import Sequence
 import jax
 
 from inerjax import rundir, xla_cache
-from inerjax.cli import common, gait, optimise, simulate, sweep, translational
+from inerjax.cli import common, gait, optimise, pareto, simulate, sweep, translational
 
-SUBCOMMANDS = (translational, simulate, gait, sweep, optimise)
+SUBCOMMANDS = (translational, simulate, gait, sweep, optimise, pareto)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -114,6 +114,23 @@ def add_parser(subparsers) -> None:
         help="limit on the leg's maximum compression [m] (default: 0.2)",
     )
     parser.add_argument(
+        "--max-gsn",
+        type=float,
+        default=None,
+        metavar="X",
+        help="robustness constraint: the gait sensitivity norm of a step down <= X [m/m], "
+        "with its implicit gradient (default: none; see inerjax gait --robustness)",
+    )
+    parser.add_argument(
+        "--min-step-down",
+        type=float,
+        default=None,
+        metavar="H",
+        help="the result must survive every step down up to H [m] (2 mm grid, 200-step "
+        "rollouts): a check of the fastest feasible iterates, in order, not a smooth "
+        "constraint (default: none)",
+    )
+    parser.add_argument(
         "--starts",
         type=common.positive_int,
         default=4,
@@ -174,7 +191,8 @@ def _print_gaits(summary: dict[str, Any]) -> None:
 
 
 def _design_text(best: dict[str, Any], variables) -> str:
-    """"K = 1611.0618 N/m, B = 0.006 kg (6.0000 g)" for the default variables; every
+    """The design as text: "K = 1611.0618 N/m, B = 0.006 kg (6.0000 g)" for the default
+    variables; every
     variable with its unit otherwise."""
     if tuple(variables) == ("K", "B"):
         return f"K = {best['K']:.4f} N/m, B = {best['B']:.6g} kg ({best['B'] * 1e3:.4f} g)"
@@ -239,6 +257,8 @@ _OPTION_NAMES = (
     (re.compile(r"^(variable|the design needs)"), r"--vars: \1"),
     (re.compile(r"^max_compression\b"), "--max-compression"),
     (re.compile(r"^margin\b"), "--margin"),
+    (re.compile(r"^max_gsn\b"), "--max-gsn"),
+    (re.compile(r"^min_step_down\b"), "--min-step-down"),
     (re.compile(r"^the start: (\w+) ="), lambda m: f"the start ({_start_option(m[1])}): {m[1]} ="),
 )
 
@@ -275,6 +295,8 @@ def _problem(args: argparse.Namespace) -> opt.DesignProblem:
             margin=args.margin,
             max_compression=args.max_compression,
             base=common.params_from_args(args),
+            max_gsn=args.max_gsn,
+            min_step_down=args.min_step_down,
         )
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 from inerjax.plots.figure import DPI
 from inerjax.plots.gait import plot_floquet, plot_gait_comparison, repeat_step
 from inerjax.plots.optimise import plot_optimisation_paths
+from inerjax.plots.pareto import plot_pareto_front
 from inerjax.plots.progress import plot_optimisation_progress
 from inerjax.plots.running import animate_steps, plot_speed, plot_step_trajectory
 from inerjax.plots.sweep import (
@@ -40,6 +41,7 @@ __all__ = [
     "plot_optimisation_paths",
     "plot_optimisation_progress",
     "plot_paper_sweep_figure",
+    "plot_pareto_front",
     "plot_speed",
     "plot_stability_boundary",
     "plot_step_trajectory",

@@ -1,0 +1,179 @@
+"""``inerjax pareto``: the front of top speed against robustness to a step down."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+from inerjax import pareto as front_module
+from inerjax import rundir
+from inerjax.cli import common
+from inerjax.design import VARIABLES, DesignProblem, OptimiserSettings
+
+RUN_FILES = ("config.json", "pareto.csv", "pareto.png")
+
+
+def add_parser(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "pareto",
+        help="the front of top speed against robustness (GSN of a step down)",
+        description=(
+            "The epsilon-constraint front of the gait's top speed against its robustness "
+            "to a step down. The problem of inerjax optimise without a robustness limit "
+            "gives the fast optimum and its gait sensitivity norm (GSN) of a step down; "
+            "--points limits on the GSN, from that value down to the smallest GSN among "
+            "the run's starts and best designs, are then optimised as the starts of ONE "
+            "batched optimiser run, all started at the fast optimum (the GSN is a smooth "
+            "constraint with its implicit gradient). Each front design is re-solved from "
+            "the paper's initial state and its step-down tolerance measured by nonlinear "
+            "rollouts (2 mm grid). --robustness step-down reports the designs not "
+            "dominated in (speed, step-down tolerance); the optimiser still constrains "
+            "the GSN, its smooth surrogate. Writes config.json, pareto.csv (one row a "
+            "level) and pareto.png; progress lines on stderr."
+        ),
+    )
+    common.add_output_options(parser, "runs/pareto")
+    parser.add_argument(
+        "--vars",
+        nargs="+",
+        default=list(VARIABLES),
+        metavar="NAME",
+        help="design variables, float Params leaves (default: K B)",
+    )
+    parser.add_argument(
+        "--range",
+        nargs=3,
+        action="append",
+        default=[],
+        metavar=("NAME", "LO", "HI"),
+        help="range of a variable [SI units], repeatable (default: design.DEFAULT_RANGES)",
+    )
+    parser.add_argument(
+        "--robustness",
+        choices=front_module.ROBUSTNESS_MEASURES,
+        default="gsn",
+        help="what the front is drawn against (default: gsn)",
+    )
+    parser.add_argument(
+        "--points", type=common.positive_int, default=10, help="levels (default: 10)"
+    )
+    parser.add_argument(
+        "--starts",
+        type=common.positive_int,
+        default=4,
+        metavar="N",
+        help="starts of the unconstrained run (default: 4)",
+    )
+    parser.add_argument(
+        "--steps",
+        type=common.positive_int,
+        default=40,
+        metavar="M",
+        help="largest number of trial steps per start of each run (default: 40)",
+    )
+    parser.add_argument(
+        "--margin", type=float, default=0.99, help="floquet_max <= MARGIN (default: 0.99)"
+    )
+    parser.add_argument(
+        "--max-compression",
+        type=float,
+        default=0.2,
+        metavar="M",
+        help="limit on the leg's maximum compression [m] (default: 0.2)",
+    )
+    parser.add_argument(
+        "--step-down-max",
+        type=float,
+        default=0.1,
+        metavar="M",
+        help="largest step down [m] of each design's tolerance test, 2 mm grid (default: 0.1)",
+    )
+    common.add_param_options(parser)
+    parser.set_defaults(handler=run)
+
+
+def ranges_from_args(items) -> dict[str, tuple[float, float]]:
+    """``--range NAME LO HI`` as a dict; a ValueError naming the option if not numbers."""
+    out = {}
+    for name, lo, hi in items:
+        try:
+            out[name] = (float(lo), float(hi))
+        except ValueError:
+            raise ValueError(
+                f"--range {name}: LO and HI must be numbers, got {lo!r} {hi!r}"
+            ) from None
+    return out
+
+
+def problem_from_args(args: argparse.Namespace) -> DesignProblem:
+    try:
+        return DesignProblem(
+            variables=tuple(args.vars),
+            ranges=ranges_from_args(args.range),
+            margin=args.margin,
+            max_compression=args.max_compression,
+            base=common.params_from_args(args),
+        )
+    except ValueError as err:
+        raise ValueError(f"--vars/--range/--margin/--max-compression: {err}") from None
+
+
+def _progress(line: str) -> None:
+    print(f"pareto: {line}", file=sys.stderr, flush=True)
+
+
+def _stage(run: rundir.RunFolder, args, front) -> None:
+    from inerjax import plots  # matplotlib only when figures are drawn
+
+    run.json("config.json", common.run_config(args, summary=front_module.summary(front)))
+    run.csv("pareto.csv", *rundir.records_table(front.records))
+    run.write_with(
+        "pareto.png",
+        lambda p: plots.plot_pareto_front(front.records, p, front.robustness, front.references),
+    )
+
+
+def _print(front, summary: dict[str, Any]) -> None:
+    print(
+        f"pareto: fast optimum {front.fast.speed:.5f} m/s, GSN {front.fast_gsn:.4f}; "
+        f"{summary['found']} of {len(front.records)} levels found, "
+        f"{summary['same_gait']} re-solve to the same gait from the paper's initial state, "
+        f"{summary['passes_step_down']} pass the step-down test"
+    )
+    print(f"  {'level':>5} {'max_gsn':>9} {'speed':>9} {'GSN':>9} {'step-down [m]':>13}  same gait")
+    for r in front.records:
+        if not r["found"]:
+            print(f"  {r['level']:>5} {r['max_gsn']:9.4f}  no feasible design")
+            continue
+        tol = r["step_down_tolerance"]
+        tol_text = "n/a" if tol is None else f"{tol:.3f}"
+        print(
+            f"  {r['level']:>5} {r['max_gsn']:9.4f} {r['speed']:9.5f} {r['gsn_step_down']:9.4f}"
+            f" {tol_text:>13}  {r['same_gait']}"
+        )
+
+
+def run(args: argparse.Namespace) -> int:
+    if not 0.002 <= args.step_down_max <= 1.0:
+        raise ValueError(f"--step-down-max must be in [0.002, 1] m, got {args.step_down_max:g}")
+    problem = problem_from_args(args)
+    folder = common.run_folder(args, RUN_FILES)  # checked before computing
+    front = front_module.pareto_front(
+        problem,
+        points=args.points,
+        robustness=args.robustness,
+        starts=args.starts,
+        settings=OptimiserSettings(steps=args.steps),
+        max_size=args.step_down_max,
+        progress=_progress,
+    )
+    summary = front_module.summary(front)
+    written, error = common.save_run(folder, lambda run: _stage(run, args, front), RUN_FILES)
+    if args.json:
+        print(json.dumps({"summary": summary, "records": front.records}))
+    else:
+        _print(front, summary)
+        common.print_written(written if error is None else [], args.out)
+    return common.finish(error)

@@ -1,0 +1,353 @@
+"""The front of top speed against robustness: epsilon-constraint problems in one batch.
+
+:func:`pareto_front` traces the trade-off between the gait's speed and its gait
+sensitivity norm of a step down (``gsn_step_down`` [m/m], smaller is more robust;
+:mod:`inerjax.robustness`):
+
+1. **The fast end.** The problem without a robustness limit (``max_gsn=None``) is
+   optimised from ``starts`` designs (:func:`inerjax.design.default_starts`: the base
+   design, clipped into the box, and Halton points); its optimum's GSN is ``g_fast``.
+2. **The levels.** ``points`` limits ``eps_i`` evenly spaced from ``g_fast`` down to a
+   lower bound ``g_low``: by default the smallest GSN among the unconstrained run's
+   feasible starts (iteration 0) and each start's best design (cheap: the designs are
+   solved already; for the default (K, B) box it is the paper's design, the first
+   start), or ``lower`` if given. If that is not below ``g_fast``, ``g_low = 0.6
+   g_fast``. A level below the most robust design of the box leaves its problem
+   without a feasible design (reported, not hidden).
+3. **One batched run.** The ``points`` problems ``max gsn_step_down <= eps_i`` are the
+   ``points`` starts of one optimiser run (``DesignProblem(max_gsn=levels)``), all
+   started at the fast optimum warm from its fixed point (the first start's limit is
+   ``g_fast``: it starts on its constraint; the others are pulled into theirs by the
+   restoration step).
+4. **The front designs.** Level ``i``'s design is the fastest accepted iterate of the
+   whole run (any start) that is feasible for level ``i``'s problem (floquet_max and
+   compression within their limits, ``gsn_step_down <= eps_i``): by construction the
+   speed does not increase as the limit tightens. ``source_start`` says which start
+   found it.
+5. **The checks.** Each front design is re-solved from the paper's initial state
+   (:func:`inerjax.gait.find_gait`, a fresh solve: ``same_gait`` where ``|z_fresh -
+   z*| < 1e-6``) and its step-down tolerance measured at ``z*`` by nonlinear rollouts
+   (:func:`inerjax.robustness.tolerance`, 2 mm grid up to ``max_size``).
+
+``robustness="step-down"`` solves the same GSN-constrained problems (the GSN is the
+smooth surrogate the optimiser can differentiate; the tolerance is a rollout test with
+no gradient) and then reports the designs not dominated in (speed, step-down
+tolerance): ``non_dominated`` in the records, and :attr:`ParetoFront.front`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from inerjax import gait, robustness
+from inerjax.design import (
+    DEFAULT_SETTINGS,
+    DesignProblem,
+    OptimiserSettings,
+    ProbeFn,
+    default_starts,
+    design_params,
+    gsn_columns,
+    model_probe,
+)
+from inerjax.gradient_projection import final_result, finished, init, optimise, step
+from inerjax.optimisation_result import Iterate, OptimisationResult
+from inerjax.params import PAPER_VALUES
+
+#: The robustness measures a front is drawn against.
+ROBUSTNESS_MEASURES = ("gsn", "step-down")
+
+#: ``g_low`` when no design cheaper to find is more robust than the fast optimum.
+FALLBACK_FRACTION = 0.6
+
+#: |z_fresh - z*| below which the fresh re-solve found the same gait.
+SAME_GAIT_TOL = 1e-6
+
+#: A progress callback: one readable line.
+ProgressFn = Callable[[str], None]
+
+
+class ParetoFront(NamedTuple):
+    """What :func:`pareto_front` computed."""
+
+    problem: DesignProblem  # the problem without a robustness limit
+    robustness: str  # "gsn" or "step-down"
+    levels: np.ndarray  # (points,) max_gsn of each problem [m/m]
+    lower_bound: dict[str, Any]  # g_low and where it came from
+    fast: Iterate  # the unconstrained optimum
+    fast_gsn: float
+    unconstrained: OptimisationResult
+    constrained: OptimisationResult  # the batched run, one start a level
+    records: list[dict[str, Any]]  # one a level (pareto.csv)
+    references: dict[str, dict[str, Any]]  # "paper_design", "fast_optimum"
+    timing: dict[str, float]
+
+    @property
+    def front(self) -> list[dict[str, Any]]:
+        """The front's records: found designs, for "step-down" the non-dominated ones."""
+        key = "non_dominated" if self.robustness == "step-down" else "found"
+        return [r for r in self.records if r[key]]
+
+
+def check_measure(robustness_measure: str) -> str:
+    if robustness_measure not in ROBUSTNESS_MEASURES:
+        raise ValueError(
+            f"robustness must be one of {ROBUSTNESS_MEASURES}, got {robustness_measure!r}"
+        )
+    return robustness_measure
+
+
+def gsn_levels(g_fast: float, g_low: float, points: int) -> np.ndarray:
+    """``points`` limits from ``g_fast`` down to ``g_low`` (evenly spaced)."""
+    if points < 1:
+        raise ValueError(f"points must be >= 1, got {points}")
+    return np.linspace(g_fast, g_low, points) if points > 1 else np.array([g_fast])
+
+
+def row_gsn(problem: DesignProblem, rows: list[Iterate]) -> np.ndarray:
+    """The GSN of a step down of history rows (the probe's compiled program)."""
+    theta = np.array([r.theta for r in rows])
+    status = np.full(len(rows), gait.CONVERGED)
+    return gsn_columns(problem, theta, status, np.array([r.z for r in rows]))[0]
+
+
+def lower_bound(problem: DesignProblem, result: OptimisationResult, g_fast: float, lower=None):
+    """``g_low`` and where it came from (see the module docstring)."""
+    if lower is not None:
+        return {"g_low": float(lower), "source": "given"}
+    rows = [r for r in result.history if r.iteration == 0 and r.feasible]
+    rows += [s.best for s in result.per_start if s.best is not None]
+    gsn = row_gsn(problem, rows) if rows else np.array([])
+    ok = np.isfinite(gsn)
+    if ok.any() and np.min(gsn[ok]) < g_fast:
+        k = int(np.argmin(np.where(ok, gsn, np.inf)))
+        source = f"min GSN of the unconstrained run's starts and best designs ({len(rows)})"
+        return {"g_low": float(gsn[k]), "source": source, "design": list(rows[k].theta)}
+    source = f"{FALLBACK_FRACTION} x g_fast (no cheaper design more robust)"
+    return {"g_low": FALLBACK_FRACTION * g_fast, "source": source}
+
+
+def run_levels(problem, levels, fast: Iterate, settings, probe, progress) -> OptimisationResult:
+    """The problems ``gsn_step_down <= levels[i]`` as the starts of one run, all at the
+    fast optimum, warm from its fixed point."""
+    n = len(levels)
+    constrained = dataclasses.replace(problem, max_gsn=tuple(float(v) for v in levels))
+    probe = model_probe(constrained) if probe is None else probe
+    starts = np.tile(np.asarray(fast.theta), (n, 1))
+    state = init(constrained, starts, settings, probe, guesses=np.tile(fast.z, (n, 1)))
+    while not finished(state):
+        state = step(state)
+        running = int(np.sum(state.status == "running"))
+        progress(f"constrained run: iteration {state.iteration - 1}, {running} running")
+    return final_result(state)
+
+
+def fastest_within(problem: DesignProblem, history: list[Iterate], limit: float):
+    """The fastest accepted row feasible for the limit ``gsn_step_down <= limit``."""
+    best = None
+    for r in history:
+        ok = r.accepted and r.floquet_max <= problem.margin
+        ok = ok and r.max_compression <= problem.max_compression and r.gsn_step_down <= limit
+        if ok and (best is None or r.speed > best.speed):
+            best = r
+    return best
+
+
+def check_design(problem: DesignProblem, theta, z, max_size: float) -> dict[str, Any]:
+    """The fresh re-solve of ``theta`` from the paper's initial state and the step-down
+    tolerance at ``z``."""
+    p = design_params(problem, theta)
+    g = gait.find_gait(p, settings=problem.settings, options=problem.newton)
+    ok = int(g.status) == gait.CONVERGED
+    z_fresh = np.asarray(g.z, float)
+    distance = float(np.max(np.abs(z_fresh - np.asarray(z)))) if ok else None
+    tol = robustness.tolerance(p, np.asarray(z), "step_down", max_size=max_size)
+    return {
+        "resolve_status": gait.status_name(int(g.status), int(g.step_status)),
+        "resolve_speed": float(g.speed) if ok else None,
+        "resolve_distance": distance,
+        "same_gait": bool(distance is not None and distance < SAME_GAIT_TOL),
+        "step_down_status": tol.reason,
+        "step_down_tolerance": tol.tolerance,
+        "step_down_first_failure": tol.first_failure,
+        "step_down_failure": tol.failure_reason,
+    }
+
+
+def design_record(problem, level: int, limit: float, row: Iterate | None, max_size, min_step):
+    """One row of pareto.csv (every key present, None where no design was found)."""
+    out: dict[str, Any] = {"level": level, "max_gsn": float(limit), "found": row is not None}
+    out["source_start"] = None if row is None else row.start
+    out["source_iteration"] = None if row is None else row.iteration
+    out.update({n: None if row is None else row.value(n) for n in problem.variables})
+    keys = ("speed", "floquet_max", "max_compression", "gsn_step_down")
+    out.update({k: None if row is None else getattr(row, k) for k in keys})
+    out["stability_slack"] = None if row is None else problem.margin - row.floquet_max
+    out["gsn_slack"] = None if row is None else float(limit) - row.gsn_step_down
+    checks = check_design(problem, row.theta, row.z, max_size) if row is not None else {}
+    out.update({k: checks.get(k) for k in CHECK_KEYS})
+    tol = checks.get("step_down_tolerance")
+    out["passes_step_down"] = bool(tol is not None and tol >= min_step - 1e-12)
+    out["non_dominated"] = False
+    out.update({f"z{i}": None if row is None else row.z[i] for i in range(6)})
+    return out
+
+
+#: The keys of :func:`check_design` in a record.
+CHECK_KEYS = (
+    "resolve_status",
+    "resolve_speed",
+    "resolve_distance",
+    "same_gait",
+    "step_down_status",
+    "step_down_tolerance",
+    "step_down_first_failure",
+    "step_down_failure",
+)
+
+
+def mark_non_dominated(records: list[dict[str, Any]]) -> None:
+    """``non_dominated``: no other found design is at least as fast and as tolerant of a
+    step down, and strictly better in one (equal designs are both kept)."""
+    found = [r for r in records if r["found"] and r["step_down_tolerance"] is not None]
+    for r in found:
+        s, t = r["speed"], r["step_down_tolerance"]
+        r["non_dominated"] = not any(
+            o["speed"] >= s
+            and o["step_down_tolerance"] >= t
+            and (o["speed"] > s or o["step_down_tolerance"] > t)
+            for o in found
+        )
+
+
+def reference(problem: DesignProblem, theta, z, max_size: float) -> dict[str, Any]:
+    """Speed, GSN and step-down tolerance of a design at its fixed point ``z``."""
+    gsn = float(gsn_columns(problem, np.asarray([theta]), [gait.CONVERGED], np.asarray([z]))[0][0])
+    tol = robustness.tolerance(
+        design_params(problem, theta), np.asarray(z), "step_down", max_size=max_size
+    )
+    return {
+        "theta": [float(v) for v in theta],
+        "gsn_step_down": gsn,
+        "step_down_tolerance": tol.tolerance,
+    }
+
+
+def references(problem, fast: Iterate, max_size: float) -> dict[str, dict[str, Any]]:
+    """The paper's design (its values of the variables, solved fresh) and the fast
+    optimum, scored like the front."""
+    paper_theta = [PAPER_VALUES.get(n, float(getattr(problem.base, n))) for n in problem.variables]
+    g = gait.find_gait(design_params(problem, paper_theta), settings=problem.settings)
+    out = {
+        "fast_optimum": {"speed": fast.speed, **reference(problem, fast.theta, fast.z, max_size)}
+    }
+    if int(g.status) == gait.CONVERGED:
+        paper = reference(problem, paper_theta, np.asarray(g.z), max_size)
+        out["paper_design"] = {"speed": float(g.speed), **paper}
+    return out
+
+
+def pareto_front(
+    problem: DesignProblem,
+    points: int = 10,
+    robustness: str = "gsn",
+    *,
+    starts: int = 4,
+    settings: OptimiserSettings = DEFAULT_SETTINGS,
+    lower: float | None = None,
+    max_size: float = 0.1,
+    min_step_down: float = robustness.TOLERANCE_KINDS["step_down"][1],
+    probe: ProbeFn | None = None,
+    progress: ProgressFn | None = None,
+) -> ParetoFront:
+    """The epsilon-constraint front of speed against the GSN of a step down (see the
+    module docstring): ``points`` levels, one batched optimiser run of ``settings``.
+    ``problem``'s own ``max_gsn`` and ``min_step_down`` are ignored. A design
+    ``passes_step_down`` where its tolerance is at least ``min_step_down`` (default:
+    the first 2 mm step). ``ValueError`` where the unconstrained problem has no
+    feasible design."""
+    check_measure(robustness)
+    say = progress or (lambda line: None)
+    problem = dataclasses.replace(problem, max_gsn=None, min_step_down=None)
+    t0, timing = time.perf_counter(), {}
+    fast_result = run_unconstrained(problem, starts, settings, say)
+    fast = fast_result.best
+    timing["unconstrained"] = time.perf_counter() - t0
+    g_fast = float(row_gsn(problem, [fast])[0])
+    low = lower_bound(problem, fast_result, g_fast, lower)
+    levels = gsn_levels(g_fast, low["g_low"], points)
+    say(
+        f"fast optimum {fast.speed:.5f} m/s, GSN {g_fast:.4f}; levels {g_fast:.4f} .. {levels[-1]:.4f}"
+    )
+    t = time.perf_counter()
+    constrained = run_levels(problem, levels, fast, settings, probe, say)
+    timing["constrained"] = time.perf_counter() - t
+    t = time.perf_counter()
+    records = []
+    for i, limit in enumerate(levels):
+        row = fastest_within(problem, constrained.history, limit)
+        records.append(design_record(problem, i, limit, row, max_size, min_step_down))
+        say(f"level {i}: max_gsn {limit:.4f}: " + level_text(records[-1]))
+    mark_non_dominated(records)
+    refs = references(problem, fast, max_size)
+    timing["checks"] = time.perf_counter() - t
+    timing["total"] = time.perf_counter() - t0
+    return ParetoFront(
+        problem,
+        robustness,
+        levels,
+        low,
+        fast,
+        g_fast,
+        fast_result,
+        constrained,
+        records,
+        refs,
+        timing,
+    )
+
+
+def run_unconstrained(problem, starts: int, settings, say) -> OptimisationResult:
+    """The fast end: the problem without a robustness limit from ``starts`` designs."""
+    say(f"unconstrained run: {starts} starts, {settings.steps} steps")
+    first = np.clip(problem.base_theta(), problem.lower, problem.upper)
+    result = optimise(problem, default_starts(problem, starts, start=first), settings)
+    if result.best is None:
+        raise ValueError("the problem without a robustness limit has no feasible design")
+    return result
+
+
+def level_text(r: dict[str, Any]) -> str:
+    """One level's design on one line."""
+    if not r["found"]:
+        return "no feasible design"
+    tol = r["step_down_tolerance"]
+    tol_text = "n/a" if tol is None else f"{tol:.3f} m"
+    return (
+        f"speed {r['speed']:.5f} m/s, GSN {r['gsn_step_down']:.4f}, step-down tolerance "
+        f"{tol_text}, re-solve {r['resolve_status']} (same gait: {r['same_gait']})"
+    )
+
+
+def summary(front: ParetoFront) -> dict[str, Any]:
+    """What result.json would say: the levels, the references, counts and timing."""
+    found = [r for r in front.records if r["found"]]
+    return {
+        "robustness": front.robustness,
+        "variables": list(front.problem.variables),
+        "fast_gsn": front.fast_gsn,
+        "lower_bound": front.lower_bound,
+        "levels": [float(v) for v in front.levels],
+        "found": len(found),
+        "resolve_converged": sum(r["resolve_speed"] is not None for r in found),
+        "same_gait": sum(bool(r["same_gait"]) for r in found),
+        "passes_step_down": sum(bool(r["passes_step_down"]) for r in found),
+        "non_dominated": sum(bool(r["non_dominated"]) for r in found),
+        "references": front.references,
+        "timing_s": front.timing,
+    }

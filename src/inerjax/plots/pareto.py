@@ -1,0 +1,55 @@
+"""The speed-robustness front (``inerjax pareto``): top speed against the gait
+sensitivity norm of a step down or against the step-down tolerance."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from inerjax.plots import figure
+
+#: What the x axis shows for each robustness measure: the record's key and the label.
+AXES = {
+    "gsn": ("gsn_step_down", "gait sensitivity norm of a step down [m/m] (smaller: more robust)"),
+    "step-down": ("step_down_tolerance", "step-down tolerance [m] (larger: more robust)"),
+}
+
+
+def plot_pareto_front(
+    records: Sequence[Mapping[str, Any]],
+    path: str | Path,
+    robustness: str = "gsn",
+    references: Mapping[str, Mapping[str, Any]] | None = None,
+) -> Path:
+    """The front's designs (``records`` of :func:`inerjax.pareto.pareto_front`; for
+    "step-down" the non-dominated ones joined, the others drawn hollow), speed against
+    ``robustness``, with the ``references`` (``paper_design``, ``fast_optimum``: their
+    ``speed`` and robustness) marked."""
+    key, label = AXES[robustness]
+    fig = figure.new_figure((6.4, 4.4))
+    ax = fig.add_subplot()
+    found = [r for r in records if r["found"] and r.get(key) is not None]
+    on = [r for r in found if robustness != "step-down" or r["non_dominated"]]
+    on.sort(key=lambda r: r[key])
+    ax.plot([r[key] for r in on], [r["speed"] for r in on], "o-", color="C0", label="front")
+    off = [r for r in found if r not in on]
+    if off:
+        ax.plot(
+            [r[key] for r in off],
+            [r["speed"] for r in off],
+            "o",
+            mfc="none",
+            color="C0",
+            label="dominated",
+        )
+    marks = {"paper_design": ("s", "C3", "paper design"), "fast_optimum": ("*", "C1", "optimum")}
+    for name, (marker, color, text) in marks.items():
+        ref = (references or {}).get(name)
+        if ref is not None and ref.get(key) is not None:
+            ax.plot(ref[key], ref["speed"], marker, color=color, ms=11, label=text, zorder=3)
+    ax.set_xlabel(label)
+    ax.set_ylabel("speed [m/s]")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    return figure.save(fig, path)
