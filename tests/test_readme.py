@@ -35,8 +35,10 @@ def test_every_measured_figure_matches_the_benchmark_results():
     results = json.loads(claims.RESULTS.read_text())
     stale = [text for text, ok in claims.check(README, results) if not ok]
     assert not stale, "README figures no longer in benchmarks/results.json: " + "; ".join(stale)
-    # The check can fail: a figure the results do not hold is reported.
-    assert not all(ok for _, ok in claims.check(README.replace("55.9 s", "55.8 s"), results))
+    # The check can fail: results that differ from what the README quotes are reported.
+    changed = json.loads(json.dumps(results))
+    changed["cold_start"]["commands"]["gait"]["warm_cache"]["wall_s"] += 1.0
+    assert not all(ok for _, ok in claims.check(README, changed))
 
 
 def test_the_gait_example_prints_what_the_readme_shows(capsys):
