@@ -94,6 +94,7 @@ def test_constraint_gradient_is_the_implicit_gsn_gradient(problem, interior):
         np.testing.assert_allclose(pr.jac[0, 3, j], fd, rtol=2e-4)
 
 
+@pytest.mark.slow  # the front: an optimiser run and its rollouts (~40 s)
 def test_front_is_monotone_feasible_and_re_solves(problem, front):
     recs = front.records
     assert len(recs) == 3 and all(r["found"] for r in recs)
@@ -116,6 +117,7 @@ def test_front_is_monotone_feasible_and_re_solves(problem, front):
     assert front.constrained.problem.max_gsn == tuple(front.levels)
 
 
+@pytest.mark.slow  # the front: an optimiser run and its rollouts (~40 s)
 def test_step_down_front_is_the_non_dominated_set(front):
     recs = [dict(r) for r in front.records]
     pareto.mark_non_dominated(recs)
@@ -160,6 +162,7 @@ def test_min_step_down_filters_the_final_best(problem):
         assert result.best is None
 
 
+@pytest.mark.slow  # the front: an optimiser run and its rollouts (~40 s)
 def test_cli_writes_its_files(front, tmp_path, capsys):
     out = tmp_path / "run"
     args = ["pareto", "--points", "2", "--starts", "2", "--steps", "12", "--out", str(out)]
