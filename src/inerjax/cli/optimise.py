@@ -4,9 +4,7 @@ stability and compression limits."""
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -14,7 +12,7 @@ from typing import Any
 from inerjax import budget
 from inerjax import optimise as opt
 from inerjax.cli import common
-from inerjax.design import DEFAULT_RANGES
+from inerjax.cli import problem as problem_options
 from inerjax.params import UNITS
 
 
@@ -53,23 +51,7 @@ def add_parser(subparsers) -> None:
     )
     common.add_output_options(parser, "runs/optimise")
     common.add_force_option(parser)
-    parser.add_argument(
-        "--vars",
-        nargs="+",
-        default=None,
-        metavar="NAME",
-        help="the design variables, any float Params leaves (default: K B), e.g. "
-        "--vars K B KP1 KD1 KP2 KD2; each starts at its --NAME value (the paper's by default)",
-    )
-    parser.add_argument(
-        "--range",
-        nargs=3,
-        action="append",
-        default=None,
-        metavar=("NAME", "LO", "HI"),
-        help="the box of a variable, in its units (repeatable); defaults: "
-        + ", ".join(f"{n} {lo:g} {hi:g} {UNITS[n]}" for n, (lo, hi) in DEFAULT_RANGES.items()),
-    )
+    problem_options.add_design_options(parser)
     parser.add_argument(
         "--K0",
         type=float,
@@ -99,19 +81,6 @@ def add_parser(subparsers) -> None:
         default=None,
         metavar=("MIN", "MAX"),
         help="B bounds [kg], the same as --range B MIN MAX (default: 0 0.006)",
-    )
-    parser.add_argument(
-        "--margin",
-        type=float,
-        default=0.99,
-        help="stability margin: floquet_max <= MARGIN (default: 0.99)",
-    )
-    parser.add_argument(
-        "--max-compression",
-        type=float,
-        default=0.2,
-        metavar="M",
-        help="limit on the leg's maximum compression [m] (default: 0.2)",
     )
     parser.add_argument(
         "--max-gsn",
@@ -249,67 +218,22 @@ def _print_optimise(summary: dict[str, Any], written: list[str], out: Path) -> N
         print(f"wrote {out}/: {' '.join(written)}")
 
 
-#: The library's names in its errors, and the options that set them.
-_OPTION_NAMES = (
-    (re.compile(r"\b([KB])_range\b"), r"--\1-range"),
-    (re.compile(r"\brange of (\w+)"), r"--range \1"),
-    (re.compile(r"ranges\['(\w+)'\]"), r"--range \1 LO HI"),
-    (re.compile(r"^(variable|the design needs)"), r"--vars: \1"),
-    (re.compile(r"^max_compression\b"), "--max-compression"),
-    (re.compile(r"^margin\b"), "--margin"),
-    (re.compile(r"^max_gsn\b"), "--max-gsn"),
-    (re.compile(r"^min_step_down\b"), "--min-step-down"),
-    (re.compile(r"^the start: (\w+) ="), lambda m: f"the start ({_start_option(m[1])}): {m[1]} ="),
-)
-
-
-def _start_option(name: str) -> str:
-    return f"--{name}0 or --{name}" if name in ("K", "B") else f"--{name}"
-
-
-@contextlib.contextmanager
-def _named_options():
-    """A ValueError of the design problem, said with the options' names."""
-    try:
-        yield
-    except ValueError as err:
-        message = str(err)
-        for pattern, option in _OPTION_NAMES:
-            message = pattern.sub(option, message)
-        raise ValueError(message) from None
-
-
-def _problem(args: argparse.Namespace) -> opt.DesignProblem:
-    ranges = {}
-    for name, lo, hi in args.range or []:
-        try:
-            ranges[name] = (float(lo), float(hi))
-        except ValueError:
-            raise ValueError(f"--range {name} needs two numbers LO HI, got {lo!r} {hi!r}") from None
-    with _named_options():
-        return opt.DesignProblem(
-            variables=tuple(args.vars) if args.vars else opt.VARIABLES,
-            ranges=ranges,
-            K_range=None if args.K_range is None else tuple(args.K_range),
-            B_range=None if args.B_range is None else tuple(args.B_range),
-            margin=args.margin,
-            max_compression=args.max_compression,
-            base=common.params_from_args(args),
-            max_gsn=args.max_gsn,
-            min_step_down=args.min_step_down,
-        )
-
-
 def run(args: argparse.Namespace) -> int:
     if args.grid < 0 or args.map < 0:
         raise ValueError("--grid and --map must be >= 0")
     if args.grid == 1 or args.map == 1:
         raise ValueError("--grid and --map need at least 2 points per axis (or 0 for none)")
-    problem = _problem(args)
+    problem = problem_options.design_problem(
+        args,
+        K_range=None if args.K_range is None else tuple(args.K_range),
+        B_range=None if args.B_range is None else tuple(args.B_range),
+        max_gsn=args.max_gsn,
+        min_step_down=args.min_step_down,
+    )
     # Refused before the starts are built; the estimate printed once they are valid.
     estimate = budget.optimise_estimate(args.starts, args.steps, args.grid, args.map)
     budget.check("optimise", estimate, args.force, quiet=True)
-    with _named_options():
+    with problem_options.named_options():
         starts = opt.default_starts(problem, args.starts, args.K0, args.B0)
     budget.check("optimise", estimate, args.force)
     # checked before computing

@@ -10,7 +10,8 @@ from typing import Any
 from inerjax import pareto as front_module
 from inerjax import rundir
 from inerjax.cli import common
-from inerjax.design import VARIABLES, DesignProblem, OptimiserSettings
+from inerjax.cli import problem as problem_options
+from inerjax.design import OptimiserSettings
 
 RUN_FILES = ("config.json", "pareto.csv", "pareto.png")
 
@@ -35,21 +36,7 @@ def add_parser(subparsers) -> None:
         ),
     )
     common.add_output_options(parser, "runs/pareto")
-    parser.add_argument(
-        "--vars",
-        nargs="+",
-        default=list(VARIABLES),
-        metavar="NAME",
-        help="design variables, float Params leaves (default: K B)",
-    )
-    parser.add_argument(
-        "--range",
-        nargs=3,
-        action="append",
-        default=[],
-        metavar=("NAME", "LO", "HI"),
-        help="range of a variable [SI units], repeatable (default: design.DEFAULT_RANGES)",
-    )
+    problem_options.add_design_options(parser)
     parser.add_argument(
         "--robustness",
         choices=front_module.ROBUSTNESS_MEASURES,
@@ -74,16 +61,6 @@ def add_parser(subparsers) -> None:
         help="largest number of trial steps per start of each run (default: 40)",
     )
     parser.add_argument(
-        "--margin", type=float, default=0.99, help="floquet_max <= MARGIN (default: 0.99)"
-    )
-    parser.add_argument(
-        "--max-compression",
-        type=float,
-        default=0.2,
-        metavar="M",
-        help="limit on the leg's maximum compression [m] (default: 0.2)",
-    )
-    parser.add_argument(
         "--step-down-max",
         type=float,
         default=0.1,
@@ -92,32 +69,6 @@ def add_parser(subparsers) -> None:
     )
     common.add_param_options(parser)
     parser.set_defaults(handler=run)
-
-
-def ranges_from_args(items) -> dict[str, tuple[float, float]]:
-    """``--range NAME LO HI`` as a dict; a ValueError naming the option if not numbers."""
-    out = {}
-    for name, lo, hi in items:
-        try:
-            out[name] = (float(lo), float(hi))
-        except ValueError:
-            raise ValueError(
-                f"--range {name}: LO and HI must be numbers, got {lo!r} {hi!r}"
-            ) from None
-    return out
-
-
-def problem_from_args(args: argparse.Namespace) -> DesignProblem:
-    try:
-        return DesignProblem(
-            variables=tuple(args.vars),
-            ranges=ranges_from_args(args.range),
-            margin=args.margin,
-            max_compression=args.max_compression,
-            base=common.params_from_args(args),
-        )
-    except ValueError as err:
-        raise ValueError(f"--vars/--range/--margin/--max-compression: {err}") from None
 
 
 def _progress(line: str) -> None:
@@ -158,7 +109,7 @@ def _print(front, summary: dict[str, Any]) -> None:
 def run(args: argparse.Namespace) -> int:
     if not 0.002 <= args.step_down_max <= 1.0:
         raise ValueError(f"--step-down-max must be in [0.002, 1] m, got {args.step_down_max:g}")
-    problem = problem_from_args(args)
+    problem = problem_options.design_problem(args)
     folder = common.run_folder(args, RUN_FILES)  # checked before computing
     front = front_module.pareto_front(
         problem,
