@@ -199,34 +199,22 @@ def _draw_map_boundary(ax, rows: list[dict], K: np.ndarray) -> None:
     flip = np.array([k.startswith("period") for k in kinds])
     other = np.isfinite(b_star) & ~fold & ~flip
     ax.plot(b_star, K, color="0.1", linewidth=1.2)
-    ax.plot(
-        b_star[fold],
-        K[fold],
-        "s",
-        color="w",
-        markeredgecolor="k",
-        markersize=5,
-        label="stability boundary: fold (multiplier +1)",
+    marks = (
+        (fold, "s", 5, "stability boundary: fold (multiplier +1)", True),
+        (flip, "*", 9, "stability boundary: period doubling (-1)", True),
+        (other, "D", 5, "stability boundary: other", other.any()),  # only where there is one
     )
-    ax.plot(
-        b_star[flip],
-        K[flip],
-        "*",
-        color="w",
-        markeredgecolor="k",
-        markersize=9,
-        label="stability boundary: period doubling (-1)",
-    )
-    if other.any():
-        ax.plot(
-            b_star[other],
-            K[other],
-            "D",
-            color="w",
-            markeredgecolor="k",
-            markersize=5,
-            label="stability boundary: other",
-        )
+    for where, marker, size, label, drawn in marks:
+        if drawn:
+            ax.plot(
+                b_star[where],
+                K[where],
+                marker,
+                color="w",
+                markeredgecolor="k",
+                markersize=size,
+                label=label,
+            )
     end = np.array([_boundary_value(r, "branch_end_B") for r in rows]) * figure.GRAMS
     ends = np.isfinite(end) & ~fold
     if ends.any():
