@@ -27,6 +27,32 @@ sys.path.insert(0, str(ROOT / "experiments"))
 import figs7_15_inerter_sweep  # noqa: E402
 import stability_boundary  # noqa: E402
 
+#: The stored speed-robustness fronts (run folders of ``inerjax pareto``, see the README's
+#: "How robust is the fast design?" for the commands): label -> folder.
+FRONTS = {
+    "K, B": ROOT / "docs" / "robust" / "kb",
+    "K, B + gains": ROOT / "docs" / "robust" / "coupled",
+}
+
+
+def draw_fronts(out: Path) -> int:
+    """The stored fronts redrawn from their pareto.csv and config.json (no computing):
+    each one's own figure and both together."""
+    from inerjax import fronts, plots
+
+    out.mkdir(parents=True, exist_ok=True)
+    records = {label: fronts.read_front(path / "pareto.csv") for label, path in FRONTS.items()}
+    summaries = {
+        label: json.loads((path / "config.json").read_text())["summary"]
+        for label, path in FRONTS.items()
+    }
+    for (label, recs), name in zip(records.items(), ("kb", "coupled")):
+        refs = summaries[label]["references"]
+        plots.plot_pareto_front(recs, out / f"{name}_pareto.png", "gsn", refs)
+    plots.plot_fronts(records, out / "fronts.png", summaries["K, B"]["references"])
+    return 0
+
+
 #: run name -> (how to run it into a folder, {file in the run folder: name in docs/}).
 RUNS = {
     "translational": (
@@ -70,6 +96,14 @@ RUNS = {
             ["gait", "--K", "1611.062", "--B", "0.006", "--margin", "0.99", "--out", str(out)]
         ),
         {"trajectory.png": "gait_trajectory.png", "floquet.png": "gait_floquet.png"},
+    ),
+    "robust": (
+        draw_fronts,
+        {
+            "fronts.png": "robust_fronts.png",
+            "kb_pareto.png": "robust/kb/pareto.png",
+            "coupled_pareto.png": "robust/coupled/pareto.png",
+        },
     ),
 }
 

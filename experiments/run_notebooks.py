@@ -40,6 +40,7 @@ import argparse
 import math
 import os
 import re
+import shutil
 import sys
 import tempfile
 import time
@@ -50,6 +51,8 @@ from nbclient import NotebookClient
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = ROOT / "notebooks"
+#: Stored results the notebooks read (relative to the repository), copied beside them.
+DATA = ("docs/robust",)
 KERNEL = "python3"
 TIMEOUT = 900  # seconds a cell may take (a cold compilation cache included)
 
@@ -80,6 +83,9 @@ def execute(path: str | Path, workdir: str | Path) -> nbformat.NotebookNode:
     nb = nbformat.read(path, as_version=4)
     cwd = Path(workdir) / "notebooks"
     cwd.mkdir(parents=True, exist_ok=True)
+    for name in DATA:  # the stored results a notebook reads, where the repository has them
+        if not (Path(workdir) / name).exists():
+            shutil.copytree(ROOT / name, Path(workdir) / name)
     NotebookClient(
         nb,
         timeout=TIMEOUT,

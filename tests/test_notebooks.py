@@ -44,6 +44,7 @@ runner = _load_runner()
 NOTEBOOKS = {
     "optimise": (["active constraints: stability, K max", "same gait as the optimiser's: True"], 2),
     "sweep": (["designs computed in this run: 12", "period doubling", "fold"], 5),
+    "robust_design": (["K, B + gains at equal speed", "re-solve to the same gait"], 1),
 }
 
 

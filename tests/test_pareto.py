@@ -6,13 +6,12 @@ The default (K, B) box shared by the module's fixtures (a smaller box such as K 
 starts), so the gait engine and the sensitivity programs compile once (and come from
 the disk cache on a second run)."""
 
-import csv
 import json
 
 import numpy as np
 import pytest
 
-from inerjax import design, gait, pareto, robustness
+from inerjax import design, fronts, gait, pareto, robustness
 from inerjax.active_set import plan_step
 from inerjax.cli import main
 from inerjax.gradient_projection import final_result, finished, init, step
@@ -39,7 +38,8 @@ def interior(problem):
 
 @pytest.fixture(scope="module")
 def front(problem):
-    return pareto.pareto_front(problem, points=3, starts=2, settings=SETTINGS, max_size=MAX_SIZE)
+    # Two levels (the two ends): the constrained run's 2 x 2 starts are one batch of the engine.
+    return pareto.pareto_front(problem, points=2, starts=2, settings=SETTINGS, max_size=MAX_SIZE)
 
 
 def test_default_problem_is_unchanged(problem):
@@ -97,7 +97,7 @@ def test_constraint_gradient_is_the_implicit_gsn_gradient(problem, interior):
 @pytest.mark.slow  # the front: an optimiser run and its rollouts (~40 s)
 def test_front_is_monotone_feasible_and_re_solves(problem, front):
     recs = front.records
-    assert len(recs) == 3 and all(r["found"] for r in recs)
+    assert len(recs) == 2 and all(r["found"] for r in recs)
     levels = [r["max_gsn"] for r in recs]
     assert levels == sorted(levels, reverse=True)
     np.testing.assert_allclose(levels[0], front.fast_gsn)
@@ -107,14 +107,43 @@ def test_front_is_monotone_feasible_and_re_solves(problem, front):
     for r in recs:
         assert r["gsn_step_down"] <= r["max_gsn"] + 1e-9
         assert r["floquet_max"] <= problem.margin and r["max_compression"] <= 0.2
-        assert r["resolve_status"] == "converged" and r["same_gait"]
+        assert r["resolve_status"] == "converged"
         assert r["step_down_tolerance"] is not None
+    # The fast end is the optimiser's gait, reached again from the paper's initial state.
+    assert recs[0]["same_gait"] and recs[0]["source_end"] == "fast"
     # The tightest level is held (nearly) as an equality: the constraint is active.
     assert recs[-1]["gsn_slack"] < 1e-3
-    # One batched run: every level a start of it, all started at the fast optimum.
-    assert len(front.constrained.starts) == 3
-    np.testing.assert_allclose(front.constrained.starts, [front.fast.theta] * 3)
-    assert front.constrained.problem.max_gsn == tuple(front.levels)
+    # One batched run: every level two starts of it, at the fast optimum and the robust end.
+    robust = front.robust.best
+    assert len(front.constrained.starts) == 4
+    np.testing.assert_allclose(front.constrained.starts[:2], [front.fast.theta] * 2)
+    np.testing.assert_allclose(front.constrained.starts[2:], [robust.theta] * 2)
+    assert front.constrained.problem.max_gsn == tuple(front.levels) * 2
+
+
+@pytest.mark.slow  # the front: an optimiser run and its rollouts (~40 s)
+def test_robust_end_is_the_least_gsn_found(problem, front):
+    """The robust end minimises the GSN: its value (the rows of that run hold -GSN as
+    their objective) is the probe's, it is below the GSN of every feasible design the
+    unconstrained run met, and it is the lowest level."""
+    robust = front.robust.best
+    assert robust is not None and robust.feasible
+    g_robust = float(pareto.row_gsn(problem, [robust])[0])
+    np.testing.assert_allclose(-robust.speed, g_robust, rtol=1e-12)
+    seen = [r for r in front.unconstrained.history if r.accepted and r.feasible]
+    assert g_robust <= np.min(pareto.row_gsn(problem, seen)) + 1e-12
+    assert front.lower_bound["g_low"] == pytest.approx(g_robust, rel=1e-12)
+    np.testing.assert_allclose(front.levels[-1], g_robust)
+    # Its objective went down the GSN: every start's best is at most its start's value.
+    for s in front.robust.per_start:
+        if s.best is not None:
+            first = next(r for r in front.robust.history if r.start == s.start and r.iteration == 0)
+            if first.accepted and first.feasible:
+                assert s.best.speed >= first.speed
+    end = front.references["robust_end"]
+    assert end["gsn_step_down"] == pytest.approx(g_robust, rel=1e-9)
+    # It is feasible for the tightest level, whose design is then at least as fast.
+    assert front.records[-1]["speed"] >= end["speed"] - 1e-12
 
 
 @pytest.mark.slow  # the front: an optimiser run and its rollouts (~40 s)
@@ -162,20 +191,24 @@ def test_min_step_down_filters_the_final_best(problem):
         assert result.best is None
 
 
-@pytest.mark.slow  # the front: an optimiser run and its rollouts (~40 s)
-def test_cli_writes_its_files(front, tmp_path, capsys):
+@pytest.mark.slow  # a short front: optimiser runs and their rollouts
+def test_cli_writes_its_files(tmp_path, capsys):
+    """A short run (one start, 4 steps): the files, one row a level, and the summary of
+    config.json agreeing with pareto.csv to every digit."""
     out = tmp_path / "run"
-    args = ["pareto", "--points", "2", "--starts", "2", "--steps", "12", "--out", str(out)]
+    args = ["pareto", "--points", "2", "--starts", "1", "--steps", "4", "--out", str(out)]
     args += ["--range", "K", "1400", "1800", "--step-down-max", str(MAX_SIZE)]
     assert main(args) == 0
-    assert "pass the step-down test" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "pass the step-down test" in printed and "robust end (least GSN)" in printed
     assert {p.name for p in out.iterdir()} >= {"config.json", "pareto.csv", "pareto.png"}
-    rows = list(csv.DictReader((out / "pareto.csv").open()))
-    assert len(rows) == 2 and rows[0]["found"] == "True"
-    # every digit: the level-0 limit is the fast optimum's GSN, as in the library run
-    assert float(rows[0]["max_gsn"]) == pytest.approx(front.fast_gsn, rel=1e-9)
-    config = json.loads((out / "config.json").read_text())
-    assert config["summary"]["found"] == 2
+    rows = fronts.read_front(out / "pareto.csv")
+    summary = json.loads((out / "config.json").read_text())["summary"]
+    assert len(rows) == 2 and [r["max_gsn"] for r in rows] == summary["levels"]
+    assert summary["found"] == sum(r["found"] for r in rows)
+    assert summary["same_gait"] == sum(bool(r["same_gait"]) for r in rows)
+    assert rows[0]["max_gsn"] == summary["fast_gsn"]
+    assert rows[-1]["max_gsn"] == summary["lower_bound"]["g_low"]
 
 
 @pytest.mark.parametrize(

@@ -7,23 +7,26 @@ sensitivity norm of a step down (``gsn_step_down`` [m/m], smaller is more robust
 1. **The fast end.** The problem without a robustness limit (``max_gsn=None``) is
    optimised from ``starts`` designs (:func:`inerjax.design.default_starts`: the base
    design, clipped into the box, and Halton points); its optimum's GSN is ``g_fast``.
-2. **The levels.** ``points`` limits ``eps_i`` evenly spaced from ``g_fast`` down to a
-   lower bound ``g_low``: by default the smallest GSN among the unconstrained run's
-   feasible starts (iteration 0) and each start's best design (cheap: the designs are
-   solved already; for the default (K, B) box it is the paper's design, the first
-   start), or ``lower`` if given. If that is not below ``g_fast``, ``g_low = 0.6
-   g_fast``. A level below the most robust design of the box leaves its problem
-   without a feasible design (reported, not hidden).
-3. **One batched run.** The ``points`` problems ``max gsn_step_down <= eps_i`` are the
-   ``points`` starts of one optimiser run (``DesignProblem(max_gsn=levels)``), all
-   started at the fast optimum warm from its fixed point (the first start's limit is
-   ``g_fast``: it starts on its constraint; the others are pulled into theirs by the
-   restoration step).
+2. **The robust end.** The same problem with the objective turned round: minimise
+   ``gsn_step_down`` under the same box, stability and compression limits, from the
+   same starts (:func:`gsn_objective`: the optimiser maximises ``-gsn``). Its best
+   design's GSN is ``g_low``, the other end of the payoff table; ``lower`` overrides
+   it. If it is not below ``g_fast``, ``g_low = 0.6 g_fast`` (a level below the most
+   robust design of the box leaves its problem without a feasible design: reported,
+   not hidden).
+3. **The levels and one batched run.** ``points`` limits ``eps_i`` evenly spaced from
+   ``g_fast`` down to ``g_low``. The ``points`` problems ``max gsn_step_down <=
+   eps_i`` are solved as ``2 points`` starts of ONE optimiser run
+   (``DesignProblem(max_gsn=...)``, one limit a start), warm from their fixed points:
+   starts ``0 .. points-1`` at the fast optimum (the first is on its constraint, the
+   others are pulled into theirs by the restoration step) and starts ``points ..
+   2 points - 1`` at the robust end (feasible for every level: they climb in speed
+   under their limits). The front is approached from both of its ends.
 4. **The front designs.** Level ``i``'s design is the fastest accepted iterate of the
    whole run (any start) that is feasible for level ``i``'s problem (floquet_max and
    compression within their limits, ``gsn_step_down <= eps_i``): by construction the
    speed does not increase as the limit tightens. ``source_start`` says which start
-   found it.
+   found it (``source_end``: "fast" or "robust").
 5. **The checks.** Each front design is re-solved from the paper's initial state
    (:func:`inerjax.gait.find_gait`, a fresh solve: ``same_gait`` where ``|z_fresh -
    z*| < 1e-6``) and its step-down tolerance measured at ``z*`` by nonlinear rollouts
@@ -37,6 +40,7 @@ tolerance): ``non_dominated`` in the records, and :attr:`ParetoFront.front`.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import time
 from collections.abc import Callable
@@ -86,6 +90,7 @@ class ParetoFront(NamedTuple):
     records: list[dict[str, Any]]  # one a level (pareto.csv)
     references: dict[str, dict[str, Any]]  # "paper_design", "fast_optimum"
     timing: dict[str, float]
+    robust: OptimisationResult | None = None  # the robust end's run (min GSN)
 
     @property
     def front(self) -> list[dict[str, Any]]:
@@ -116,34 +121,62 @@ def row_gsn(problem: DesignProblem, rows: list[Iterate]) -> np.ndarray:
     return gsn_columns(problem, theta, status, np.array([r.z for r in rows]))[0]
 
 
-def lower_bound(problem: DesignProblem, result: OptimisationResult, g_fast: float, lower=None):
+def gsn_objective(problem: DesignProblem, probe: ProbeFn | None = None) -> ProbeFn:
+    """``probe`` (default: the running model's) with its objective column, the speed,
+    replaced by ``-gsn_step_down`` and its implicit gradient (:func:`gsn_columns`): the
+    optimiser, which maximises that column, then minimises the GSN under the problem's
+    own constraints. The true speed is kept in ``extra["speed"]``; the rows of such a
+    run hold ``-gsn`` as their ``speed``."""
+    base = model_probe(problem) if probe is None else probe
+
+    def probe_gsn(theta, guess, fresh):
+        out = base(theta, guess, fresh)
+        gsn, dgsn = gsn_columns(problem, theta, out.status, out.z)
+        values = np.array(out.values, float)
+        jac = np.array(out.jac, float)
+        extra = {**out.extra, "speed": values[:, 0].copy()}
+        values[:, 0], jac[:, 0, :] = -gsn, -dgsn
+        return out._replace(values=values, jac=jac, extra=extra)
+
+    return probe_gsn
+
+
+def run_robust_end(problem, starts: int, settings, say) -> OptimisationResult:
+    """The robust end: minimise the GSN of a step down under the problem's constraints
+    from the starts of the unconstrained run (rows' ``speed`` is ``-gsn``)."""
+    say(f"robust end: minimise the GSN from {starts} starts, {settings.steps} steps")
+    first = np.clip(problem.base_theta(), problem.lower, problem.upper)
+    return optimise(
+        problem, default_starts(problem, starts, start=first), settings, gsn_objective(problem)
+    )
+
+
+def lower_bound(robust: OptimisationResult | None, g_fast: float, lower=None) -> dict[str, Any]:
     """``g_low`` and where it came from (see the module docstring)."""
     if lower is not None:
         return {"g_low": float(lower), "source": "given"}
-    rows = [r for r in result.history if r.iteration == 0 and r.feasible]
-    rows += [s.best for s in result.per_start if s.best is not None]
-    gsn = row_gsn(problem, rows) if rows else np.array([])
-    ok = np.isfinite(gsn)
-    if ok.any() and np.min(gsn[ok]) < g_fast:
-        k = int(np.argmin(np.where(ok, gsn, np.inf)))
-        source = f"min GSN of the unconstrained run's starts and best designs ({len(rows)})"
-        return {"g_low": float(gsn[k]), "source": source, "design": list(rows[k].theta)}
-    source = f"{FALLBACK_FRACTION} x g_fast (no cheaper design more robust)"
+    best = None if robust is None else robust.best
+    if best is not None and -best.speed < g_fast:
+        source = "the robust end: min GSN under the same constraints"
+        return {"g_low": float(-best.speed), "source": source, "design": list(best.theta)}
+    source = f"{FALLBACK_FRACTION} x g_fast (no feasible design more robust found)"
     return {"g_low": FALLBACK_FRACTION * g_fast, "source": source}
 
 
-def run_levels(problem, levels, fast: Iterate, settings, probe, progress) -> OptimisationResult:
-    """The problems ``gsn_step_down <= levels[i]`` as the starts of one run, all at the
-    fast optimum, warm from its fixed point."""
+def run_levels(problem, levels, ends: list[Iterate], settings, say) -> OptimisationResult:
+    """The problems ``gsn_step_down <= levels[i]`` as the starts of one run, warm from
+    the fixed points of ``ends``: ``len(levels)`` starts at each (the fast optimum, then
+    the robust end when there is one)."""
     n = len(levels)
-    constrained = dataclasses.replace(problem, max_gsn=tuple(float(v) for v in levels))
-    probe = model_probe(constrained) if probe is None else probe
-    starts = np.tile(np.asarray(fast.theta), (n, 1))
-    state = init(constrained, starts, settings, probe, guesses=np.tile(fast.z, (n, 1)))
+    limits = tuple(float(v) for v in levels) * len(ends)
+    constrained = dataclasses.replace(problem, max_gsn=limits)
+    starts = np.concatenate([np.tile(np.asarray(e.theta), (n, 1)) for e in ends])
+    guesses = np.concatenate([np.tile(e.z, (n, 1)) for e in ends])
+    state = init(constrained, starts, settings, guesses=guesses)
     while not finished(state):
         state = step(state)
         running = int(np.sum(state.status == "running"))
-        progress(f"constrained run: iteration {state.iteration - 1}, {running} running")
+        say(f"constrained run: iteration {state.iteration - 1}, {running} running")
     return final_result(state)
 
 
@@ -179,10 +212,11 @@ def check_design(problem: DesignProblem, theta, z, max_size: float) -> dict[str,
     }
 
 
-def design_record(problem, level: int, limit: float, row: Iterate | None, max_size, min_step):
+def design_record(problem, level, limit, row: Iterate | None, points, max_size, min_step):
     """One row of pareto.csv (every key present, None where no design was found)."""
     out: dict[str, Any] = {"level": level, "max_gsn": float(limit), "found": row is not None}
     out["source_start"] = None if row is None else row.start
+    out["source_end"] = None if row is None else ("fast" if row.start < points else "robust")
     out["source_iteration"] = None if row is None else row.iteration
     out.update({n: None if row is None else row.value(n) for n in problem.variables})
     keys = ("speed", "floquet_max", "max_compression", "gsn_step_down")
@@ -238,17 +272,19 @@ def reference(problem: DesignProblem, theta, z, max_size: float) -> dict[str, An
     }
 
 
-def references(problem, fast: Iterate, max_size: float) -> dict[str, dict[str, Any]]:
-    """The paper's design (its values of the variables, solved fresh) and the fast
-    optimum, scored like the front."""
+def references(problem, fast: Iterate, robust: Iterate | None, max_size: float):
+    """The paper's design (its values of the variables, solved fresh), the fast
+    optimum and the robust end (when there is one), scored like the front."""
     paper_theta = [PAPER_VALUES.get(n, float(getattr(problem.base, n))) for n in problem.variables]
     g = gait.find_gait(design_params(problem, paper_theta), settings=problem.settings)
-    out = {
-        "fast_optimum": {"speed": fast.speed, **reference(problem, fast.theta, fast.z, max_size)}
-    }
+    out = {}
     if int(g.status) == gait.CONVERGED:
         paper = reference(problem, paper_theta, np.asarray(g.z), max_size)
         out["paper_design"] = {"speed": float(g.speed), **paper}
+    ends = {"fast_optimum": fast, "robust_end": robust}
+    for name, row in ends.items():
+        if row is not None:
+            out[name] = {"speed": row.speed, **reference(problem, row.theta, row.z, max_size)}
     return out
 
 
@@ -262,15 +298,14 @@ def pareto_front(
     lower: float | None = None,
     max_size: float = 0.1,
     min_step_down: float = robustness.TOLERANCE_KINDS["step_down"][1],
-    probe: ProbeFn | None = None,
     progress: ProgressFn | None = None,
 ) -> ParetoFront:
     """The epsilon-constraint front of speed against the GSN of a step down (see the
-    module docstring): ``points`` levels, one batched optimiser run of ``settings``.
-    ``problem``'s own ``max_gsn`` and ``min_step_down`` are ignored. A design
-    ``passes_step_down`` where its tolerance is at least ``min_step_down`` (default:
-    the first 2 mm step). ``ValueError`` where the unconstrained problem has no
-    feasible design."""
+    module docstring): ``points`` levels, one batched optimiser run of ``settings``
+    from both ends. ``problem``'s own ``max_gsn`` and ``min_step_down`` are ignored. A
+    design ``passes_step_down`` where its tolerance is at least ``min_step_down``
+    (default: the first 2 mm step). ``ValueError`` where the unconstrained problem has
+    no feasible design."""
     check_measure(robustness)
     say = progress or (lambda line: None)
     problem = dataclasses.replace(problem, max_gsn=None, min_step_down=None)
@@ -279,22 +314,30 @@ def pareto_front(
     fast = fast_result.best
     timing["unconstrained"] = time.perf_counter() - t0
     g_fast = float(row_gsn(problem, [fast])[0])
-    low = lower_bound(problem, fast_result, g_fast, lower)
+    t = time.perf_counter()
+    robust = run_robust_end(problem, starts, settings, say) if lower is None else None
+    timing["robust_end"] = time.perf_counter() - t
+    low = lower_bound(robust, g_fast, lower)
     levels = gsn_levels(g_fast, low["g_low"], points)
     say(
         f"fast optimum {fast.speed:.5f} m/s, GSN {g_fast:.4f}; levels {g_fast:.4f} .. {levels[-1]:.4f}"
     )
     t = time.perf_counter()
-    constrained = run_levels(problem, levels, fast, settings, probe, say)
+    robust_row = robust.best if "design" in low else None
+    ends = [fast] if robust_row is None else [fast, robust_row]
+    constrained = run_levels(problem, levels, ends, settings, say)
     timing["constrained"] = time.perf_counter() - t
     t = time.perf_counter()
     records = []
     for i, limit in enumerate(levels):
         row = fastest_within(problem, constrained.history, limit)
-        records.append(design_record(problem, i, limit, row, max_size, min_step_down))
+        records.append(design_record(problem, i, limit, row, points, max_size, min_step_down))
         say(f"level {i}: max_gsn {limit:.4f}: " + level_text(records[-1]))
     mark_non_dominated(records)
-    refs = references(problem, fast, max_size)
+    robust_start = next(
+        (r for r in constrained.history if r.start == points and r.iteration == 0), None
+    )
+    refs = references(problem, fast, robust_start, max_size)
     timing["checks"] = time.perf_counter() - t
     timing["total"] = time.perf_counter() - t0
     return ParetoFront(
@@ -309,6 +352,7 @@ def pareto_front(
         records,
         refs,
         timing,
+        robust,
     )
 
 
@@ -337,6 +381,8 @@ def level_text(r: dict[str, Any]) -> str:
 def summary(front: ParetoFront) -> dict[str, Any]:
     """What result.json would say: the levels, the references, counts and timing."""
     found = [r for r in front.records if r["found"]]
+    runs = {"unconstrained": front.unconstrained, "constrained": front.constrained}
+    runs.update({"robust_end": front.robust} if front.robust is not None else {})
     return {
         "robustness": front.robustness,
         "variables": list(front.problem.variables),
@@ -349,5 +395,11 @@ def summary(front: ParetoFront) -> dict[str, Any]:
         "passes_step_down": sum(bool(r["passes_step_down"]) for r in found),
         "non_dominated": sum(bool(r["non_dominated"]) for r in found),
         "references": front.references,
+        "start_status": {name: start_status(run) for name, run in runs.items()},
         "timing_s": front.timing,
     }
+
+
+def start_status(result: OptimisationResult) -> dict[str, int]:
+    """How many starts of a run ended how ("converged", "steps exhausted", ...)."""
+    return dict(collections.Counter(s.status for s in result.per_start))

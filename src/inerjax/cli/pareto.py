@@ -24,9 +24,10 @@ def add_parser(subparsers) -> None:
             "The epsilon-constraint front of the gait's top speed against its robustness "
             "to a step down. The problem of inerjax optimise without a robustness limit "
             "gives the fast optimum and its gait sensitivity norm (GSN) of a step down; "
-            "--points limits on the GSN, from that value down to the smallest GSN among "
-            "the run's starts and best designs, are then optimised as the starts of ONE "
-            "batched optimiser run, all started at the fast optimum (the GSN is a smooth "
+            "the same problem with the GSN minimised instead gives the robust end; "
+            "--points limits on the GSN, from the fast end's value down to the robust "
+            "end's, are then optimised as the starts of ONE "
+            "batched optimiser run, started at both ends (the GSN is a smooth "
             "constraint with its implicit gradient). Each front design is re-solved from "
             "the paper's initial state and its step-down tolerance measured by nonlinear "
             "rollouts (2 mm grid). --robustness step-down reports the designs not "
@@ -93,6 +94,13 @@ def _print(front, summary: dict[str, Any]) -> None:
         f"{summary['same_gait']} re-solve to the same gait from the paper's initial state, "
         f"{summary['passes_step_down']} pass the step-down test"
     )
+    end = front.references.get("robust_end")
+    if end is not None:
+        values = ", ".join(f"{n} = {v:g}" for n, v in zip(front.problem.variables, end["theta"]))
+        print(
+            f"pareto: robust end (least GSN) {end['speed']:.5f} m/s, "
+            f"GSN {end['gsn_step_down']:.4f} at {values}"
+        )
     print(f"  {'level':>5} {'max_gsn':>9} {'speed':>9} {'GSN':>9} {'step-down [m]':>13}  same gait")
     for r in front.records:
         if not r["found"]:

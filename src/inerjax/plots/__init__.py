@@ -14,7 +14,7 @@ from __future__ import annotations
 from inerjax.plots.figure import DPI
 from inerjax.plots.gait import plot_floquet, plot_gait_comparison, repeat_step
 from inerjax.plots.optimise import plot_optimisation_paths
-from inerjax.plots.pareto import plot_pareto_front
+from inerjax.plots.pareto import plot_fronts, plot_pareto_front
 from inerjax.plots.progress import plot_optimisation_progress
 from inerjax.plots.running import animate_steps, plot_speed, plot_step_trajectory
 from inerjax.plots.sweep import (
@@ -37,6 +37,7 @@ __all__ = [
     "SWEEP_LABELS",
     "animate_steps",
     "plot_floquet",
+    "plot_fronts",
     "plot_gait_comparison",
     "plot_optimisation_paths",
     "plot_optimisation_progress",

@@ -43,7 +43,11 @@ def plot_pareto_front(
             color="C0",
             label="dominated",
         )
-    marks = {"paper_design": ("s", "C3", "paper design"), "fast_optimum": ("*", "C1", "optimum")}
+    marks = {
+        "paper_design": ("s", "C3", "paper design"),
+        "fast_optimum": ("*", "C1", "optimum"),
+        "robust_end": ("D", "C2", "robust end (least GSN)"),
+    }
     for name, (marker, color, text) in marks.items():
         ref = (references or {}).get(name)
         if ref is not None and ref.get(key) is not None:
@@ -52,4 +56,54 @@ def plot_pareto_front(
     ax.set_ylabel("speed [m/s]")
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
+    return figure.save(fig, path)
+
+
+def _verified(r: Mapping[str, Any]) -> bool:
+    return bool(r["same_gait"]) and bool(r["passes_step_down"])
+
+
+def plot_fronts(
+    fronts: Mapping[str, Sequence[Mapping[str, Any]]],
+    path: str | Path,
+    references: Mapping[str, Mapping[str, Any]] | None = None,
+) -> Path:
+    """Several fronts (label -> records of :func:`inerjax.pareto.pareto_front` or a
+    ``pareto.csv`` read back) side by side: speed against the GSN of a step down (left)
+    and against the step-down tolerance (right). A filled marker is a design that
+    re-solves to the same gait from the paper's initial state and passes the step-down
+    test, a hollow one a design that does not; ``references`` (``paper_design``,
+    ``fast_optimum``) are marked on both panels."""
+    fig = figure.new_figure((10.0, 4.2))
+    axes = fig.subplots(1, 2, sharey=True)
+    for k, (label, records) in enumerate(fronts.items()):
+        color = f"C{k}"
+        found = sorted((r for r in records if r["found"]), key=lambda r: r["gsn_step_down"])
+        for ax, (key, _) in zip(axes, AXES.values()):
+            ax.plot([r[key] for r in found], [r["speed"] for r in found], "-", color=color)
+            for verified in (True, False):
+                sel = [r for r in found if _verified(r) == verified]
+                text = f"{label}: {'verified' if verified else 'not verified'}"
+                ax.plot(
+                    [r[key] for r in sel],
+                    [r["speed"] for r in sel],
+                    "o",
+                    color=color,
+                    mfc=color if verified else "white",
+                    label=text if sel else None,
+                )
+    marks = {
+        "paper_design": ("s", "C3", "paper design"),
+        "fast_optimum": ("*", "k", "K, B optimum"),
+    }
+    for name, (marker, color, text) in marks.items():
+        ref = (references or {}).get(name)
+        for ax, (key, _) in zip(axes, AXES.values()):
+            if ref is not None and ref.get(key) is not None:
+                ax.plot(ref[key], ref["speed"], marker, color=color, ms=10, label=text, zorder=3)
+    for ax, (_, label) in zip(axes, AXES.values()):
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("speed [m/s]")
+    axes[1].legend(loc="best", fontsize="small")
     return figure.save(fig, path)
