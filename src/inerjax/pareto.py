@@ -145,10 +145,14 @@ def run_robust_end(problem, starts: int, settings, say) -> OptimisationResult:
     """The robust end: minimise the GSN of a step down under the problem's constraints
     from the starts of the unconstrained run (rows' ``speed`` is ``-gsn``)."""
     say(f"robust end: minimise the GSN from {starts} starts, {settings.steps} steps")
+    return optimise(problem, front_starts(problem, starts), settings, gsn_objective(problem))
+
+
+def front_starts(problem: DesignProblem, n: int) -> np.ndarray:
+    """The starts of both ends' runs: the base design clipped into the box, then Halton
+    points (:func:`inerjax.design.default_starts`)."""
     first = np.clip(problem.base_theta(), problem.lower, problem.upper)
-    return optimise(
-        problem, default_starts(problem, starts, start=first), settings, gsn_objective(problem)
-    )
+    return default_starts(problem, n, start=first)
 
 
 def lower_bound(robust: OptimisationResult | None, g_fast: float, lower=None) -> dict[str, Any]:
@@ -359,8 +363,7 @@ def pareto_front(
 def run_unconstrained(problem, starts: int, settings, say) -> OptimisationResult:
     """The fast end: the problem without a robustness limit from ``starts`` designs."""
     say(f"unconstrained run: {starts} starts, {settings.steps} steps")
-    first = np.clip(problem.base_theta(), problem.lower, problem.upper)
-    result = optimise(problem, default_starts(problem, starts, start=first), settings)
+    result = optimise(problem, front_starts(problem, starts), settings)
     if result.best is None:
         raise ValueError("the problem without a robustness limit has no feasible design")
     return result
