@@ -48,15 +48,21 @@ def plot_pareto_front(
         "fast_optimum": ("*", "C1", "optimum"),
         "robust_end": ("D", "C2", "robust end (least GSN)"),
     }
-    for name, (marker, color, text) in marks.items():
-        ref = (references or {}).get(name)
-        if ref is not None and ref.get(key) is not None:
-            ax.plot(ref[key], ref["speed"], marker, color=color, ms=11, label=text, zorder=3)
+    mark_references(ax, key, references, marks, 11)
     ax.set_xlabel(label)
     ax.set_ylabel("speed [m/s]")
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
     return figure.save(fig, path)
+
+
+def mark_references(ax, key: str, references, marks, size: float) -> None:
+    """The ``references`` that have a value of ``key``, each drawn as ``marks[name] =
+    (marker, color, label)`` at (its ``key``, its speed)."""
+    for name, (marker, color, text) in marks.items():
+        ref = (references or {}).get(name)
+        if ref is not None and ref.get(key) is not None:
+            ax.plot(ref[key], ref["speed"], marker, color=color, ms=size, label=text, zorder=3)
 
 
 def _verified(r: Mapping[str, Any]) -> bool:
@@ -96,11 +102,8 @@ def plot_fronts(
         "paper_design": ("s", "C3", "paper design"),
         "fast_optimum": ("*", "k", "K, B optimum"),
     }
-    for name, (marker, color, text) in marks.items():
-        ref = (references or {}).get(name)
-        for ax, (key, _) in zip(axes, AXES.values()):
-            if ref is not None and ref.get(key) is not None:
-                ax.plot(ref[key], ref["speed"], marker, color=color, ms=10, label=text, zorder=3)
+    for ax, (key, _) in zip(axes, AXES.values()):
+        mark_references(ax, key, references, marks, 10)
     for ax, (_, label) in zip(axes, AXES.values()):
         ax.set_xlabel(label)
         ax.grid(alpha=0.3)
