@@ -1,18 +1,20 @@
 """Two fronts compared at their designs (``inerjax.fronts``), and ``pareto.csv`` read
 back with its types."""
 
+import numpy as np
 import pytest
 
 from inerjax import fronts, rundir
 
 
-def _front(*designs):
+def _front(*designs, unverified=()):
     """Records as pareto_front makes them: (speed, gsn, tolerance) a found level, None
-    a level without a design."""
+    a level without a design; the levels in ``unverified`` re-solve to another gait."""
     out = []
     for level, d in enumerate(designs):
         found = d is not None
         speed, gsn, tol = d if found else (None, None, None)
+        same = found and level not in unverified
         out.append(
             {
                 "level": level,
@@ -22,7 +24,9 @@ def _front(*designs):
                 "speed": speed,
                 "gsn_step_down": gsn,
                 "step_down_tolerance": tol,
-                "same_gait": found,
+                "same_gait": same,
+                "passes_step_down": found and tol >= 0.002,
+                "non_dominated": found,
             }
         )
     return out
@@ -57,8 +61,72 @@ def test_compare_reads_the_other_front_at_each_design():
     assert back[2]["other_speed_at_gsn"] is None  # BASE has no design with GSN <= 3
 
 
+def test_verified_only_reads_only_verified_designs():
+    other = _front((2.2, 11.0, 0.006), (1.5, 6.0, 0.02), (1.1, 3.0, 0.0), unverified=(1,))
+    assert [fronts.is_verified(r) for r in other] == [True, False, False]
+    assert fronts.fastest_within(other, 10.0)["speed"] == 1.5
+    assert fronts.fastest_within(other, 10.0, verified_only=True) is None
+    assert fronts.most_robust_at(other, 1.0, verified_only=True)["speed"] == 2.2
+    rows = fronts.compare(BASE, other, verified_only=True)
+    assert [r["other_speed_at_gsn"] for r in rows] == [2.2, 2.2, None]
+    # A front design is verified; for "step-down" also not dominated.
+    r = dict(other[0], non_dominated=False)
+    assert fronts.in_front(r) and not fronts.in_front(r, "step-down")
+    assert not fronts.in_front(other[1]) and not fronts.in_front(other[1], "step-down")
+
+
+def test_refinement_spans_the_verified_levels():
+    from inerjax import pareto
+
+    levels = pareto.gsn_levels(16.0, 4.0, 5)  # 16, 13, 10, 7, 4
+
+    def records(unverified):
+        recs = _front(*[(1.0, g, 0.05) for g in levels], unverified=unverified)
+        return [dict(r, max_gsn=g) for r, g in zip(recs, levels)]
+
+    # 3 of 5 verified, the least verified limit 10: five limits over 16..10, less 16, 13
+    # and 10, already solved.
+    refined = pareto.refinement_levels(levels, records((3, 4)), 5)
+    np.testing.assert_allclose(refined, [14.5, 11.5])
+    assert pareto.refinement_levels(levels, records((3, 4)), 3).size == 0  # enough verified
+    # A verified design below g_fast is needed for a span.
+    assert pareto.refinement_levels(levels, records((1, 2, 3, 4)), 5).size == 0
+    assert pareto.refinement_levels(levels, records(range(5)), 5).size == 0
+    # A gap in the middle: the span still reaches the least verified limit, 7.
+    refined = pareto.refinement_levels(levels, records((1, 4)), 5)
+    np.testing.assert_allclose(refined, [13.75, 11.5, 9.25])
+
+
 def test_read_front_gives_the_records_back(tmp_path):
     folder = rundir.RunFolder(tmp_path / "run", ["pareto.csv"])
     folder.save(lambda run: run.csv("pareto.csv", *rundir.records_table(OTHER)))
     back = fronts.read_front(tmp_path / "run" / "pareto.csv")
     assert back == OTHER
+
+
+def test_stored_kb_front_is_verified_and_agrees_with_its_summary():
+    """The K, B front stored in docs/robust/kb (the README's and the notebook's): the
+    summary in config.json counts what pareto.csv holds, the levels decrease, a refined
+    level lies inside the verified span, and its front (the verified designs) has at
+    least as many designs as the --points it was asked for."""
+    import json
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[1] / "docs" / "robust" / "kb"
+    rows = fronts.read_front(folder / "pareto.csv")
+    config = json.loads((folder / "config.json").read_text())
+    summary = config["summary"]
+    levels = [r["max_gsn"] for r in rows]
+    assert levels == summary["levels"] and levels == sorted(levels, reverse=True)
+    assert [r["level"] for r in rows] == list(range(len(rows)))
+    verified = fronts.designs(rows, verified_only=True)
+    assert summary["verified"] == summary["front"] == len(verified) >= config["points"]
+    assert summary["refined_levels"] == sum(r["refined"] for r in rows)
+    span_low = min(r["max_gsn"] for r in rows if not r["refined"] and fronts.is_verified(r))
+    for r in rows:
+        assert r["gsn_step_down"] <= r["max_gsn"] + 1e-9
+        if r["refined"]:
+            assert span_low <= r["max_gsn"] <= levels[0]
+    # Down the front the speed does not rise as the limit tightens.
+    speeds = [r["speed"] for r in rows]
+    assert all(a >= b - 1e-12 for a, b in zip(speeds, speeds[1:]))

@@ -80,7 +80,7 @@ def test_gradients_match_finite_differences(gradients):
         np.testing.assert_allclose(gradients[out]["B"], fd_b, rtol=rtol)
 
 
-@pytest.mark.slow  # compiles the traced solve with its custom_jvp (about 2 minutes)
+@pytest.mark.slow  # compiles the traced solve with its custom_jvp (once: one batch size)
 def test_vmap_of_grad_equals_the_engine(grads):
     gk, gb = grads
     # The traced path (solve_gait's implicit custom_jvp, reverse mode, under vmap) against
@@ -89,9 +89,12 @@ def test_vmap_of_grad_equals_the_engine(grads):
     tk, tb = vmap_grad(jnp.asarray(DESIGNS_K), jnp.asarray(DESIGNS_B))
     np.testing.assert_allclose(np.asarray(tk), gk, rtol=1e-9)
     np.testing.assert_allclose(np.asarray(tb), gb, rtol=1e-9)
-    # A design without a gait: its gradient is "not available" (NaN), not a number.
-    nk, _ = vmap_grad(jnp.asarray([DESIGNS_K[0], 100.0]), jnp.asarray([0.0, 0.0]))
-    assert np.isfinite(float(nk[0])) and np.isnan(float(nk[1]))
+    # A design without a gait: its gradient is "not available" (NaN), not a number. The
+    # same batch size as above, so that the program compiled there is called again.
+    bad_k = jnp.asarray([DESIGNS_K[0], 100.0, DESIGNS_K[2]])
+    nk, _ = vmap_grad(bad_k, jnp.asarray(DESIGNS_B))
+    assert np.all(np.isfinite(np.asarray(nk)[[0, 2]])) and np.isnan(float(nk[1]))
+    np.testing.assert_allclose(np.asarray(nk)[[0, 2]], gk[[0, 2]], rtol=1e-9)
 
 
 def test_floquet_multipliers_match_finite_difference_jacobian(solved):

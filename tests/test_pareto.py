@@ -151,14 +151,19 @@ def test_step_down_front_is_the_non_dominated_set(front):
     recs = [dict(r) for r in front.records]
     pareto.mark_non_dominated(recs)
     kept = [r for r in recs if r["non_dominated"]]
-    assert kept
+    assert kept and all(fronts.is_verified(r) for r in kept)
     for r in recs:
-        if r["non_dominated"]:
+        if r["non_dominated"] or not fronts.is_verified(r):
             continue
         assert any(
             o["speed"] >= r["speed"] and o["step_down_tolerance"] >= r["step_down_tolerance"]
             for o in kept
         )
+    # A design that is not verified is no candidate, however fast and tolerant it is.
+    before = [r["non_dominated"] for r in recs]
+    fake = dict(recs[0], same_gait=False, speed=recs[0]["speed"] + 1.0, step_down_tolerance=1.0)
+    pareto.mark_non_dominated([*recs, fake])
+    assert not fake["non_dominated"] and [r["non_dominated"] for r in recs] == before
 
 
 def test_min_step_down_filters_the_final_best(problem):

@@ -235,17 +235,23 @@ def test_statuses_instead_of_nan(gaits, paper_sensitivity):
 
 
 @pytest.mark.slow
-def test_gait_command_reports_the_robustness(gaits, paper_sensitivity, capsys):
+def test_gait_command_reports_the_robustness(gaits, paper_sensitivity, capsys, monkeypatch):
     """``inerjax gait --robustness --json``: the norms are the library's, and each
-    tolerance is a size survived with the next grid size the first failure."""
+    tolerance is a size survived with the next grid size the first failure. The searched
+    sizes are cut to 11 a kind (the default 51 cost minutes of rollouts on 2 cores; the
+    same compiled rollout program as the front's checks in test_pareto.py)."""
     from inerjax.cli import main
 
+    sizes = {"step_down": 0.02, "step_up": 0.02, "push": 0.2}
+    monkeypatch.setattr(robustness, "REPORT_MAX_SIZES", sizes)
     assert main(["gait", "--robustness", "--json"]) == 0
     r = json.loads(capsys.readouterr().out)["robustness"]
+    assert {k: t["searched_to"] for k, t in r["tolerance"].items()} == sizes
     for j, d in enumerate(robustness.DISTURBANCES):
         assert r["gsn"][d]["norm"] == pytest.approx(float(paper_sensitivity.gsn[j]), rel=1e-9)
         parts = [r["gsn"][d][i] for i in robustness.INDICATORS]
         assert np.hypot(*parts) == pytest.approx(r["gsn"][d]["norm"], rel=1e-12)
     for t in r["tolerance"].values():
+        assert t["tolerance"] is not None and 0.0 <= t["tolerance"] <= t["searched_to"] + 1e-12
         if t["first_failure"] is not None:
             assert t["first_failure"] == pytest.approx(t["tolerance"] + t["grid"], abs=1e-12)

@@ -9,6 +9,9 @@ return belongs to a design that was solved and checked.
 - :func:`most_robust_at`: the front design with the least GSN among those at least as
   fast as a given speed ("how much more robust at equal speed");
 - :func:`compare`: both readings of a second front at every design of a first.
+
+Each takes ``verified_only``: read only the designs :func:`is_verified` accepts (a
+front's designs in the sense of :attr:`inerjax.pareto.ParetoFront.front`).
 """
 
 from __future__ import annotations
@@ -41,32 +44,52 @@ def read_front(path: str | Path) -> list[Record]:
         return [{k: _value(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
-def designs(records: Sequence[Record]) -> list[Record]:
-    """The levels that found a design."""
-    return [r for r in records if r["found"]]
+def designs(records: Sequence[Record], verified_only: bool = False) -> list[Record]:
+    """The levels that found a design (with ``verified_only``, the verified ones)."""
+    return [r for r in records if (is_verified(r) if verified_only else r["found"])]
 
 
-def fastest_within(records: Sequence[Record], gsn: float) -> Record | None:
+def is_verified(record: Record) -> bool:
+    """A verified design: found, re-solved from the paper's initial state to the same
+    gait (``same_gait``) and surviving the step-down test's first step
+    (``passes_step_down``)."""
+    return bool(record["found"] and record["same_gait"] and record["passes_step_down"])
+
+
+def in_front(record: Record, robustness: str = "gsn") -> bool:
+    """A front design: verified, and for ``robustness="step-down"`` not dominated in
+    (speed, step-down tolerance) by another verified design (``non_dominated``)."""
+    return is_verified(record) and (robustness != "step-down" or bool(record["non_dominated"]))
+
+
+def fastest_within(
+    records: Sequence[Record], gsn: float, verified_only: bool = False
+) -> Record | None:
     """The fastest design with ``gsn_step_down <= gsn`` (None if there is none)."""
-    ok = [r for r in designs(records) if r["gsn_step_down"] <= gsn]
+    ok = [r for r in designs(records, verified_only) if r["gsn_step_down"] <= gsn]
     return max(ok, key=lambda r: r["speed"], default=None)
 
 
-def most_robust_at(records: Sequence[Record], speed: float) -> Record | None:
+def most_robust_at(
+    records: Sequence[Record], speed: float, verified_only: bool = False
+) -> Record | None:
     """The design with the least ``gsn_step_down`` among those with ``speed >=
     speed`` (None if the front is slower throughout)."""
-    ok = [r for r in designs(records) if r["speed"] >= speed]
+    ok = [r for r in designs(records, verified_only) if r["speed"] >= speed]
     return min(ok, key=lambda r: r["gsn_step_down"], default=None)
 
 
-def compare(base: Sequence[Record], other: Sequence[Record]) -> list[Record]:
+def compare(
+    base: Sequence[Record], other: Sequence[Record], verified_only: bool = False
+) -> list[Record]:
     """At each design of ``base``'s front: ``other``'s fastest design at most as
     sensitive (its speed and the gain in %) and ``other``'s most robust design at
-    least as fast (its GSN, the ratio to base's, and both step-down tolerances)."""
+    least as fast (its GSN, the ratio to base's, and both step-down tolerances).
+    ``verified_only``: only verified designs (:func:`is_verified`) of both fronts."""
     out = []
-    for r in designs(base):
-        fast = fastest_within(other, r["gsn_step_down"])
-        robust = most_robust_at(other, r["speed"])
+    for r in designs(base, verified_only):
+        fast = fastest_within(other, r["gsn_step_down"], verified_only)
+        robust = most_robust_at(other, r["speed"], verified_only)
         out.append(
             {
                 "level": r["level"],

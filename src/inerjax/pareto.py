@@ -26,11 +26,24 @@ sensitivity norm of a step down (``gsn_step_down`` [m/m], smaller is more robust
    whole run (any start) that is feasible for level ``i``'s problem (floquet_max and
    compression within their limits, ``gsn_step_down <= eps_i``): by construction the
    speed does not increase as the limit tightens. ``source_start`` says which start
-   found it (``source_end``: "fast" or "robust").
-5. **The checks.** Each front design is re-solved from the paper's initial state
+   found it (``source_end``: "fast" or "robust"; "verified" in step 6's run).
+5. **The checks.** Each level's design is re-solved from the paper's initial state
    (:func:`inerjax.gait.find_gait`, a fresh solve: ``same_gait`` where ``|z_fresh -
    z*| < 1e-6``) and its step-down tolerance measured at ``z*`` by nonlinear rollouts
-   (:func:`inerjax.robustness.tolerance`, 2 mm grid up to ``max_size``).
+   (:func:`inerjax.robustness.tolerance`, 2 mm grid up to ``max_size``). A design is
+   **verified** (:func:`inerjax.fronts.is_verified`) where the re-solve finds the same
+   gait and the gait survives the first step (``min_step_down``): a design whose gait
+   exists but is not the one a robot started in the paper's initial state runs (or
+   that the re-solve does not find at all) is kept in the records with its status, and
+   is not a front design (:attr:`ParetoFront.front`).
+6. **The verified span, refined once.** Where fewer than ``points`` designs are
+   verified, ``points`` limits evenly spaced from ``g_fast`` down to the least GSN
+   limit whose design is verified (the span a robot started in the paper's initial
+   state reaches) are solved too, less those already solved, as one more batched run
+   from the fast optimum and from that verified design (``refined`` in the records,
+   ``source_end`` "verified"). The records of both runs are one list, by decreasing
+   limit. If the refined designs are not all verified either, that is reported
+   (``verified`` in the summary), not hidden.
 
 ``robustness="step-down"`` solves the same GSN-constrained problems (the GSN is the
 smooth surrogate the optimiser can differentiate; the tolerance is a rollout test with
@@ -59,6 +72,7 @@ from inerjax.design import (
     gsn_columns,
     model_probe,
 )
+from inerjax.fronts import in_front, is_verified
 from inerjax.gradient_projection import final_result, finished, init, optimise, step
 from inerjax.optimisation_result import Iterate, OptimisationResult
 from inerjax.params import PAPER_VALUES
@@ -81,22 +95,23 @@ class ParetoFront(NamedTuple):
 
     problem: DesignProblem  # the problem without a robustness limit
     robustness: str  # "gsn" or "step-down"
-    levels: np.ndarray  # (points,) max_gsn of each problem [m/m]
+    levels: np.ndarray  # max_gsn of each problem [m/m], decreasing (both runs)
     lower_bound: dict[str, Any]  # g_low and where it came from
     fast: Iterate  # the unconstrained optimum
     fast_gsn: float
     unconstrained: OptimisationResult
     constrained: OptimisationResult  # the batched run, one start a level
-    records: list[dict[str, Any]]  # one a level (pareto.csv)
+    records: list[dict[str, Any]]  # one a level (pareto.csv), by decreasing limit
     references: dict[str, dict[str, Any]]  # "paper_design", "fast_optimum"
     timing: dict[str, float]
     robust: OptimisationResult | None = None  # the robust end's run (min GSN)
+    refinement: OptimisationResult | None = None  # the verified span's run, if any
 
     @property
     def front(self) -> list[dict[str, Any]]:
-        """The front's records: found designs, for "step-down" the non-dominated ones."""
-        key = "non_dominated" if self.robustness == "step-down" else "found"
-        return [r for r in self.records if r[key]]
+        """The front's records: the verified designs, for "step-down" the
+        non-dominated among them (:func:`inerjax.fronts.in_front`)."""
+        return [r for r in self.records if in_front(r, self.robustness)]
 
 
 def check_measure(robustness_measure: str) -> str:
@@ -216,11 +231,54 @@ def check_design(problem: DesignProblem, theta, z, max_size: float) -> dict[str,
     }
 
 
-def design_record(problem, level, limit, row: Iterate | None, points, max_size, min_step):
-    """One row of pareto.csv (every key present, None where no design was found)."""
-    out: dict[str, Any] = {"level": level, "max_gsn": float(limit), "found": row is not None}
+def level_records(problem, levels, run: OptimisationResult, ends, checks, refined, say):
+    """Each level's design in ``run`` (:func:`fastest_within`), checked
+    (:func:`design_record`, ``checks = (max_size, min_step)``): the records and the
+    rows they came from. ``ends`` names the run's ends in the order of its starts."""
+    records, rows = [], []
+    for limit in levels:
+        row = fastest_within(problem, run.history, limit)
+        end = None if row is None else ends[row.start // len(levels)]
+        records.append(design_record(problem, limit, row, end, refined, *checks))
+        rows.append(row)
+        say(f"max_gsn {limit:.4f}: " + level_text(records[-1]))
+    return records, rows
+
+
+def refinement_levels(levels: np.ndarray, records: list[dict[str, Any]], points: int):
+    """The limits of the verified span's run (module docstring, step 6): ``points``
+    limits from ``levels[0]`` (``g_fast``) down to the least limit whose design is
+    verified, less the ``levels`` already solved; empty where ``points`` designs are
+    verified or none below ``g_fast`` is."""
+    verified = [r["max_gsn"] for r in records if is_verified(r)]
+    if len(verified) >= points or not verified or min(verified) >= levels[0]:
+        return np.array([])
+    span = gsn_levels(float(levels[0]), min(verified), points)
+    return np.array([v for v in span if not np.any(np.isclose(v, levels, rtol=1e-9, atol=0.0))])
+
+
+def refine(problem, fast: Iterate, records, rows, points: int, settings, checks, say):
+    """Step 6 of the module docstring: the records of both runs by decreasing limit, and
+    the verified span's run (None where :func:`refinement_levels` is empty)."""
+    levels = np.array([r["max_gsn"] for r in records])
+    refined = refinement_levels(levels, records, points)
+    if not refined.size:
+        return records, None
+    k = min((i for i, r in enumerate(records) if is_verified(r)), key=lambda i: levels[i])
+    say(f"{sum(map(is_verified, records))} of {points} designs verified: refining the span")
+    say(f"  {levels[0]:.4f} .. {levels[k]:.4f} with {refined.size} more levels")
+    run = run_levels(problem, refined, [fast, rows[k]], settings, say)
+    more, _ = level_records(problem, refined, run, ("fast", "verified"), checks, True, say)
+    return sorted(records + more, key=lambda r: -r["max_gsn"]), run
+
+
+def design_record(problem, limit, row: Iterate | None, end, refined, max_size, min_step):
+    """One row of pareto.csv (every key present, None where no design was found;
+    ``level`` is numbered once the runs' records are merged)."""
+    out: dict[str, Any] = {"level": None, "max_gsn": float(limit), "refined": bool(refined)}
+    out["found"] = row is not None
     out["source_start"] = None if row is None else row.start
-    out["source_end"] = None if row is None else ("fast" if row.start < points else "robust")
+    out["source_end"] = end
     out["source_iteration"] = None if row is None else row.iteration
     out.update({n: None if row is None else row.value(n) for n in problem.variables})
     keys = ("speed", "floquet_max", "max_compression", "gsn_step_down")
@@ -250,9 +308,13 @@ CHECK_KEYS = (
 
 
 def mark_non_dominated(records: list[dict[str, Any]]) -> None:
-    """``non_dominated``: no other found design is at least as fast and as tolerant of a
-    step down, and strictly better in one (equal designs are both kept)."""
-    found = [r for r in records if r["found"] and r["step_down_tolerance"] is not None]
+    """``non_dominated``: a verified design that no other verified design is at least as
+    fast and as tolerant of a step down as, and strictly better in one (equal designs
+    are both kept); a design that is not verified is not a candidate (False), so it
+    cannot push a verified one off the front."""
+    for r in records:
+        r["non_dominated"] = False
+    found = [r for r in records if is_verified(r) and r["step_down_tolerance"] is not None]
     for r in found:
         s, t = r["speed"], r["step_down_tolerance"]
         r["non_dominated"] = not any(
@@ -332,17 +394,24 @@ def pareto_front(
     constrained = run_levels(problem, levels, ends, settings, say)
     timing["constrained"] = time.perf_counter() - t
     t = time.perf_counter()
-    records = []
-    for i, limit in enumerate(levels):
-        row = fastest_within(problem, constrained.history, limit)
-        records.append(design_record(problem, i, limit, row, points, max_size, min_step_down))
-        say(f"level {i}: max_gsn {limit:.4f}: " + level_text(records[-1]))
+    checks = (max_size, min_step_down)
+    records, rows = level_records(
+        problem, levels, constrained, ("fast", "robust"), checks, False, say
+    )
+    timing["checks"] = time.perf_counter() - t
+    t = time.perf_counter()
+    records, refinement = refine(problem, fast, records, rows, points, settings, checks, say)
+    levels = np.array([r["max_gsn"] for r in records])
+    timing.update({"refinement": time.perf_counter() - t} if refinement is not None else {})
+    for i, r in enumerate(records):
+        r["level"] = i
+    t = time.perf_counter()
     mark_non_dominated(records)
     robust_start = next(
         (r for r in constrained.history if r.start == points and r.iteration == 0), None
     )
     refs = references(problem, fast, robust_start, max_size)
-    timing["checks"] = time.perf_counter() - t
+    timing["checks"] += time.perf_counter() - t
     timing["total"] = time.perf_counter() - t0
     return ParetoFront(
         problem,
@@ -357,6 +426,7 @@ def pareto_front(
         refs,
         timing,
         robust,
+        refinement,
     )
 
 
@@ -386,6 +456,7 @@ def summary(front: ParetoFront) -> dict[str, Any]:
     found = [r for r in front.records if r["found"]]
     runs = {"unconstrained": front.unconstrained, "constrained": front.constrained}
     runs.update({"robust_end": front.robust} if front.robust is not None else {})
+    runs.update({"refinement": front.refinement} if front.refinement is not None else {})
     return {
         "robustness": front.robustness,
         "variables": list(front.problem.variables),
@@ -396,6 +467,9 @@ def summary(front: ParetoFront) -> dict[str, Any]:
         "resolve_converged": sum(r["resolve_speed"] is not None for r in found),
         "same_gait": sum(bool(r["same_gait"]) for r in found),
         "passes_step_down": sum(bool(r["passes_step_down"]) for r in found),
+        "verified": sum(is_verified(r) for r in found),
+        "refined_levels": sum(bool(r["refined"]) for r in front.records),
+        "front": len(front.front),
         "non_dominated": sum(bool(r["non_dominated"]) for r in found),
         "references": front.references,
         "start_status": {name: start_status(run) for name, run in runs.items()},

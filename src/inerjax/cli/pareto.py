@@ -12,6 +12,7 @@ from inerjax import rundir
 from inerjax.cli import common
 from inerjax.cli import problem as problem_options
 from inerjax.design import OptimiserSettings
+from inerjax.fronts import is_verified
 
 RUN_FILES = ("config.json", "pareto.csv", "pareto.png")
 
@@ -28,9 +29,13 @@ def add_parser(subparsers) -> None:
             "--points limits on the GSN, from the fast end's value down to the robust "
             "end's, are then optimised as the starts of ONE "
             "batched optimiser run, started at both ends (the GSN is a smooth "
-            "constraint with its implicit gradient). Each front design is re-solved from "
+            "constraint with its implicit gradient). Each level's design is re-solved from "
             "the paper's initial state and its step-down tolerance measured by nonlinear "
-            "rollouts (2 mm grid). --robustness step-down reports the designs not "
+            "rollouts (2 mm grid); it is verified, and a front design, where the re-solve "
+            "finds the same gait and the gait survives the first step. Where fewer than "
+            "--points designs are verified, --points limits over the verified span (from "
+            "the fast end down to the least verified limit) are solved too, in one more "
+            "batched run. --robustness step-down reports the verified designs not "
             "dominated in (speed, step-down tolerance); the optimiser still constrains "
             "the GSN, its smooth surrogate. Writes config.json, pareto.csv (one row a "
             "level) and pareto.png; progress lines on stderr."
@@ -92,7 +97,13 @@ def _print(front, summary: dict[str, Any]) -> None:
         f"pareto: fast optimum {front.fast.speed:.5f} m/s, GSN {front.fast_gsn:.4f}; "
         f"{summary['found']} of {len(front.records)} levels found, "
         f"{summary['same_gait']} re-solve to the same gait from the paper's initial state, "
-        f"{summary['passes_step_down']} pass the step-down test"
+        f"{summary['passes_step_down']} pass the step-down test; "
+        f"front: {summary['front']} verified designs"
+        + (
+            f" ({summary['refined_levels']} levels from refining the verified span)"
+            if summary["refined_levels"]
+            else ""
+        )
     )
     end = front.references.get("robust_end")
     if end is not None:
@@ -101,7 +112,10 @@ def _print(front, summary: dict[str, Any]) -> None:
             f"pareto: robust end (least GSN) {end['speed']:.5f} m/s, "
             f"GSN {end['gsn_step_down']:.4f} at {values}"
         )
-    print(f"  {'level':>5} {'max_gsn':>9} {'speed':>9} {'GSN':>9} {'step-down [m]':>13}  same gait")
+    print(
+        f"  {'level':>5} {'max_gsn':>9} {'speed':>9} {'GSN':>9} {'step-down [m]':>13}"
+        "  same gait  verified"
+    )
     for r in front.records:
         if not r["found"]:
             print(f"  {r['level']:>5} {r['max_gsn']:9.4f}  no feasible design")
@@ -110,7 +124,7 @@ def _print(front, summary: dict[str, Any]) -> None:
         tol_text = "n/a" if tol is None else f"{tol:.3f}"
         print(
             f"  {r['level']:>5} {r['max_gsn']:9.4f} {r['speed']:9.5f} {r['gsn_step_down']:9.4f}"
-            f" {tol_text:>13}  {r['same_gait']}"
+            f" {tol_text:>13}  {str(r['same_gait']):>9}  {is_verified(r)}"
         )
 
 

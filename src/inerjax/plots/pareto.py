@@ -7,6 +7,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from inerjax.fronts import in_front, is_verified
 from inerjax.plots import figure
 
 #: What the x axis shows for each robustness measure: the record's key and the label.
@@ -22,27 +23,22 @@ def plot_pareto_front(
     robustness: str = "gsn",
     references: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> Path:
-    """The front's designs (``records`` of :func:`inerjax.pareto.pareto_front`; for
-    "step-down" the non-dominated ones joined, the others drawn hollow), speed against
+    """The front's designs (``records`` of :func:`inerjax.pareto.pareto_front`: the
+    verified ones, for "step-down" the non-dominated among them, joined; the others
+    drawn hollow, grey where not verified), speed against
     ``robustness``, with the ``references`` (``paper_design``, ``fast_optimum``: their
     ``speed`` and robustness) marked."""
     key, label = AXES[robustness]
     fig = figure.new_figure((6.4, 4.4))
     ax = fig.add_subplot()
     found = [r for r in records if r["found"] and r.get(key) is not None]
-    on = [r for r in found if robustness != "step-down" or r["non_dominated"]]
-    on.sort(key=lambda r: r[key])
+    on = sorted((r for r in found if in_front(r, robustness)), key=lambda r: r[key])
     ax.plot([r[key] for r in on], [r["speed"] for r in on], "o-", color="C0", label="front")
-    off = [r for r in found if r not in on]
-    if off:
-        ax.plot(
-            [r[key] for r in off],
-            [r["speed"] for r in off],
-            "o",
-            mfc="none",
-            color="C0",
-            label="dominated",
-        )
+    for verified, text in ((False, "not verified"), (True, "dominated")):
+        off = [r for r in found if r not in on and is_verified(r) == verified]
+        if off:
+            x, y = [r[key] for r in off], [r["speed"] for r in off]
+            ax.plot(x, y, "o", mfc="none", color="C0" if verified else "C7", label=text)
     marks = {
         "paper_design": ("s", "C3", "paper design"),
         "fast_optimum": ("*", "C1", "optimum"),
@@ -65,10 +61,6 @@ def mark_references(ax, key: str, references, marks, size: float) -> None:
             ax.plot(ref[key], ref["speed"], marker, color=color, ms=size, label=text, zorder=3)
 
 
-def _verified(r: Mapping[str, Any]) -> bool:
-    return bool(r["same_gait"]) and bool(r["passes_step_down"])
-
-
 def plot_fronts(
     fronts: Mapping[str, Sequence[Mapping[str, Any]]],
     path: str | Path,
@@ -88,7 +80,7 @@ def plot_fronts(
         for ax, (key, _) in zip(axes, AXES.values()):
             ax.plot([r[key] for r in found], [r["speed"] for r in found], "-", color=color)
             for verified in (True, False):
-                sel = [r for r in found if _verified(r) == verified]
+                sel = [r for r in found if is_verified(r) == verified]
                 text = f"{label}: {'verified' if verified else 'not verified'}"
                 ax.plot(
                     [r[key] for r in sel],
