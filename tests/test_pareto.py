@@ -119,6 +119,10 @@ def test_front_is_monotone_feasible_and_re_solves(problem, front):
     np.testing.assert_allclose(front.constrained.starts[:2], [front.fast.theta] * 2)
     np.testing.assert_allclose(front.constrained.starts[2:], [robust.theta] * 2)
     assert front.constrained.problem.max_gsn == tuple(front.levels) * 2
+    # The fast optimum is level 0's design: its reference keeps that record's tolerance.
+    fast_ref = front.references["fast_optimum"]
+    if fast_ref["theta"] == [recs[0][n] for n in problem.variables]:
+        assert fast_ref["step_down_tolerance"] == recs[0]["step_down_tolerance"]
 
 
 @pytest.mark.slow  # the front: an optimiser run and its rollouts (~40 s)

@@ -325,22 +325,31 @@ def mark_non_dominated(records: list[dict[str, Any]]) -> None:
         )
 
 
-def reference(problem: DesignProblem, theta, z, max_size: float) -> dict[str, Any]:
-    """Speed, GSN and step-down tolerance of a design at its fixed point ``z``."""
+def reference(problem: DesignProblem, theta, z, max_size: float, checked=()) -> dict[str, Any]:
+    """Speed, GSN and step-down tolerance of a design at its fixed point ``z``. The
+    tolerance of a design that is one of the ``checked`` records (the same variables and
+    fixed point, to the bit) is that record's: the same rollouts, not run again."""
     gsn = float(gsn_columns(problem, np.asarray([theta]), [gait.CONVERGED], np.asarray([z]))[0][0])
-    tol = robustness.tolerance(
-        design_params(problem, theta), np.asarray(z), "step_down", max_size=max_size
-    )
+    key = [float(v) for v in (*theta, *z)]
+    names = [*problem.variables, *(f"z{i}" for i in range(6))]
+    same = [r for r in checked if r["found"] and [r[n] for n in names] == key]
+    if same:
+        tolerance = same[0]["step_down_tolerance"]
+    else:
+        p = design_params(problem, theta)
+        tol = robustness.tolerance(p, np.asarray(z), "step_down", max_size=max_size)
+        tolerance = tol.tolerance
     return {
         "theta": [float(v) for v in theta],
         "gsn_step_down": gsn,
-        "step_down_tolerance": tol.tolerance,
+        "step_down_tolerance": tolerance,
     }
 
 
-def references(problem, fast: Iterate, robust: Iterate | None, max_size: float):
+def references(problem, fast: Iterate, robust: Iterate | None, max_size: float, checked=()):
     """The paper's design (its values of the variables, solved fresh), the fast
-    optimum and the robust end (when there is one), scored like the front."""
+    optimum and the robust end (when there is one), scored like the front (a design
+    among the ``checked`` records keeps its record's tolerance: :func:`reference`)."""
     paper_theta = [PAPER_VALUES.get(n, float(getattr(problem.base, n))) for n in problem.variables]
     g = gait.find_gait(design_params(problem, paper_theta), settings=problem.settings)
     out = {}
@@ -350,7 +359,8 @@ def references(problem, fast: Iterate, robust: Iterate | None, max_size: float):
     ends = {"fast_optimum": fast, "robust_end": robust}
     for name, row in ends.items():
         if row is not None:
-            out[name] = {"speed": row.speed, **reference(problem, row.theta, row.z, max_size)}
+            ref = reference(problem, row.theta, row.z, max_size, checked)
+            out[name] = {"speed": row.speed, **ref}
     return out
 
 
@@ -410,7 +420,7 @@ def pareto_front(
     robust_start = next(
         (r for r in constrained.history if r.start == points and r.iteration == 0), None
     )
-    refs = references(problem, fast, robust_start, max_size)
+    refs = references(problem, fast, robust_start, max_size, records)
     timing["checks"] += time.perf_counter() - t
     timing["total"] = time.perf_counter() - t0
     return ParetoFront(
