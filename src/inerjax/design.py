@@ -489,6 +489,10 @@ class OptimiserSettings(NamedTuple):
     floquet_tolerance: float = 0.05  # max |floquet_max - predicted| before it is one too
     xtol: float = 1e-6  # a start has converged after ``patience`` steps below this
     patience: int = 3
+    # Every trial solved as find_gait solves it (the rollout of the paper's initial
+    # state, then Newton) and kept only where that gait is the predicted one: the
+    # iterates are then gaits a robot started in the paper's state runs into.
+    reachable: bool = False
 
 
 DEFAULT_SETTINGS = OptimiserSettings()

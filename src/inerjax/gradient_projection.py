@@ -284,7 +284,7 @@ def evaluate_trials(state: OptimiserState) -> Evaluation:
     problem = state.setup.problem
     tr = state.trials
     theta = problem.from_box(tr.x)
-    pr = state.setup.probe(theta, tr.guess, tr.fresh)
+    pr = state.setup.probe(theta, tr.guess, tr.fresh | state.setup.settings.reachable)
     reasons, err, ferr, det = judge_trials(state, pr)
     ok = np.array([r == ACCEPTED for r in reasons]) & (state.status == "running")
     return Evaluation(theta, pr, reasons, ok, problem.constraints(pr.values), err, ferr, det)

@@ -114,6 +114,13 @@ def add_parser(subparsers) -> None:
         help="largest number of trial steps per start (default: 40)",
     )
     parser.add_argument(
+        "--reachable",
+        action="store_true",
+        help="solve every trial design from the paper's initial state, as inerjax gait "
+        "does, and keep it only where that gait is the one the optimiser follows "
+        "(default: trials warm from the last iterate's gait)",
+    )
+    parser.add_argument(
         "--grid",
         type=int,
         default=7,
@@ -241,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
     outcome = opt.run_optimisation(
         problem,
         starts,
-        opt.OptimiserSettings(steps=args.steps),
+        opt.OptimiserSettings(steps=args.steps, reachable=args.reachable),
         grid_points=args.grid,
         map_points=args.map,
         out=folder,
