@@ -104,15 +104,16 @@ def test_read_front_gives_the_records_back(tmp_path):
     assert back == OTHER
 
 
-def test_stored_kb_front_is_verified_and_agrees_with_its_summary():
-    """The K, B front stored in docs/robust/kb (the README's and the notebook's): the
-    summary in config.json counts what pareto.csv holds, the levels decrease, a refined
-    level lies inside the verified span, and its front (the verified designs) has at
-    least as many designs as the --points it was asked for."""
+@pytest.mark.parametrize("name", ["kb", "coupled"])
+def test_stored_front_is_verified_and_agrees_with_its_summary(name):
+    """The fronts stored in docs/robust (the README's and the notebook's): the summary
+    in config.json counts what pareto.csv holds, the levels decrease, a refined level
+    lies inside the verified span, and its front (the verified designs) has at least as
+    many designs as the --points it was asked for."""
     import json
     from pathlib import Path
 
-    folder = Path(__file__).resolve().parents[1] / "docs" / "robust" / "kb"
+    folder = Path(__file__).resolve().parents[1] / "docs" / "robust" / name
     rows = fronts.read_front(folder / "pareto.csv")
     config = json.loads((folder / "config.json").read_text())
     summary = config["summary"]
@@ -127,6 +128,8 @@ def test_stored_kb_front_is_verified_and_agrees_with_its_summary():
         assert r["gsn_step_down"] <= r["max_gsn"] + 1e-9
         if r["refined"]:
             assert span_low <= r["max_gsn"] <= levels[0]
+    # Run with --reachable (the default): every design is the fresh solve's own gait.
+    assert config["reachable"] and all(r["same_gait"] for r in rows if r["found"])
     # Down the front the speed does not rise as the limit tightens.
     speeds = [r["speed"] for r in rows]
     assert all(a >= b - 1e-12 for a, b in zip(speeds, speeds[1:]))

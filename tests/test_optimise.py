@@ -87,6 +87,47 @@ def test_smooth_problem_reaches_the_known_optimum(K_max):
     assert all(np.isfinite(r.speed) for r in result.history if r.accepted)
 
 
+def _two_gait_probe(calls):
+    """The smooth probe with a second gait, z[2] = 1 (the followed one has z[2] = 0),
+    which a fresh solve (as find_gait's, from the paper's initial state) finds where
+    K > 1620 and a warm solve finds where its guess is on it. ``calls`` collects the
+    ``fresh`` flags of every call."""
+
+    def probe(theta, guess, fresh):
+        calls.append(np.array(fresh, bool))
+        pr = _smooth_probe(theta, guess, fresh)
+        on_other = np.where(fresh, theta[:, 0] > 1620.0, np.round(guess[:, 2]) == 1)
+        z = pr.z.copy()
+        z[:, 2] = np.where(on_other, 1.0, 0.0)
+        return pr._replace(z=z)
+
+    return probe
+
+
+def test_reachable_trials_are_solved_fresh_and_keep_the_followed_gait():
+    # Along the margin the speed peaks at K = 1630.8 (test above), past K = 1620 where
+    # the fresh solve finds the other gait: warm trials follow the first gait to the
+    # peak; reachable ones are all solved fresh, those past 1620 are branch jumps (a
+    # boundary the optimiser does not know: it halves its steps toward it and stalls),
+    # and no accepted design is past it.
+    problem = opt.DesignProblem(K_range=(1400.0, 1800.0), B_range=(0.0, 0.006))
+    start = [[1600.0, 0.001]]
+    runs = {}
+    for reachable in (False, True):
+        calls = []
+        settings = opt.OptimiserSettings(steps=80, reachable=reachable)
+        runs[reachable] = opt.optimise(problem, start, settings, probe=_two_gait_probe(calls))
+        assert all(c.all() for c in calls) == reachable
+    K, _, speed = _smooth_optimum(1800.0)
+    assert runs[False].best.speed == pytest.approx(speed, abs=1e-6) and runs[False].best.K > 1620
+    reach = runs[True]
+    jumps = [r for r in reach.history if r.reason.startswith(opt.BRANCH_JUMP)]
+    assert jumps and all(r.K > 1620.0 for r in jumps)
+    assert all(r.K <= 1620.0 and r.z[2] == 0.0 for r in reach.history if r.accepted)
+    assert reach.best.K > 1619.9 and reach.per_start[0].status == "stalled"
+    assert reach.best.speed <= _smooth_optimum(1620.0)[2] + 1e-12 < runs[False].best.speed
+
+
 def _state_arrays(state):
     """Copies of every array of an OptimiserState (to check that step changes none)."""
     parts = [state.status, state.counts, *state.iterates[:-1], *state.trials, *state.donors]

@@ -17,7 +17,7 @@ from inerjax.cli import main
 from inerjax.gradient_projection import final_result, finished, init, step
 
 RANGES = {"K": (1400.0, 1800.0), "B": (0.0, 0.006)}
-SETTINGS = design.OptimiserSettings(steps=12)
+SETTINGS = design.OptimiserSettings(steps=12, reachable=True)  # as pareto_front's default
 # A short step-down grid (2 mm up to 2 cm): the checks' rollouts stay cheap.
 MAX_SIZE = 0.02
 

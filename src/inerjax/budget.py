@@ -255,14 +255,17 @@ def sweep_estimate(
     return Estimate(what, seconds, memory, at_least=True)
 
 
-def optimise_estimate(starts: int, steps: int, grid: int, map_n: int) -> Estimate:
+def optimise_estimate(
+    starts: int, steps: int, grid: int, map_n: int, reachable: bool = False
+) -> Estimate:
     """``inerjax optimise``: ``starts`` designs for up to ``steps`` trial steps each
-    (``steps + 1`` batched calls), a ``grid x grid`` comparison grid and a
-    ``map_n x map_n`` branch map."""
+    (``steps + 1`` batched calls; with ``reachable`` each a fresh solve, as a grid
+    design's), a ``grid x grid`` comparison grid and a ``map_n x map_n`` branch map."""
     evaluations = float(starts) * (float(steps) + 1.0)
     grid_points, map_points = float(grid) ** 2, float(map_n) ** 2
+    per_evaluation = OPTIMISE_GRID_DESIGN_S if reachable else OPTIMISE_EVALUATION_S
     seconds = (
-        evaluations * OPTIMISE_EVALUATION_S
+        evaluations * per_evaluation
         + grid_points * OPTIMISE_GRID_DESIGN_S
         + map_points * OPTIMISE_MAP_DESIGN_S
     )

@@ -33,6 +33,12 @@ host:
 - **Warm starts.** Each trial's gait is solved from the accepted iterate's fixed point,
   predicted along the implicit tangent ``z* + dz*/dx dx``: it keeps the optimiser on one
   gait branch and needs a few Newton iterations instead of a rollout.
+- **Reachable gaits** (``settings.reachable``, off by default). Every trial is solved
+  as ``find_gait`` solves it instead, from the paper's initial state, and judged
+  against the same prediction: a fresh solve that lands on another gait than the one
+  followed is a branch jump, rejected. The iterates are then gaits a robot started in
+  the paper's state runs into (a boundary of that set is a constraint the optimiser
+  does not see: it halves its steps toward it, and a start can stall there).
 - **Rejected trials** (:func:`judge_trials`). A trial is rejected, and its step halved
   toward the accepted iterate (:func:`halve_step`), when the gait does not converge (no
   gait, a failing step), is unstable (``floquet_max >= 1``: off the stable branch), has

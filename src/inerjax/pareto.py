@@ -45,6 +45,16 @@ sensitivity norm of a step down (``gsn_step_down`` [m/m], smaller is more robust
    limit. If the refined designs are not all verified either, that is reported
    (``verified`` in the summary), not hidden.
 
+**Reachable designs.** Every run takes ``settings``; the default,
+:data:`PARETO_SETTINGS` (``inerjax pareto``'s ``--reachable``, on by default), solves
+each trial design as step 5's re-solve does, from the paper's initial state, and keeps
+it only where that gait is the one the optimiser follows (a fresh solve that lands on
+another gait is a branch jump, rejected): every iterate, so every level's design, is a
+gait a robot started in the paper's state runs into. Without it
+(``OptimiserSettings(reachable=False)``, ``--no-reachable``) trials are warm-started
+from the iterate's gait, which can follow a branch to designs whose gait the paper's
+initial state never reaches (the co-design front of 2026-12-16: none verified).
+
 ``robustness="step-down"`` solves the same GSN-constrained problems (the GSN is the
 smooth surrogate the optimiser can differentiate; the tolerance is a rollout test with
 no gradient) and then reports the designs not dominated in (speed, step-down
@@ -63,7 +73,6 @@ import numpy as np
 
 from inerjax import gait, robustness
 from inerjax.design import (
-    DEFAULT_SETTINGS,
     DesignProblem,
     OptimiserSettings,
     ProbeFn,
@@ -82,6 +91,9 @@ ROBUSTNESS_MEASURES = ("gsn", "step-down")
 
 #: ``g_low`` when no design cheaper to find is more robust than the fast optimum.
 FALLBACK_FRACTION = 0.6
+
+#: The front's optimiser settings: every trial solved from the paper's initial state.
+PARETO_SETTINGS = OptimiserSettings(reachable=True)
 
 #: |z_fresh - z*| below which the fresh re-solve found the same gait.
 SAME_GAIT_TOL = 1e-6
@@ -370,7 +382,7 @@ def pareto_front(
     robustness: str = "gsn",
     *,
     starts: int = 4,
-    settings: OptimiserSettings = DEFAULT_SETTINGS,
+    settings: OptimiserSettings = PARETO_SETTINGS,
     lower: float | None = None,
     max_size: float = 0.1,
     min_step_down: float = robustness.TOLERANCE_KINDS["step_down"][1],

@@ -238,7 +238,9 @@ def run(args: argparse.Namespace) -> int:
         min_step_down=args.min_step_down,
     )
     # Refused before the starts are built; the estimate printed once they are valid.
-    estimate = budget.optimise_estimate(args.starts, args.steps, args.grid, args.map)
+    estimate = budget.optimise_estimate(
+        args.starts, args.steps, args.grid, args.map, args.reachable
+    )
     budget.check("optimise", estimate, args.force, quiet=True)
     with problem_options.named_options():
         starts = opt.default_starts(problem, args.starts, args.K0, args.B0)
