@@ -118,7 +118,7 @@ def test_reachable_trials_are_solved_fresh_and_keep_the_followed_gait():
         settings = opt.OptimiserSettings(steps=80, reachable=reachable)
         runs[reachable] = opt.optimise(problem, start, settings, probe=_two_gait_probe(calls))
         assert all(c.all() for c in calls) == reachable
-    K, _, speed = _smooth_optimum(1800.0)
+    speed = _smooth_optimum(1800.0)[2]
     assert runs[False].best.speed == pytest.approx(speed, abs=1e-6) and runs[False].best.K > 1620
     reach = runs[True]
     jumps = [r for r in reach.history if r.reason.startswith(opt.BRANCH_JUMP)]
