@@ -113,13 +113,7 @@ def add_parser(subparsers) -> None:
         metavar="M",
         help="largest number of trial steps per start (default: 40)",
     )
-    parser.add_argument(
-        "--reachable",
-        action="store_true",
-        help="solve every trial design from the paper's initial state, as inerjax gait "
-        "does, and keep it only where that gait is the one the optimiser follows "
-        "(default: trials warm from the last iterate's gait)",
-    )
+    problem_options.add_reachable_option(parser, default=False)
     parser.add_argument(
         "--grid",
         type=int,

@@ -73,15 +73,7 @@ def add_parser(subparsers) -> None:
         metavar="M",
         help="largest step down [m] of each design's tolerance test, 2 mm grid (default: 0.1)",
     )
-    parser.add_argument(
-        "--reachable",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="solve every trial design from the paper's initial state, as inerjax gait "
-        "does, and keep it only where that gait is the one the optimiser follows, so that "
-        "every design is one a robot started in the paper's state runs into "
-        "(default: on; --no-reachable warm-starts trials from the last iterate's gait)",
-    )
+    problem_options.add_reachable_option(parser, default=True)
     common.add_param_options(parser)
     parser.set_defaults(handler=run)
 

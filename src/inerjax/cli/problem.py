@@ -47,6 +47,20 @@ def add_design_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_reachable_option(parser: argparse.ArgumentParser, default: bool) -> None:
+    """``--reachable`` / ``--no-reachable`` (``OptimiserSettings.reachable``)."""
+    parser.add_argument(
+        "--reachable",
+        action=argparse.BooleanOptionalAction,
+        default=default,
+        help="solve every trial design from the paper's initial state, as inerjax gait "
+        "does, and keep it only where that gait is the one the optimiser follows, so that "
+        "every design is one a robot started in the paper's state runs into (default: "
+        + ("on" if default else "off: trials warm from the last iterate's gait")
+        + ")",
+    )
+
+
 #: The library's names in its errors, and the options that set them.
 _OPTION_NAMES = (
     (re.compile(r"\b([KB])_range\b"), r"--\1-range"),
