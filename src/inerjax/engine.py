@@ -42,12 +42,17 @@ from inerjax.fixed_point import (
     NewtonOptions,
     check_names,
     evaluate,
-    floquet_derivative,
     implicit_tangents,
     solve_design,
     status_name,
     valid_params,
     with_leaves,
+)
+from inerjax.floquet import (
+    FLOQUET_METHODS,
+    difference_points,
+    floquet_derivative,
+    floquet_from_differences,
 )
 from inerjax.params import PARAM_FIELDS, Params, Settings, require_float64
 
@@ -183,7 +188,7 @@ class _Programs:
             + (
                 ""
                 if cached
-                else " - the first run takes about a minute on a 2-core CPU"
+                else f" - the first run takes about {80 if 'floquet' in kinds else 40} s on a 2-core CPU"
                 + (f"; kept in {where.parent}" if where else "; no compilation cache is set")
             )
         )
@@ -288,6 +293,7 @@ def solve(
     options: NewtonOptions = NewtonOptions(),
     floquet: bool = True,
     batch: int = DEFAULT_BATCH,
+    floquet_method: str = "differences",
 ) -> Solution:
     """Gaits of a batch of designs with their implicit derivatives in ``names``.
 
@@ -295,11 +301,21 @@ def solve(
     ``guess`` (n, 6) or (6,) are warm starts; members with ``fresh[i]`` are solved from
     find_gait's default guess instead (default: all of them when ``guess`` is None,
     none otherwise). ``floquet=False`` skips the Floquet derivative (its row of
-    ``doutputs`` is then NaN). Calls of any n reuse one compiled program a
-    configuration: the designs are padded to ``batch`` a device, chunked and sharded
-    over the local devices."""
+    ``doutputs`` is then NaN); ``floquet_method`` (``FLOQUET_METHODS``) says how it is
+    computed: ``"differences"`` through the solve program (no program of its own),
+    ``"exact"`` by the second-order Floquet program. Calls of any n reuse one compiled
+    program a configuration: the designs are padded to ``batch`` a device, chunked and
+    sharded over the local devices."""
     return solve_vectors(
-        params_matrix(p), guess, fresh, names, settings, options, floquet=floquet, batch=batch
+        params_matrix(p),
+        guess,
+        fresh,
+        names,
+        settings,
+        options,
+        floquet=floquet,
+        batch=batch,
+        floquet_method=floquet_method,
     )
 
 
@@ -312,6 +328,7 @@ def solve_vectors(
     options: NewtonOptions = NewtonOptions(),
     floquet: bool = True,
     batch: int = DEFAULT_BATCH,
+    floquet_method: str = "differences",
 ) -> Solution:
     """:func:`solve` for designs given as rows of an (n, 12) matrix of the ``Params``
     fields in ``PARAM_FIELDS`` order (sampled designs, say). Rows are not validated on
@@ -319,6 +336,8 @@ def solve_vectors(
     gets the status ``INVALID``, and its neighbours are solved as usual."""
     require_float64()
     names = check_names(names)
+    if floquet_method not in FLOQUET_METHODS:
+        raise ValueError(f"floquet_method must be one of {FLOQUET_METHODS}, not {floquet_method!r}")
     pm = np.atleast_2d(np.asarray(pm, float))
     if pm.ndim != 2 or pm.shape[1] != len(PARAM_FIELDS):
         raise ValueError(f"a design matrix has {len(PARAM_FIELDS)} columns {PARAM_FIELDS}")
@@ -329,9 +348,12 @@ def solve_vectors(
     guess = np.broadcast_to(np.asarray(guess, float), (n, 6))
     fresh = np.broadcast_to(np.asarray(False if fresh is None else fresh, bool), (n,))
     progs = programs(names, settings, int(batch))
-    floquet = floquet and bool(names)  # no leaves, no Floquet derivative to compile
-    progs.build(floquet)
+    floquet = floquet and bool(names)  # no leaves, no Floquet derivative
+    exact = floquet and floquet_method == "exact"
+    progs.build(exact)
     opts = progs.put(np.asarray(options, float), replicated=True)
+    # One evaluation of the map with its Jacobian at the guess: the differences' points.
+    one = progs.put(np.asarray(options._replace(max_iterations=1), float), replicated=True)
     parts = [
         _solve_chunk(
             progs,
@@ -339,7 +361,8 @@ def solve_vectors(
             guess[i : i + progs.size],
             fresh[i : i + progs.size],
             opts,
-            floquet,
+            "exact" if exact else ("differences" if floquet else None),
+            one,
         )
         for i in range(0, n, progs.size)
     ]
@@ -352,7 +375,7 @@ def solve_vectors(
     )
 
 
-def _solve_chunk(progs: _Programs, pm, guess, fresh, opts, floquet: bool) -> Solution:
+def _solve_chunk(progs: _Programs, pm, guess, fresh, opts, floquet, one) -> Solution:
     m, size = pm.shape[0], progs.size
     pad = lambda a: np.concatenate([a, np.repeat(a[-1:], size - m, 0)])
     args = [progs.put(np.ascontiguousarray(pad(a))) for a in (pm, guess, fresh)]
@@ -362,10 +385,56 @@ def _solve_chunk(progs: _Programs, pm, guess, fresh, opts, floquet: bool) -> Sol
     host = [_to_host(a)[:m] for a in gait_arrays]
     dz_h, dout_h = _to_host(dz)[:m], _to_host(dout)[:m]
     dfl = np.full((m, 1, dz_h.shape[-1]), np.nan)
-    if floquet:
+    if floquet == "exact":
         (d,) = progs.floquet(args[0], out[Gait._fields.index("z")], jac, dz)
         dfl = _to_host(d)[:m, None, :]
+    elif floquet == "differences":
+        z_h = _to_host(out[Gait._fields.index("z")])
+        d = _floquet_by_differences(progs, pad(pm), z_h, _to_host(jac), _to_host(dz), one)
+        dfl = d[:m, None, :]
     return Solution(Gait(*host), progs.names, dz_h, np.concatenate([dout_h, dfl], axis=1))
+
+
+def _floquet_by_differences(progs: _Programs, pm, z, jac, dz, one) -> np.ndarray:
+    """``d floquet_max / dtheta`` (size, n) of a padded chunk by central differences
+    of the exact Jacobian along each implicit tangent
+    (:func:`inerjax.floquet.floquet_from_differences`): the ``2 n`` points of each
+    design are evaluated by the solve program itself (one evaluation each, from the
+    point as its guess), ``2 n`` calls of it. NaN where there is no gait."""
+    names, size = progs.names, progs.size
+    cols = [PARAM_FIELDS.index(n) for n in names]
+    ok = np.all(np.isfinite(z), axis=1) & np.all(np.isfinite(dz), axis=(1, 2))
+    z0 = np.where(ok[:, None], z, 0.0)
+    dz0 = np.where(ok[:, None, None], dz, 0.0)
+    zs, thetas, h = _points(names)(z0, dz0, pm[:, cols])
+    zs, thetas = np.asarray(zs), np.asarray(thetas)  # (size, 2n, 6), (size, 2n, n)
+    rows = np.repeat(pm[:, None, :], 2 * len(names), axis=1)
+    rows[:, :, cols] = thetas
+    rows, zs = rows.reshape(-1, pm.shape[1]), zs.reshape(-1, 6)
+    no = progs.put(np.zeros(size, bool))
+    jacs = []
+    for s in range(0, rows.shape[0], size):
+        out = progs.solve(progs.put(rows[s : s + size]), progs.put(zs[s : s + size]), no, one)
+        jacs.append(_to_host(out[len(Gait._fields)]))
+    jacs = np.concatenate(jacs).reshape(size, 2 * len(names), 6, 6)
+    d = np.asarray(_differences(np.where(ok[:, None, None], jac, 0.0), jacs, h))
+    return np.where(ok[:, None] & np.all(np.isfinite(jacs), axis=(1, 2, 3))[:, None], d, np.nan)
+
+
+_POINTS: dict[tuple[str, ...], Callable] = {}
+
+
+def _points(names: tuple[str, ...]) -> Callable:
+    """The difference points of a batch: a small compiled function a set of names."""
+    if names not in _POINTS:
+        _POINTS[names] = jax.jit(jax.vmap(lambda z, dz, th: difference_points(z, dz, th, names)))
+    return _POINTS[names]
+
+
+#: The derivative from the chunk's Jacobians (NaN rows are masked by the caller).
+_differences = jax.jit(
+    jax.vmap(lambda jac, jacs, h: floquet_from_differences(jac, jnp.nan_to_num(jacs), h))
+)
 
 
 __all__ = [
@@ -384,12 +453,15 @@ __all__ = [
     "DesignSolution",
     "Solution",
     "check_names",
+    "difference_points",
     "evaluate",
     "program_function",
     "valid_params",
     "with_leaves",
     "builds",
+    "FLOQUET_METHODS",
     "floquet_derivative",
+    "floquet_from_differences",
     "implicit_tangents",
     "programs",
     "solve",

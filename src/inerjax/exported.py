@@ -30,6 +30,7 @@ TRACED_MODULES = (
     "events.py",
     "exported.py",
     "fixed_point.py",
+    "floquet.py",
     "gait.py",
     "hybrid.py",
     "integrate.py",

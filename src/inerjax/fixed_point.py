@@ -19,11 +19,7 @@ paper's initial state) for the members marked ``fresh``: the rollout and the sea
 one call site of the map, the evaluation the one call site of its Jacobian. A member of
 a ``vmap`` batch that has converged or failed is frozen and reports its own status.
 
-**The Floquet derivative** (:func:`floquet_derivative`): ``d|lam|`` of the dominant
-multiplier, ``Re(conj(lam) w^T dA v / (w^T v)) / |lam|``, with ``dA`` the derivative
-of ``P_z`` along the implicit tangent (forward over forward mode of the map, the only
-second-order pass). It is a program of its own: the two programs are traced one after
-the other and compiled in two threads at once.
+The derivative of ``floquet_max`` is :mod:`inerjax.floquet`'s.
 """
 
 from __future__ import annotations
@@ -133,7 +129,8 @@ def with_leaves(p: Params, names: Sequence[str], theta) -> Params:
     )
 
 
-def _theta(p: Params, names, dtype) -> jax.Array:
+def leaves_vector(p: Params, names, dtype) -> jax.Array:
+    """The leaves ``names`` of ``p`` as one vector ``theta`` (n,) (traceable)."""
     return (
         jnp.stack([jnp.asarray(getattr(p, n), dtype) for n in names])
         if names
@@ -181,7 +178,7 @@ def evaluate(z, p: Params, names, settings: Settings) -> _Eval:
         z_next, info = hybrid.step_map(x[:nz], with_leaves(p, names, x[nz:]), settings)
         return (z_next, _outputs(info)), (z_next, info)
 
-    x0 = jnp.concatenate([z, _theta(p, names, z.dtype)])
+    x0 = jnp.concatenate([z, leaves_vector(p, names, z.dtype)])
     (jac, jout), (z_next, info) = jax.jacfwd(f, has_aux=True)(x0)
     return _Eval(z_next - z, jac[:, :nz], jout[:, :nz], jac[:, nz:], jout[:, nz:], info)
 
@@ -460,39 +457,6 @@ def solve_design(
     return DesignSolution(_gait(sol, ok), sol.ev.jac, dz * nan, dout * nan)
 
 
-def floquet_derivative(z, jac, dz, p: Params, names, settings: Settings) -> jax.Array:
-    """``d floquet_max / dtheta`` (n,) at the fixed point ``z`` (``jac = P_z`` there,
-    ``dz`` the implicit tangent): the dominant eigenpair's first-order perturbation,
-    ``d|lam| = Re(conj(lam) w^T dA v / (w^T v)) / |lam|``, with ``dA v`` the
-    derivative of ``P_z v`` along each implicit tangent ``(dz_j, e_j)`` (forward over
-    forward mode)."""
-    nz = z.shape[0]
-    theta0 = _theta(p, names, z.dtype)
-    x0 = jnp.concatenate([z, theta0])
-
-    def f(x):
-        return hybrid.step_map(x[:nz], with_leaves(p, names, x[nz:]), settings)[0]
-
-    # Dominant Floquet multiplier: right eigenvector v of A = P_z, left w (A^T w = lam w).
-    lams, vs = jnp.linalg.eig(jac)
-    k = jnp.argmax(jnp.abs(lams))
-    lam, v = lams[k], vs[:, k]
-    mus, ws = jnp.linalg.eig(jac.T)
-    w = ws[:, jnp.argmin(jnp.abs(mus - lam))]
-    basis = jnp.stack([v.real, v.imag])  # (2, 6)
-
-    def a_times_basis(x):
-        # A(x) [v.real, v.imag]: jvps of the map in z.
-        jvp = lambda u: jax.jvp(lambda y: f(jnp.concatenate([y, x[nz:]])), (x[:nz],), (u,))[1]
-        return jax.vmap(jvp)(basis)  # (2, 6)
-
-    directions = jnp.concatenate([dz, jnp.eye(len(names), dtype=z.dtype)], axis=0).T
-    dav = jax.vmap(lambda d: jax.jvp(a_times_basis, (x0,), (d,))[1])(directions)  # (n, 2, 6)
-    dav = dav[:, 0] + 1j * dav[:, 1]
-    dlam = (dav @ w) / (w @ v)
-    return jnp.real(jnp.conj(lam) * dlam) / jnp.abs(lam)
-
-
 __all__ = [
     "CONVERGED",
     "DEFAULT_NAMES",
@@ -508,8 +472,8 @@ __all__ = [
     "NewtonOptions",
     "check_names",
     "evaluate",
-    "floquet_derivative",
     "implicit_tangents",
+    "leaves_vector",
     "solve_design",
     "status_name",
     "valid_params",

@@ -88,7 +88,19 @@ def default_guess(p: Params, settings: Settings = Settings(), steps: int = 30) -
 _DIFFERENTIABLE = ("z", *GAIT_OUTPUTS, "floquet_max")
 
 
-def _make_values_fn(settings: Settings):
+def _floquet_differences(g: Gait, jac, dz, p: Params, names, settings: Settings):
+    """``d floquet_max / dtheta`` by central differences of the exact Jacobian along
+    the implicit tangents (:func:`inerjax.floquet.floquet_from_differences`): one
+    vmapped evaluation of the map's z-Jacobian at the ``2 n`` points."""
+    theta = jnp.stack([jnp.asarray(getattr(p, n), g.z.dtype) for n in names])
+    zs, thetas, h = engine.difference_points(g.z, dz, theta, names)
+    jacs = jax.vmap(
+        lambda z, th: engine.evaluate(z, engine.with_leaves(p, names, th), (), settings).jac
+    )(zs, thetas)
+    return engine.floquet_from_differences(jnp.nan_to_num(jac), jnp.nan_to_num(jacs), h)
+
+
+def _make_values_fn(settings: Settings, floquet_method: str):
     @jax.custom_jvp
     def values(p: Params, g: Gait, jac):
         return tuple(getattr(g, n) for n in _DIFFERENTIABLE)
@@ -103,7 +115,10 @@ def _make_values_fn(settings: Settings):
         # One more evaluation at the fixed point, with the tangents in these leaves.
         ev = engine.evaluate(g.z, p, names, settings)
         dz, dout = engine.implicit_tangents(jac, ev.jp, ev.jout, ev.joutp)
-        drho = engine.floquet_derivative(g.z, jac, dz, p, names, settings)
+        if floquet_method == "exact":
+            drho = engine.floquet_derivative(g.z, jac, dz, p, names, settings)
+        else:
+            drho = _floquet_differences(g, jac, dz, p, names, settings)
         # NaN coefficients where there is no gait: the tangent (jvp) and the cotangent
         # (grad, the transpose) are then both NaN, "not available", for that design.
         nan_mask = jnp.where(g.status == CONVERGED, 1.0, jnp.nan)
@@ -120,20 +135,26 @@ def solve_gait(
     guess: jax.Array | None = None,
     settings: Settings = Settings(),
     options: NewtonOptions = NewtonOptions(),
+    floquet_method: str = "differences",
 ) -> Gait:
     """The gait of one design, traceable (for use inside a user's own jit, vmap or
     grad): ``guess`` a post-impact state, by default the rollout of the paper's initial
-    state. Differentiable in ``p`` by the implicit rule."""
+    state. Differentiable in ``p`` by the implicit rule; the derivative of
+    ``floquet_max`` as ``floquet_method`` says (``engine.FLOQUET_METHODS``)."""
+    if floquet_method not in engine.FLOQUET_METHODS:
+        raise ValueError(
+            f"floquet_method must be one of {engine.FLOQUET_METHODS}, not {floquet_method!r}"
+        )
     fresh = guess is None
     dtype = jnp.result_type(float)
     z0 = hybrid.initial_state(dtype) if fresh else jnp.asarray(guess, dtype)
     sol = engine.solve_design(p, z0, fresh, (), settings, options)
     g = jax.lax.stop_gradient(sol.gait)
-    vals = _make_values_fn(settings)(p, g, jax.lax.stop_gradient(sol.jac))
+    vals = _make_values_fn(settings, floquet_method)(p, g, jax.lax.stop_gradient(sol.jac))
     return g._replace(**dict(zip(_DIFFERENTIABLE, vals)))
 
 
-_solve_gait_jit = jax.jit(solve_gait, static_argnames=("settings", "options"))
+_solve_gait_jit = jax.jit(solve_gait, static_argnames=("settings", "options", "floquet_method"))
 
 
 # -- the public entry points (the engine's program) -----------------------------------

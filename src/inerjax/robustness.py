@@ -23,12 +23,17 @@ in m/(m/s) and s/(m/s).
 
 **Gradients** with respect to ``Params`` leaves are implicit: the norm is a function
 ``G(p, z*)`` of the map's first derivatives, and ``dz*/dp = (I - A)^-1 P_p``, so
-``dG/dp = G_p + G_z (I - A)^-1 P_p``. One forward-over-forward pass gives ``G_z``,
-``G_p``, ``A`` and ``P_p`` together (``jacfwd`` in ``(z, p)`` of the norms and of ``P``).
+``dG/dp = G_p + G_z (I - A)^-1 P_p``: by default (``method="differences"``) the central
+difference of ``G`` along each implicit direction ``(dz*/dp_j, e_j)``, through the
+first-order programs (the map's Jacobian for ``dz*/dp``, the linearisation at the
+``2 n`` points, one ``vmap``), at the steps of :data:`inerjax.floquet.FLOQUET_STEP`;
+``method="exact"``: one forward-over-forward pass gives ``G_z``, ``G_p``, ``A`` and
+``P_p`` together (``jacfwd`` in ``(z, p)`` of the norms and of ``P``, a second-order
+program).
 
 **Tolerance**: the largest size ``h`` on a grid such that every disturbance of size
-``0 < h' <= h`` is survived, found by rollouts of all the sizes at once (one ``vmap``,
-one compiled program per grid length): the disturbed step from ``z*`` and ``steps``
+``0 < h' <= h`` is survived, found by rollouts of all the sizes (``vmap`` over
+``ROLLOUT_BATCH`` of them a call, one compiled program for any grid): the disturbed step from ``z*`` and ``steps``
 undisturbed steps after it. Survived: no step fails and the distance ``|z - z*|``
 (the plain 2-norm of the step state) after the last step is smaller than right after
 the disturbed step. Survival need not be monotonic in ``h``, so the whole grid is run.
@@ -47,7 +52,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from inerjax import hybrid
-from inerjax.fixed_point import check_names, with_leaves
+from inerjax.fixed_point import check_names, evaluate, with_leaves
+from inerjax.floquet import FLOQUET_METHODS, difference_points
 from inerjax.params import Params, Settings, require_float64
 
 #: The disturbances of the norm, the columns of ``w = [dh, dv]``.
@@ -222,7 +228,26 @@ def _sensitivity_gradients(p: Params, z_star, names, settings: Settings, tol: fl
     return sens, jnp.where(sens.status == OK, total, jnp.nan)
 
 
-_gradients_jit = jax.jit(_sensitivity_gradients, static_argnames=("names", "settings", "tol"))
+def _sensitivity_differences(p: Params, z_star, names, settings: Settings, tol: float):
+    n = len(names)
+    theta = jnp.stack([jnp.asarray(getattr(p, n), z_star.dtype) for n in names])
+    ev = evaluate(z_star, p, names, settings)
+    dz = jnp.linalg.solve(jnp.eye(z_star.shape[0], dtype=z_star.dtype) - ev.jac, ev.jp)
+    zs, thetas, h = difference_points(z_star, dz, theta, names)
+    # The fixed point itself first: one call site of the linearisation for all 2n + 1.
+    zs, thetas = jnp.concatenate([z_star[None], zs]), jnp.concatenate([theta[None], thetas])
+    lins = jax.vmap(lambda z, th: linearise(with_leaves(p, names, th), z, settings))(zs, thetas)
+    norms = jax.vmap(_flat_norms)(lins)  # (2n + 1, outputs)
+    total = ((norms[1 : n + 1] - norms[n + 1 :]) / (2 * h[:, None])).T  # (outputs, names)
+    lin = jax.tree_util.tree_map(lambda a: a[0], lins)
+    sens = _from_linearisation(lin, z_star, tol)
+    return sens, jnp.where(sens.status == OK, total, jnp.nan)
+
+
+_gradients_jit = {
+    "exact": jax.jit(_sensitivity_gradients, static_argnames=("names", "settings", "tol")),
+    "differences": jax.jit(_sensitivity_differences, static_argnames=("names", "settings", "tol")),
+}
 
 
 def sensitivity_gradients(
@@ -232,15 +257,21 @@ def sensitivity_gradients(
     settings: Settings = Settings(),
     *,
     tol: float = 1e-8,
+    method: str = "differences",
 ) -> tuple[GaitSensitivity, dict[str, dict[str, jax.Array]]]:
     """The norm of :func:`gait_sensitivity` and the total (implicit) derivatives of
     its ``SENSITIVITY_OUTPUTS`` with respect to the ``Params`` leaves ``names``:
     ``grads["gsn_step_down"]["K"]`` in the norm's units per N/m. NaN where the status
-    is not OK.
-    One compiled program per ``(names, settings)``."""
+    is not OK. ``method`` (``"differences"`` or ``"exact"``, see the module docstring):
+    how the derivatives are taken. One compiled program per ``(names, settings,
+    method)``."""
     require_float64()
     names = check_names(names)
-    sens, total = _gradients_jit(params, _as_state(z_star), names=names, settings=settings, tol=tol)
+    if method not in FLOQUET_METHODS:
+        raise ValueError(f"method must be one of {FLOQUET_METHODS}, not {method!r}")
+    sens, total = _gradients_jit[method](
+        params, _as_state(z_star), names=names, settings=settings, tol=tol
+    )
     grads = {
         out: {n: total[r, k] for k, n in enumerate(names)}
         for r, out in enumerate(SENSITIVITY_OUTPUTS)
@@ -304,6 +335,11 @@ def _batched_rollouts(p, z_star, ws, steps, settings):
 
 _rollouts_jit = jax.jit(_batched_rollouts, static_argnames=("steps", "settings"))
 
+#: Disturbances a call of the compiled rollout program: any number of them runs as calls
+#: of it (the last padded with undisturbed rollouts, dropped), so that every grid length
+#: shares one program a ``(steps, settings)``.
+ROLLOUT_BATCH = 8
+
 
 def rollouts(
     params: Params,
@@ -313,12 +349,20 @@ def rollouts(
     settings: Settings = Settings(),
 ) -> Rollouts:
     """Disturbed rollouts from ``z_star``, one per row ``[dh, dv]`` of ``ws`` (n, 2),
-    all in one ``vmap``; compiled once per ``(n, steps, settings)``."""
+    ``ROLLOUT_BATCH`` of them a call of one ``vmap``; compiled once per ``(steps,
+    settings)``."""
     require_float64()
     ws = jnp.asarray(ws, jnp.result_type(float))
-    if ws.ndim != 2 or ws.shape[1] != 2:
-        raise ValueError(f"ws must have shape (n, 2), got {ws.shape}")
-    return _rollouts_jit(params, _as_state(z_star), ws, steps=steps, settings=settings)
+    if ws.ndim != 2 or ws.shape[1] != 2 or ws.shape[0] == 0:
+        raise ValueError(f"ws must have shape (n, 2) with n >= 1, got {ws.shape}")
+    n, size = ws.shape[0], ROLLOUT_BATCH
+    ws = jnp.concatenate([ws, jnp.zeros((-n % size, 2), ws.dtype)])
+    z = _as_state(z_star)
+    parts = [
+        _rollouts_jit(params, z, ws[i : i + size], steps=steps, settings=settings)
+        for i in range(0, ws.shape[0], size)
+    ]
+    return jax.tree.map(lambda *a: jnp.concatenate(a)[:n], *parts)
 
 
 class Tolerance(NamedTuple):
