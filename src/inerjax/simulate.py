@@ -1,18 +1,18 @@
 """Rollouts of the running robot: many steps of the step map from an initial state, and
 the time history of a step for figures.
 
-:func:`simulate` iterates :func:`inerjax.hybrid.step_map` in one jitted ``lax.scan``
-(the paper's Section V runs 150 steps from :func:`inerjax.hybrid.initial_state`). Once a
-step fails, the later steps are not run: a ``lax.cond`` skips them and marks them
-``NOT_RUN``, and the steps before are kept; given a ``progress`` callback, a long
-rollout runs as equal chunks of that scan, reporting after each (the same steps, the
-same results). :func:`step_trajectory` re-integrates one step's stance and flight on a
+:func:`simulate` iterates :func:`inerjax.hybrid.step_map` by calls of one jitted ``lax.scan``
+of ``SCAN_STEPS`` steps (the paper's Section V runs 150 steps from
+:func:`inerjax.hybrid.initial_state`). Once a step fails, the later steps are not run: a
+``lax.cond`` skips them and marks them ``NOT_RUN``, and the steps before are kept; a
+``progress`` callback is told the steps done as they are. :func:`step_trajectory` re-integrates one step's stance and flight on a
 fine grid of equal Runge-Kutta steps, with the phase times and the leg target alpha
 found by the step map, so its end points are the step map's lift-off and touch-down
 states. All of it needs float64 (:func:`inerjax.params.require_float64`).
 
-Everything here is a pure function of ``(state, params)``; ``steps``, ``samples`` and
-``Settings`` are static (changing them recompiles), parameter values are not.
+Everything here is a pure function of ``(state, params)``; ``samples`` and ``Settings``
+are static (changing them recompiles), parameter values and the number of steps are
+not.
 """
 
 from __future__ import annotations
@@ -119,32 +119,37 @@ def _as_rollout(states: jax.Array, info: StepInfo) -> Rollout:
     )
 
 
-def _rollout(z0: jax.Array, p: Params, steps: int, settings: Settings) -> Rollout:
-    z_last, _, states, info = _scan_steps(z0, jnp.ones((), bool), z0, p, steps, settings)
-    return _as_rollout(jnp.concatenate([states, z_last[None]], axis=0), info)
-
-
-_simulate = jax.jit(_rollout, static_argnames=("steps", "settings"))
 _simulate_chunk = jax.jit(_scan_steps, static_argnames=("steps", "settings"))
 
-#: Steps a chunk of a rollout run with progress reports (about 6 s on a 2-core CPU).
+#: Steps of the one compiled rollout program (a ``lax.scan``): a rollout of any length
+#: runs as calls of it, the steps past the requested number dropped (a step costs about
+#: 1.5 ms, so a short rollout wastes at most tens of milliseconds), and every length
+#: shares one program a ``Settings``.
+SCAN_STEPS = 25
+#: Steps between progress reports of a long rollout (about 6 s on a 2-core CPU).
 PROGRESS_CHUNK = 1000
 
 
-def _chunked(z0, params, steps: int, settings: Settings, progress, chunk: int) -> Rollout:
-    """The rollout in equal chunks of at most ``chunk`` steps, one compiled scan each,
-    calling ``progress(done, steps)`` after each: the same steps as one scan, so the
-    same results. The last chunk may run a few steps past ``steps``; they are dropped."""
-    count = -(-steps // chunk)
-    length = -(-steps // count)
+def _rollout(z0, params, steps: int, settings: Settings, progress=None, chunk=PROGRESS_CHUNK):
+    """``steps`` steps as ``ceil(steps / SCAN_STEPS)`` calls of the compiled scan, each
+    from the last one's state (the same steps as one scan, so the same results),
+    calling ``progress(done, steps)`` once at least ``chunk`` more steps are done and
+    at the end."""
     z, alive = z0, jnp.ones((), bool)
-    states, infos = [], []
-    for k in range(count):
-        z, alive, s, info = _simulate_chunk(z, alive, z0, params, steps=length, settings=settings)
+    states, infos, reported = [], [], 0
+    for k in range(-(-steps // SCAN_STEPS)):
+        z, alive, s, info = _simulate_chunk(
+            z, alive, z0, params, steps=SCAN_STEPS, settings=settings
+        )
         states.append(s)
         infos.append(info)
-        jax.block_until_ready(z)  # report steps done, not steps dispatched
-        progress(min((k + 1) * length, steps), steps)
+        done = min((k + 1) * SCAN_STEPS, steps)
+        if progress is not None and (done - reported >= chunk or done == steps):
+            jax.block_until_ready(z)  # report steps done, not steps dispatched
+            progress(done, steps)
+            reported = done
+    # states[k] is the state before step k, so the state after step `steps` is the next
+    # chunk's first (or the last chunk's end).
     all_states = jnp.concatenate([*states, z[None]], axis=0)[: steps + 1]
     info = jax.tree.map(lambda *parts: jnp.concatenate(parts, axis=0)[:steps], *infos)
     return _as_rollout(all_states, info)
@@ -171,28 +176,21 @@ def simulate(
     """Run ``steps`` steps of the step map (eqs 13-21) from the post-impact state ``z0``
     (default: the paper's initial state, Section V) with the parameters ``params``.
 
-    One jitted ``lax.scan``, compiled once per ``(steps, settings)``: new parameter
-    values or initial states do not recompile. After the first failed step the rest are
-    skipped (status :data:`NOT_RUN`). For a batch of designs
-    ``jax.vmap(lambda p: simulate(p, steps))``. Differentiable in forward mode
-    (``jax.jacfwd``; its compilation takes minutes on a CPU).
+    Calls of one jitted ``lax.scan`` of ``SCAN_STEPS`` steps, compiled once per
+    ``settings``: other lengths, parameter values or initial states do not recompile.
+    After the first failed step the rest are skipped (status :data:`NOT_RUN`). For a
+    batch of designs ``jax.vmap(lambda p: simulate(p, steps))``. Differentiable in
+    forward mode (``jax.jacfwd``; its compilation takes minutes on a CPU).
 
-    With ``progress``, a run of more than ``chunk`` steps goes in equal chunks of at
-    most ``chunk`` steps (one compiled scan for them all) and ``progress(done, steps)``
-    is called after each; the results are those of one scan. Needs float64.
+    With ``progress``, ``progress(done, steps)`` is called each time at least ``chunk``
+    more steps are done, and at the end. Needs float64.
     """
     require_float64()
     if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
         raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
     if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1:
         raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
-    z0 = _as_state(z0)
-    if progress is not None and steps > chunk:
-        return _chunked(z0, params, steps, settings, progress, chunk)
-    rollout = _simulate(z0, params, steps=steps, settings=settings)
-    if progress is not None:
-        progress(steps, steps)
-    return rollout
+    return _rollout(_as_state(z0), params, steps, settings, progress, chunk)
 
 
 # -- the time history of a step ------------------------------------------------------------
