@@ -21,11 +21,14 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import secrets
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 __all__ = [
     "RunFolder",
@@ -115,13 +118,32 @@ def write_text(path: str | Path, text: str) -> Path:
     return write_with(path, lambda tmp: tmp.write_text(text))
 
 
-def _json_text(obj: Any) -> str:
-    return json.dumps(obj, indent=2) + "\n"
+def strict(obj: Any) -> Any:
+    """``obj`` with every float that is not finite (NaN: a number not available; an
+    infinity, such as an unstable gait's GSN, whose record's status says why) replaced
+    by ``None``, NumPy scalars and arrays as Python numbers and lists: what strict JSON
+    (RFC 8259, JavaScript's ``JSON.parse``) can hold."""
+    if isinstance(obj, dict):
+        return {k: strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return strict(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def json_text(obj: Any, indent: int | None = None) -> str:
+    """``obj`` as strict JSON (:func:`strict`: ``null`` for numbers that are not finite)."""
+    return json.dumps(strict(obj), indent=indent, allow_nan=False)
 
 
 def write_json(path: str | Path, obj: Any) -> Path:
-    """``obj`` as indented JSON (and a final newline)."""
-    return write_text(path, _json_text(obj))
+    """``obj`` as indented strict JSON (:func:`json_text`) and a final newline."""
+    return write_text(path, json_text(obj, indent=2) + "\n")
 
 
 def _csv_file(path: Path, header: Sequence[str] | None, rows: Iterable[Sequence[Any]]) -> None:
@@ -209,7 +231,7 @@ class RunFolder:
         self.write_with(name, lambda tmp: tmp.write_text(text))
 
     def json(self, name: str, obj: Any) -> None:
-        self.text(name, _json_text(obj))
+        self.text(name, json_text(obj, indent=2) + "\n")
 
     def csv(self, name: str, header: Sequence[str] | None, rows: Iterable[Sequence[Any]]):
         self.write_with(name, lambda tmp: _csv_file(tmp, header, rows))

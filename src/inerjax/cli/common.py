@@ -5,6 +5,7 @@ staging (``rundir``)."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import re
 import sys
 from collections.abc import Callable, Sequence
@@ -45,12 +46,26 @@ def fail(message: str, status: int = EXIT_USAGE) -> int:
     return status
 
 
+#: The exit status of a run interrupted by Ctrl-C (128 + SIGINT, as a shell reports it).
+EXIT_INTERRUPTED = 130
+
+
 def guarded(handler: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
     """Run a subcommand; a ``ValueError`` (parameter validation, a job too large) or a
     run folder that cannot be used becomes one stderr line and exit status 2, a failure
-    to write status 1."""
+    to write status 1, Ctrl-C one line and status 130 (a run folder this run created and
+    left empty is removed; a file is only ever renamed into place whole, so what a run
+    finished stays)."""
+    out = getattr(args, "out", None)
+    existed = out is None or Path(out).exists()
     try:
         return handler(args)
+    except KeyboardInterrupt:
+        if not existed:
+            with contextlib.suppress(OSError):
+                Path(out).rmdir()  # only if empty
+        print("inerjax: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except (ValueError, rundir.RunFolderError) as err:
         return fail(str(err))
     except rundir.WriteError as err:

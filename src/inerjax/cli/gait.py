@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -230,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
         rec["robustness"] = robustness.report(params, np.asarray(g.z))
     written, error = _save_gait(folder, args, rec, g, params) if folder is not None else ([], None)
     if args.json:
-        print(json.dumps(rec))
+        print(rundir.json_text(rec))
     else:
         _print_gait(rec, params)
         if "robustness" in rec:

@@ -4,12 +4,11 @@ stability and compression limits."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
-from inerjax import budget
+from inerjax import budget, rundir
 from inerjax import optimise as opt
 from inerjax.cli import common
 from inerjax.cli import problem as problem_options
@@ -252,7 +251,7 @@ def run(args: argparse.Namespace) -> int:
         progress=_progress,
     )
     if args.json:
-        print(json.dumps(outcome.summary))
+        print(rundir.json_text(outcome.summary))
     else:
         _print_optimise(outcome.summary, outcome.written if outcome.error is None else [], args.out)
     return common.finish(outcome.error)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from typing import Any
 
@@ -146,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
     summary = front_module.summary(front)
     written, error = common.save_run(folder, lambda run: _stage(run, args, front), RUN_FILES)
     if args.json:
-        print(json.dumps({"summary": summary, "records": front.records}))
+        print(rundir.json_text({"summary": summary, "records": front.records}))
     else:
         _print(front, summary)
         common.print_written(written if error is None else [], args.out)

@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib
-import json
 import sys
 import time
 from typing import Any
@@ -188,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
     expected = (*_SIMULATE_FILES, *(_SIMULATE_FIGURES if completed else ()))
     written, error = common.save_run(folder, stage, expected)
     if args.json:
-        print(json.dumps(summary))
+        print(rundir.json_text(summary))
     else:
         _print_simulate_summary(summary, rows, params, written if error is None else [], args.out)
         if folder is not None and not completed:

@@ -4,7 +4,6 @@ stability boundary (Section V, Figs 7-15)."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -254,7 +253,7 @@ def run(args: argparse.Namespace) -> int:
             "to resume",
             file=sys.stderr,
         )
-        return 130
+        return common.EXIT_INTERRUPTED
     summary = sweep.summary(result)
     figures = [] if args.no_figures else _sweep_figure_names(result)
 
@@ -269,7 +268,7 @@ def run(args: argparse.Namespace) -> int:
         error = error.also_written([*by_sweep, "state/"])
     written = [] if folder is None or error else [*by_sweep, *saved]
     if args.json:
-        print(json.dumps(summary))
+        print(rundir.json_text(summary))
     else:
         _print_sweep(result, summary)
         common.print_written(written, out)

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from typing import Any
 
 from inerjax import budget, plots, rundir
@@ -100,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
 
     written, error = common.save_run(folder, stage)
     if args.json:
-        print(json.dumps(results))
+        print(rundir.json_text(results))
     else:
         _print_table(results)
         common.print_written(written if error is None else [], args.out)
