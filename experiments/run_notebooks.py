@@ -24,7 +24,13 @@ from one execution to the next without the code changing:
 - wall-clock times ("in 12.3 s", "took 4 s", "[12.3 s]"), absolute paths under a
   temporary folder and memory addresses (``0x7f...``) are masked (:data:`MASKS`; the
   notebooks print none of them today, the masks keep a future progress line from making
-  the check fail for the wrong reason).
+  the check fail for the wrong reason);
+- what depends on the solvers' path rather than on the results (:data:`PATH_MASKS`):
+  counts of evaluations, iterations and rejected trials, a residual below the solver's
+  tolerance (round-off), and the optimiser's progress lines ("iteration 10: ..."), whose
+  number follows the iteration count. Another CPU's XLA build rounds differently, and a
+  last-digit change can take an optimiser start one step more or less to the same
+  optimum; the optimum itself is compared.
 
 Figures are not compared pixel by pixel (fonts and libraries vary); the numbers they are
 drawn from are printed and compared.
@@ -65,6 +71,13 @@ MASKS = (
     (re.compile(r"\[\d+(\.\d+)? ?s\]"), "[<time>]"),
     (re.compile(r"(/private)?/(tmp|var/folders)/\S+"), "<path>"),
     (re.compile(r"\b0x[0-9a-fA-F]+\b"), "<address>"),
+)
+
+#: Path-dependent text (see the module docstring), masked before the comparison.
+PATH_MASKS = (
+    (re.compile(r"(?m)^iteration +\d+: .*\n?"), ""),
+    (re.compile(r"\b\d+ (evaluations|iterations|rejected|with the Jacobian)\b"), r"<count> \1"),
+    (re.compile(r"\bresidual \d(\.\d+)?e-(1[1-9]|[2-9]\d)\b"), "residual <round-off>"),
 )
 
 # A number not inside a word: 12, -0.5, 1.5e+03, .5, nan, inf; its sign may follow a
@@ -113,11 +126,16 @@ def cell_outputs(nb: nbformat.NotebookNode) -> dict[int, tuple[str, int]]:
             elif o.output_type in ("execute_result", "display_data"):
                 text.append(o.data.get("text/plain", "") + "\n")
                 images += "image/png" in o.data
-        masked = "".join(text)
-        for pattern, replacement in MASKS:
-            masked = pattern.sub(replacement, masked)
-        out[index] = (masked, images)
+        out[index] = (mask("".join(text)), images)
     return out
+
+
+def mask(text: str) -> str:
+    """``text`` with what changes between executions masked (:data:`MASKS`,
+    :data:`PATH_MASKS`)."""
+    for pattern, replacement in (*MASKS, *PATH_MASKS):
+        text = pattern.sub(replacement, text)
+    return text
 
 
 def split_numbers(text: str) -> tuple[str, list[float]]:
@@ -142,16 +160,23 @@ def differences(stored: nbformat.NotebookNode, fresh: nbformat.NotebookNode) -> 
         (text_a, img_a), (text_b, img_b) = a[i], b[i]
         if img_a != img_b:
             found.append(f"cell {i}: {img_a} images stored, {img_b} shown now")
-        lines_a, lines_b = text_a.splitlines(), text_b.splitlines()
-        if len(lines_a) != len(lines_b):
-            found.append(f"cell {i}: {len(lines_a)} lines stored, {len(lines_b)} now")
-            continue
-        for line_a, line_b in zip(lines_a, lines_b):
-            (skel_a, num_a), (skel_b, num_b) = split_numbers(line_a), split_numbers(line_b)
-            # Whitespace aside: NumPy pads an array's columns for a sign that roundoff flips.
-            same_text = _WHITESPACE.sub("", skel_a) == _WHITESPACE.sub("", skel_b)
-            if not same_text or not all(map(_close, num_a, num_b)):
-                found.append(f"cell {i}: stored {line_a!r}\n{'':9}now {line_b!r}")
+        found += [f"cell {i}: {d}" for d in line_differences(text_a, text_b)]
+    return found
+
+
+def line_differences(stored: str, fresh: str) -> list[str]:
+    """Where the masked text ``fresh`` differs from ``stored``: the same lines, the same
+    text between the numbers (whitespace aside) and every number within ``RTOL``."""
+    lines_a, lines_b = stored.splitlines(), fresh.splitlines()
+    if len(lines_a) != len(lines_b):
+        return [f"{len(lines_a)} lines stored, {len(lines_b)} now"]
+    found = []
+    for line_a, line_b in zip(lines_a, lines_b):
+        (skel_a, num_a), (skel_b, num_b) = split_numbers(line_a), split_numbers(line_b)
+        # Whitespace aside: NumPy pads an array's columns for a sign that roundoff flips.
+        same_text = _WHITESPACE.sub("", skel_a) == _WHITESPACE.sub("", skel_b)
+        if not same_text or not all(map(_close, num_a, num_b)):
+            found.append(f"stored {line_a!r}\n{'':9}now {line_b!r}")
     return found
 
 

@@ -14,19 +14,24 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import run_batch
 from inerjax import engine, gait, hybrid
 from inerjax.params import Params, batch_params
 
 # Designs on the paper's branch, B > 0 among them (B at gram scale, see issue 4).
 DESIGNS_K = np.array([1500.0, 1520.0, 1560.0])
 DESIGNS_B = np.array([0.0, 0.002, 0.001])
+#: The traced path's floquet_max derivative against the engine's (both central
+#: differences of the Jacobian, from their own forward passes).
+FLOQUET_PATHS_RTOL = 1e-7
 # What K = 100 N/m gives (measured: the soft leg cannot hold the body up, the hip drops
 # below the fall height in the first steps).
 EXPECTED_K100 = "step failure: fall"
 
 
-def _speed(K, B):
-    return gait.solve_gait(Params(K=K, B=B)).speed
+def _speed_and_floquet(K, B):
+    g = gait.solve_gait(Params(K=K, B=B))
+    return jnp.stack([g.speed, g.floquet_max])
 
 
 @pytest.fixture(scope="module")
@@ -44,16 +49,15 @@ def grads(gradients):
     return np.asarray(gradients["speed"]["K"]), np.asarray(gradients["speed"]["B"])
 
 
-def test_paper_gait_converges_and_is_stable(solved):
+def test_paper_gait_converges_and_is_stable(solved, batched_step):
     assert np.all(np.asarray(solved.status) == gait.CONVERGED)
     assert np.all(np.asarray(solved.residual) <= 1e-10)
     assert bool(solved.stable[0])
     assert float(solved.floquet_max[0]) < 1.0
     # The fixed point is a fixed point of the step map itself, and the speed is
     # step length over step time of that step.
-    z_next, info = jax.jit(jax.vmap(hybrid.step_map))(
-        solved.z, batch_params(K=DESIGNS_K, B=DESIGNS_B)
-    )
+    designs = [Params(K=k, B=b) for k, b in zip(DESIGNS_K, DESIGNS_B)]
+    z_next, info = run_batch(batched_step, solved.z, designs)
     np.testing.assert_allclose(np.asarray(z_next), np.asarray(solved.z), atol=1e-10)
     np.testing.assert_allclose(
         np.asarray(solved.speed), np.asarray(info.step_length / info.step_time), rtol=1e-12
@@ -81,29 +85,58 @@ def test_gradients_match_finite_differences(gradients):
 
 
 @pytest.mark.slow  # compiles the traced solve with its custom_jvp (once: one batch size)
-def test_vmap_of_grad_equals_the_engine(grads):
+def test_vmap_of_grad_equals_the_engine(grads, gradients):
     gk, gb = grads
+    fk, fb = (np.asarray(gradients["floquet_max"][n]) for n in ("K", "B"))
     # The traced path (solve_gait's implicit custom_jvp, reverse mode, under vmap) against
-    # the engine's forward-mode implicit tangents, design by design.
-    vmap_grad = jax.jit(jax.vmap(jax.grad(_speed, argnums=(0, 1))))
-    tk, tb = vmap_grad(jnp.asarray(DESIGNS_K), jnp.asarray(DESIGNS_B))
-    np.testing.assert_allclose(np.asarray(tk), gk, rtol=1e-9)
-    np.testing.assert_allclose(np.asarray(tb), gb, rtol=1e-9)
+    # the engine's forward-mode implicit tangents, design by design: the speed to
+    # round-off, floquet_max (central differences of the Jacobian in both, each from its
+    # own forward pass, the round-off over the step) to FLOQUET_PATHS_RTOL.
+    vmap_jac = jax.jit(jax.vmap(jax.jacrev(_speed_and_floquet, argnums=(0, 1))))
+    tk, tb = (np.asarray(t) for t in vmap_jac(jnp.asarray(DESIGNS_K), jnp.asarray(DESIGNS_B)))
+    np.testing.assert_allclose(tk[:, 0], gk, rtol=1e-9)
+    np.testing.assert_allclose(tb[:, 0], gb, rtol=1e-9)
+    np.testing.assert_allclose(tk[:, 1], fk, rtol=FLOQUET_PATHS_RTOL)
+    np.testing.assert_allclose(tb[:, 1], fb, rtol=FLOQUET_PATHS_RTOL)
     # A design without a gait: its gradient is "not available" (NaN), not a number. The
     # same batch size as above, so that the program compiled there is called again.
     bad_k = jnp.asarray([DESIGNS_K[0], 100.0, DESIGNS_K[2]])
-    nk, _ = vmap_grad(bad_k, jnp.asarray(DESIGNS_B))
-    assert np.all(np.isfinite(np.asarray(nk)[[0, 2]])) and np.isnan(float(nk[1]))
-    np.testing.assert_allclose(np.asarray(nk)[[0, 2]], gk[[0, 2]], rtol=1e-9)
+    nk = np.asarray(vmap_jac(bad_k, jnp.asarray(DESIGNS_B))[0])
+    assert np.all(np.isfinite(nk[[0, 2]])) and np.all(np.isnan(nk[1]))
+    np.testing.assert_allclose(nk[[0, 2], 0], gk[[0, 2]], rtol=1e-9)
 
 
-def test_floquet_multipliers_match_finite_difference_jacobian(solved):
+#: The bound on the central-difference Floquet derivative (the default) against the
+#: exact forward-over-forward one: measured 2.7e-8 relative at most over nine designs
+#: (K 1500-1611 N/m, B 0-6 g), the truncation (~h^2) and the Jacobian's round-off over h
+#: at FLOQUET_STEP; the bound leaves room for another CPU's rounding.
+FLOQUET_DIFFERENCE_RTOL = 2e-7
+
+
+@pytest.mark.slow  # compiles the exact Floquet program (forward over forward)
+def test_floquet_derivative_by_differences_is_the_exact_one_to_its_bound(gradients):
+    p = batch_params(K=DESIGNS_K, B=DESIGNS_B)
+    exact = engine.solve(p, floquet_method="exact")
+    for k, name in enumerate(("K", "B")):
+        np.testing.assert_allclose(
+            np.asarray(gradients["floquet_max"][name]),
+            exact.doutputs[:, -1, k],
+            rtol=FLOQUET_DIFFERENCE_RTOL,
+        )
+    # The other outputs' derivatives do not involve the Floquet pass: the same bits.
+    default = engine.solve(p)
+    np.testing.assert_array_equal(default.doutputs[:, :-1], exact.doutputs[:, :-1])
+    with pytest.raises(ValueError, match="floquet_method"):
+        engine.solve(p, floquet_method="adjoint")
+
+
+def test_floquet_multipliers_match_finite_difference_jacobian(solved, batched_step):
     z = np.asarray(solved.z[0])
     p = Params()
     eps = 1e-6
     eye = np.eye(6)
     states = np.concatenate([z + eps * eye, z - eps * eye])
-    z_next, info = jax.jit(jax.vmap(hybrid.step_map, in_axes=(0, None)))(jnp.asarray(states), p)
+    z_next, info = run_batch(batched_step, states, [p] * len(states))
     assert np.all(np.asarray(info.status) == hybrid.OK)
     zn = np.asarray(z_next)
     jac_fd = ((zn[:6] - zn[6:]) / (2 * eps)).T
@@ -176,9 +209,12 @@ def test_cli_gait_json(capsys, grads):
     assert rec["grad"]["speed"]["K"] == pytest.approx(gk[1], rel=1e-9)
     assert rec["grad"]["speed"]["B"] == pytest.approx(gb[1], rel=1e-9)
     assert set(rec["grad"]) == {"speed", "step_length", "step_time", "floquet_max"}
-    # a rerun reads the traced program back from the cache (inerjax.exported): same record
+    # a rerun in this process uses the programs built above (held in memory; a new
+    # process reads them from the caches, tests/test_exported.py): the same record
+    builds = engine.builds()
     assert main(["gait", "--K", str(DESIGNS_K[1]), "--B", str(DESIGNS_B[1]), "--json"]) == 0
     assert json.loads(capsys.readouterr().out) == rec
+    assert engine.builds() == builds
     # a bad value is one clear line on stderr and exit status 2
     assert main(["gait", "--K", "-3"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

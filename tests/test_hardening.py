@@ -1,7 +1,7 @@
 """Hardening (issue 13): bad input, faults and huge jobs. Every path here stops before the
 gait solver is compiled: argument errors, run folders that cannot be written, work
 estimates, atomic writes, float64, Params validation, the compilation cache's repair.
-The rollouts use the 20-step scan of tests/test_simulate.py and a 7-step one."""
+The rollouts use the one compiled scan of tests/test_simulate.py."""
 
 import importlib
 import io
@@ -394,22 +394,30 @@ def test_estimates_and_limits():
     assert 60 < default.seconds < 600  # the default job: about 3 minutes after compiling
 
 
-@pytest.mark.slow  # a notebook kernel, or several compiled rollouts
-def test_chunked_rollout_equals_one_scan_and_reports_progress():
+def test_progress_reports_a_long_rollout_without_changing_it():
     p = Params()
+    n = 2 * simulate.SCAN_STEPS + 10
     for params in (p, p.replace(K=800.0)):  # one that runs, one that scuffs in step 3
-        whole = simulate.simulate(params, steps=20)
+        whole = simulate.simulate(params, steps=n)
         calls = []
         parts = simulate.simulate(
-            params, steps=20, chunk=7, progress=lambda done, n, seen=calls: seen.append((done, n))
+            params,
+            steps=n,
+            chunk=simulate.SCAN_STEPS,
+            progress=lambda done, total, seen=calls: seen.append((done, total)),
         )
-        assert calls == [(7, 20), (14, 20), (20, 20)]
-        assert parts.states.shape == whole.states.shape == (21, 6)
+        s = simulate.SCAN_STEPS
+        assert calls == [(s, n), (2 * s, n), (n, n)]
+        assert parts.states.shape == whole.states.shape == (n + 1, 6)
         np.testing.assert_array_equal(parts.states, whole.states)
         for a, b in zip(jax.tree.leaves(parts.info), jax.tree.leaves(whole.info)):
             np.testing.assert_array_equal(a, b)
         assert int(parts.completed) == int(whole.completed)
         assert int(parts.status) == int(whole.status)
+        # A shorter rollout is the same steps: its states are the longer one's first.
+        short = simulate.simulate(params, steps=7)
+        np.testing.assert_array_equal(short.states, whole.states[:8])
+        assert int(short.completed) == min(7, int(whole.completed))
 
 
 # -- 5. float64 ---------------------------------------------------------------------------
@@ -539,3 +547,68 @@ def test_an_unknown_option_points_to_its_subcommands_help(capsys):
     err = capsys.readouterr().err
     assert "inerjax gait: error: unrecognized arguments: --k 1500" in err
     assert "(see 'inerjax gait --help')" in err
+
+
+# -- Ctrl-C and strict JSON ------------------------------------------------------------------
+
+
+def _interrupt(*args, **kwargs):
+    raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("command", ["translational", "simulate", "gait", "optimise", "pareto"])
+def test_ctrl_c_is_one_line_and_exit_130(command, tmp_path, capsys, monkeypatch):
+    """Ctrl-C in any subcommand: exit status 130, one line, no traceback; the run folder
+    it had created (checked before computing, still empty) is removed."""
+    module = importlib.import_module(f"inerjax.cli.{command}")
+    monkeypatch.setattr(module, "run", _interrupt)  # the handler main() registers
+    out = tmp_path / "new"
+    out.mkdir()
+    assert main([command, "--out", str(out)]) == 130
+    assert _one_line(capsys.readouterr().err) == "inerjax: interrupted"
+    assert out.is_dir()  # it existed before the run: kept
+
+
+def test_ctrl_c_removes_the_empty_folder_it_created_and_keeps_finished_files(
+    tmp_path, capsys, monkeypatch
+):
+    from inerjax import pareto
+
+    monkeypatch.setattr(pareto, "pareto_front", _interrupt)
+    out = tmp_path / "front"
+    assert main(["pareto", "--out", str(out)]) == 130
+    assert _one_line(capsys.readouterr().err) == "inerjax: interrupted"
+    assert not out.exists()
+    # A folder that holds a finished file is not removed.
+    monkeypatch.setattr(rundir.RunFolder, "__init__", lambda self, folder, names=(): _made(folder))
+    assert main(["pareto", "--out", str(out)]) == 130
+    assert (out / "done.txt").read_text() == "kept"
+
+
+def _made(folder):
+    Path(folder).mkdir()
+    (Path(folder) / "done.txt").write_text("kept")
+    raise KeyboardInterrupt
+
+
+def _strict_json(text: str):
+    def refuse(constant):
+        raise AssertionError(f"{constant} is not JSON")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_json_is_strict_with_null_for_numbers_that_are_not_finite(tmp_path, capsys):
+    record = {"a": [np.float64("nan"), np.inf, -np.inf, 1.5, np.int64(2)], "b": (np.zeros(1),)}
+    assert rundir.strict(record) == {"a": [None, None, None, 1.5, 2], "b": [[0.0]]}
+    assert _strict_json(rundir.json_text(record)) == rundir.strict(record)
+    rundir.write_json(tmp_path / "x.json", record)
+    assert _strict_json((tmp_path / "x.json").read_text()) == rundir.strict(record)
+    # A design with no gait: its missing numbers are null on stdout and in config.json.
+    out = tmp_path / "nogait"
+    assert main(["gait", "--K", "1e-3", "--json", "--out", str(out)]) == 0
+    printed = _strict_json(capsys.readouterr().out)
+    assert printed["status"] != "converged" and printed["residual"] is None
+    assert printed["speed"] is None
+    config = _strict_json((out / "config.json").read_text())
+    assert config["command"] == "gait"

@@ -3,9 +3,10 @@ finite differences, its batching, the implicit-function derivatives of the lift-
 and touch-down times, the exact location of the events, the energy balance of a
 whole step, and the failure statuses.
 
-Compilation dominates the run time, so the module compiles two functions and shares
-them: the batched step map (``vmap``, a fixed batch of ``BATCH`` members, padded) and
-its forward-mode Jacobian with respect to the state and every parameter.
+Compilation dominates the run time, so the module uses two compiled functions: the
+session's batched step map (``conftest.batched_step``, a fixed batch of ``BATCH``
+members, padded; shared with test_gait.py) and its own forward-mode Jacobian with
+respect to the state and every parameter.
 """
 
 import jax
@@ -13,12 +14,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import TraceCounter
+from conftest import STEP_BATCH as BATCH
+from conftest import TraceCounter, run_batch
 from inerjax import control, hybrid, model
 from inerjax.integrate import integrate
 from inerjax.params import PARAM_FIELDS, Params, Settings, batch_params
 
-BATCH = 16
 #: The design at which derivatives are checked: the paper's with a small inerter, so
 #: that central differences in B stay at B > 0.
 DESIGN = Params(B=0.05)
@@ -39,24 +40,6 @@ def take(tree, i):
     return jax.tree_util.tree_map(lambda x: x[i], tree)
 
 
-def stack_params(ps):
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *ps)
-
-
-def run_batch(batched_step, zs, ps):
-    """Run the compiled batched step map on any number of (z, Params) pairs, padding
-    every call to BATCH members so that it never recompiles."""
-    zs = np.asarray(zs, dtype=float)
-    outs = []
-    for k in range(0, len(zs), BATCH):
-        n = min(BATCH, len(zs) - k)
-        z_chunk = np.concatenate([zs[k : k + n], np.repeat(zs[k + n - 1 : k + n], BATCH - n, 0)])
-        p_chunk = ps[k : k + n] + [ps[k + n - 1]] * (BATCH - n)
-        z_next, info = batched_step(jnp.asarray(z_chunk), stack_params(p_chunk))
-        outs.append(take(jax.tree_util.tree_map(np.asarray, (z_next, info)), slice(0, n)))
-    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
-
-
 def step_outputs(z, p):
     """The step map's outputs that are smooth in (z, p): the next state, the stance and
     flight times and the step length; with the full result as auxiliary data."""
@@ -68,11 +51,6 @@ def step_outputs(z, p):
 
 
 OUT_STANCE_TIME, OUT_FLIGHT_TIME = 6, 7
-
-
-@pytest.fixture(scope="module")
-def batched_step():
-    return jax.jit(jax.vmap(hybrid.step_map))
 
 
 @pytest.fixture(scope="module")

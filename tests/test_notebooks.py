@@ -9,65 +9,32 @@ and the step events that the optimisation figures draw.
 
 The notebook kernels share the tests' persistent compilation cache (conftest.py): the
 gait engine compiles once per suite. The optimise notebook solves its small problem (4
-starts, at most 30 iterations, a 3 x 3 grid, a 5 x 5 branch map); the sweep notebook
-computes its own 3 x 4 sweep (test_sweep.py's main sweep, MAIN_K x MAIN_B), as a reader's
-first run would: about 30 s and 40 s on 2 cores with the cache warm (kernel start
-included).
+starts, at most 30 iterations, a 3 x 3 grid, a 5 x 5 branch map). The sweep notebook is
+checked in test_sweep.py, beside the main sweep whose folder it reads back (the same
+3 x 4 sweep, conftest.main_sweep), so that one worker computes that sweep once.
 """
 
 import copy
-import importlib.util
-from pathlib import Path
 from types import SimpleNamespace
 
 import nbformat
 import numpy as np
 import pytest
 
+from conftest import NOTEBOOKS, assert_notebook_is_fresh, load_runner
 from inerjax import optimise as opt
 from inerjax.plots.optimise import branch_surface, step_events
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load_runner():
-    path = ROOT / "experiments" / "run_notebooks.py"
-    spec = importlib.util.spec_from_file_location("inerjax_run_notebooks", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-runner = _load_runner()
-
-# Per notebook: lines its stored outputs must contain, and how many figures they show.
-NOTEBOOKS = {
-    "optimise": (["active constraints: stability, K max", "same gait as the optimiser's: True"], 2),
-    "sweep": (["designs computed in this run: 12", "period doubling", "fold"], 5),
-    "robust_design": (["K, B + gains at equal speed", "re-solve to the same gait"], 1),
-}
+runner = load_runner()
 
 
 # -- the notebooks' stored outputs are fresh ---------------------------------------------
 
 
 @pytest.mark.slow  # a notebook kernel each
-@pytest.mark.parametrize("name", sorted(NOTEBOOKS))
+@pytest.mark.parametrize("name", sorted(set(NOTEBOOKS) - {"sweep"}))  # sweep: test_sweep.py
 def test_stored_outputs_are_fresh(name, tmp_path):
-    path = ROOT / "notebooks" / f"{name}.ipynb"
-    stored = nbformat.read(path, as_version=4)
-    expected, figures = NOTEBOOKS[name]
-    outputs = runner.cell_outputs(stored).values()
-    text = "".join(t for t, _ in outputs)
-    for line in expected:
-        assert line in text, f"{path.name} is stored without {line!r}"
-    assert sum(n for _, n in outputs) == figures, f"{path.name} is stored without its figures"
-    fresh = runner.execute(path, tmp_path)
-    found = runner.differences(stored, fresh)
-    assert not found, (
-        f"{path.name}'s stored outputs are not the code's; regenerate them with "
-        "python experiments/run_notebooks.py\n" + "\n".join(found[:20])
-    )
+    assert_notebook_is_fresh(name, tmp_path)
 
 
 # -- the comparison ------------------------------------------------------------------------
@@ -114,6 +81,24 @@ def test_comparison_finds_a_changed_number_and_ignores_only_what_it_masks():
     no_figure = copy.deepcopy(stored)
     no_figure.cells[0].outputs.pop()
     assert runner.differences(stored, no_figure)[0] == "cell 0: 1 images stored, 0 shown now"
+    # What depends on the solver's path is masked: counts of evaluations and rejected
+    # trials, progress lines, a residual below the solver's tolerance; a result is not.
+    run = "start 0: converged after 21 evaluations (0 rejected), best 1.3522 m/s\n"
+    path = _notebook(_stdout("iteration  5: best 1.33 m/s\n" + run))
+    other = _notebook(_stdout(run.replace("21", "19").replace("(0", "(2")))
+    assert runner.differences(path, other) == []
+    slower = _notebook(_stdout(run.replace("1.3522", "1.3521")))
+    assert len(runner.differences(path, slower)) == 1
+    gait = "converged, residual 3.0e-14 after 10 evaluations (2 with the Jacobian)\n"
+    assert (
+        runner.differences(
+            _notebook(_stdout(gait)), _notebook(_stdout(gait.replace("3.0e-14", "3.8e-14")))
+        )
+        == []
+    )
+    assert runner.differences(
+        _notebook(_stdout(gait)), _notebook(_stdout(gait.replace("3.0e-14", "3.0e-09")))
+    )
     # Numbers inside words are text.
     skeleton, numbers = runner.split_numbers("K = 1500 N/m, 3x3 grid, x64: 0.99-0.01j, nan")
     assert skeleton == "K = # N/m, 3x3 grid, x64: ##j, #"

@@ -14,6 +14,7 @@ import json
 import numpy as np
 import pytest
 
+from conftest import assert_figure
 from inerjax import engine, gait
 from inerjax import optimise as opt
 from inerjax.cli import main
@@ -241,7 +242,7 @@ def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
     assert config["starts"] == starts.tolist() and config["optimiser"] == settings._asdict()
     assert config["constraint_scales"] == {"stability": 0.01, "compression": 0.01}
     for name in opt.FIGURES:
-        assert (folder / name).stat().st_size > 0, name
+        assert_figure(folder / name)
     # One progress report per iteration, then one before each map.
     iterations = 1 + max(r.iteration for r in result.history)
     assert [i["stage"] for i in seen] == ["optimise"] * iterations + ["grid", "branch_map"]
@@ -387,16 +388,10 @@ def test_cli_writes_the_run_folder(small_result, tmp_path, capsys):
     summary = json.loads(captured.out)
     progress = [line for line in captured.err.splitlines() if line.startswith("optimise: ")]
     assert any("iteration 1/6" in line for line in progress)
-    for name in (
-        "config.json",
-        "result.json",
-        "history.csv",
-        "grid.csv",
-        "branch_map.csv",
-        "paths.png",
-        "progress.png",
-    ):
+    for name in ("config.json", "result.json", "history.csv", "grid.csv", "branch_map.csv"):
         assert (cli_run / name).stat().st_size > 0, name
+    for name in ("paths.png", "progress.png"):
+        assert_figure(cli_run / name)
     assert json.loads((cli_run / "result.json").read_text()) == summary
     # The reported best is the fastest feasible accepted row of the history.
     assert summary["found"]

@@ -4,8 +4,13 @@ and the speed-robustness front (``inerjax.pareto``, ``inerjax pareto``).
 The default (K, B) box shared by the module's fixtures (a smaller box such as K in
 1550..1700 N/m finds only unstable gaits from the paper's initial state at its Halton
 starts), so the gait engine and the sensitivity programs compile once (and come from
-the disk cache on a second run)."""
+the disk cache on a second run). The front is computed once, by the command line (the
+one end-to-end run of ``inerjax pareto``): its files are checked, and the
+``ParetoFront`` it computed (captured from ``pareto.pareto_front``) is what the library
+checks read."""
 
+import contextlib
+import io
 import json
 
 import numpy as np
@@ -36,10 +41,40 @@ def interior(problem):
     return theta, np.asarray(g.z, float)
 
 
+#: The front's command: two levels (the two ends), the constrained run's 2 x 2 starts one
+#: batch of the engine; the default box and SETTINGS (reachable trials, 12 steps).
+FRONT_ARGS = ["pareto", "--points", "2", "--starts", "2", "--steps", str(SETTINGS.steps)]
+FRONT_ARGS += ["--range", "K", *map(str, RANGES["K"]), "--step-down-max", str(MAX_SIZE)]
+
+
 @pytest.fixture(scope="module")
-def front(problem):
-    # Two levels (the two ends): the constrained run's 2 x 2 starts are one batch of the engine.
-    return pareto.pareto_front(problem, points=2, starts=2, settings=SETTINGS, max_size=MAX_SIZE)
+def front_run(tmp_path_factory):
+    """``inerjax pareto`` run once: its folder, what it printed and the ParetoFront it
+    computed."""
+    out = tmp_path_factory.mktemp("pareto") / "run"
+    computed = []
+
+    def capture(*args, **kwargs):
+        computed.append(pareto_front(*args, **kwargs))
+        return computed[-1]
+
+    pareto_front = pareto.pareto_front
+    with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(io.StringIO()) as printed:
+        mp.setattr(pareto, "pareto_front", capture)
+        assert main([*FRONT_ARGS, "--out", str(out)]) == 0
+    (front,) = computed
+    return out, printed.getvalue(), front
+
+
+@pytest.fixture(scope="module")
+def front(problem, front_run):
+    front = front_run[2]
+    assert front.problem.variables == problem.variables
+    np.testing.assert_array_equal(
+        [front.problem.lower, front.problem.upper], [problem.lower, problem.upper]
+    )
+    assert front.unconstrained.settings == SETTINGS
+    return front
 
 
 def test_default_problem_is_unchanged(problem):
@@ -119,10 +154,12 @@ def test_front_is_monotone_feasible_and_re_solves(problem, front):
     np.testing.assert_allclose(front.constrained.starts[:2], [front.fast.theta] * 2)
     np.testing.assert_allclose(front.constrained.starts[2:], [robust.theta] * 2)
     assert front.constrained.problem.max_gsn == tuple(front.levels) * 2
-    # The fast optimum is level 0's design: its reference keeps that record's tolerance.
+    # The fast optimum is level 0's design (level 0's limit is its own GSN, and two of
+    # the level's starts are at it, a KKT point of the unconstrained problem): its
+    # reference keeps that record's tolerance.
     fast_ref = front.references["fast_optimum"]
-    if fast_ref["theta"] == [recs[0][n] for n in problem.variables]:
-        assert fast_ref["step_down_tolerance"] == recs[0]["step_down_tolerance"]
+    assert fast_ref["theta"] == [recs[0][n] for n in problem.variables]
+    assert fast_ref["step_down_tolerance"] == recs[0]["step_down_tolerance"]
 
 
 @pytest.mark.slow  # the front: an optimiser run and its rollouts (~40 s)
@@ -138,12 +175,15 @@ def test_robust_end_is_the_least_gsn_found(problem, front):
     assert g_robust <= np.min(pareto.row_gsn(problem, seen)) + 1e-12
     assert front.lower_bound["g_low"] == pytest.approx(g_robust, rel=1e-12)
     np.testing.assert_allclose(front.levels[-1], g_robust)
-    # Its objective went down the GSN: every start's best is at most its start's value.
+    # Its objective went down the GSN: every start's best is at most its start's value
+    # (the objective column is -GSN), for every start that began on a feasible design.
+    checked = 0
     for s in front.robust.per_start:
-        if s.best is not None:
-            first = next(r for r in front.robust.history if r.start == s.start and r.iteration == 0)
-            if first.accepted and first.feasible:
-                assert s.best.speed >= first.speed
+        first = next(r for r in front.robust.history if r.start == s.start and r.iteration == 0)
+        if first.accepted and first.feasible:
+            assert s.best is not None and s.best.speed >= first.speed
+            checked += 1
+    assert checked >= 1
     end = front.references["robust_end"]
     assert end["gsn_step_down"] == pytest.approx(g_robust, rel=1e-9)
     # It is feasible for the tightest level, whose design is then at least as fast.
@@ -170,45 +210,47 @@ def test_step_down_front_is_the_non_dominated_set(front):
     assert not fake["non_dominated"] and [r["non_dominated"] for r in recs] == before
 
 
+#: From the paper's design, 3 steps: the iterates' step-down tolerances, fastest first,
+#: measured 0.030 m (1.2453 m/s), 0.052 m (1.1614 m/s) and 0.09 m (the paper's design):
+#: a limit between the first two rejects the fastest and keeps the second.
+MIN_STEP_DOWN = 0.04
+
+
 def test_min_step_down_filters_the_final_best(problem):
     """A design below min_step_down is not the final best: the fastest that passes."""
     import dataclasses
 
-    pb = dataclasses.replace(problem, min_step_down=0.02)
+    pb = dataclasses.replace(problem, min_step_down=MIN_STEP_DOWN)
     starts = design.default_starts(pb, 1)  # the paper's design
     state = init(pb, starts, design.OptimiserSettings(steps=3))
     while not finished(state):
         state = step(state)
     result = final_result(state)
     v = result.verification
-    assert v is not None and v["min_step_down"] == 0.02
+    assert v is not None and v["min_step_down"] == MIN_STEP_DOWN
     checked = v["checked"]
     assert [c["speed"] for c in checked] == sorted((c["speed"] for c in checked), reverse=True)
-    assert all(not c["passed"] for c in checked[:-1])
-    if v["passed"]:
-        assert checked[-1]["passed"] and result.best.speed == checked[-1]["speed"]
-        assert result.best_plan is not None
-        plan = plan_step(
-            pb,
-            result.settings,
-            pb.to_box(np.array(result.best.theta)),
-            np.array([result.best.speed, result.best.floquet_max, result.best.max_compression]),
-            np.array(result.best.gradients),
-        )
-        np.testing.assert_allclose(plan.multipliers, result.best_plan.multipliers)
-    else:
-        assert result.best is None
+    # The fastest feasible iterate fails the limit; the next one passes and is the best.
+    assert len(checked) == 2 and not checked[0]["passed"] and checked[1]["passed"]
+    fastest = max(r.speed for r in result.history if r.accepted and r.feasible)
+    assert checked[0]["speed"] == fastest > checked[1]["speed"]
+    assert v["passed"] and result.best.speed == checked[1]["speed"]
+    assert result.best_plan is not None
+    plan = plan_step(
+        pb,
+        result.settings,
+        pb.to_box(np.array(result.best.theta)),
+        np.array([result.best.speed, result.best.floquet_max, result.best.max_compression]),
+        np.array(result.best.gradients),
+    )
+    np.testing.assert_allclose(plan.multipliers, result.best_plan.multipliers)
 
 
-@pytest.mark.slow  # a short front: optimiser runs and their rollouts
-def test_cli_writes_its_files(tmp_path, capsys):
-    """A short run (one start, 4 steps): the files, one row a level, and the summary of
-    config.json agreeing with pareto.csv to every digit."""
-    out = tmp_path / "run"
-    args = ["pareto", "--points", "2", "--starts", "1", "--steps", "4", "--out", str(out)]
-    args += ["--range", "K", "1400", "1800", "--step-down-max", str(MAX_SIZE)]
-    assert main(args) == 0
-    printed = capsys.readouterr().out
+@pytest.mark.slow  # the front: an optimiser run and its rollouts (~40 s)
+def test_cli_writes_its_files(front_run):
+    """The run's files, one row a level, and the summary of config.json agreeing with
+    pareto.csv to every digit."""
+    out, printed, front = front_run
     assert "pass the step-down test" in printed and "robust end (least GSN)" in printed
     assert {p.name for p in out.iterdir()} >= {"config.json", "pareto.csv", "pareto.png"}
     rows = fronts.read_front(out / "pareto.csv")
@@ -218,6 +260,9 @@ def test_cli_writes_its_files(tmp_path, capsys):
     assert summary["same_gait"] == sum(bool(r["same_gait"]) for r in rows)
     assert rows[0]["max_gsn"] == summary["fast_gsn"]
     assert rows[-1]["max_gsn"] == summary["lower_bound"]["g_low"]
+    # The files are the computed front's, to every digit.
+    assert [r["speed"] for r in rows] == [r["speed"] for r in front.records]
+    assert summary["fast_gsn"] == front.fast_gsn
 
 
 @pytest.mark.parametrize(

@@ -13,13 +13,27 @@ ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text()
 
 
-def _claims():
-    spec = importlib.util.spec_from_file_location(
-        "readme_claims", ROOT / "benchmarks" / "readme_claims.py"
-    )
+def _load(name: str, path: Path):
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _claims():
+    return _load("readme_claims", ROOT / "benchmarks" / "readme_claims.py")
+
+
+#: The notebooks' comparison of printed outputs: numbers to 1e-9 relative, counts of
+#: evaluations and a residual below the solver's tolerance masked (path and round-off,
+#: which differ between CPUs' XLA builds).
+_runner = _load("inerjax_run_notebooks", ROOT / "experiments" / "run_notebooks.py")
+
+
+def _same_output(printed: list[str], shown: list[str]) -> list[str]:
+    return _runner.line_differences(
+        _runner.mask("\n".join(shown)), _runner.mask("\n".join(printed))
+    )
 
 
 def _block(first_line_start: str) -> list[str]:
@@ -43,7 +57,14 @@ def test_every_measured_figure_matches_the_benchmark_results():
 
 def test_the_gait_example_prints_what_the_readme_shows(capsys):
     assert main(["gait", "--K", "1500", "--B", "0"]) == 0
-    assert capsys.readouterr().out.rstrip("\n").split("\n") == _block("gait: converged (K = 1500")
+    printed = capsys.readouterr().out.rstrip("\n").split("\n")
+    shown = _block("gait: converged (K = 1500")
+    assert not _same_output(printed, shown), "\n".join(_same_output(printed, shown))
+    # The comparison can fail: a changed speed is found, a changed residual below the
+    # solver's tolerance is not.
+    changed = [line.replace("speed 0.881362", "speed 0.881363") for line in printed]
+    assert _same_output(changed, shown)
+    assert not _same_output([printed[0].replace("e-14", "e-13"), *printed[1:]], shown)
 
 
 def test_the_simulate_json_example_prints_what_the_readme_shows(capsys, tmp_path):

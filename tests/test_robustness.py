@@ -38,8 +38,10 @@ EPS_K, EPS_B = 1e-2, 1e-6
 #: An unstable gait (Floquet max 1.298 measured): its norm's series diverges.
 UNSTABLE_K, UNSTABLE_B = 1500.0, 0.002
 
-#: step_map(initial_state(), Params()) before ``w`` was added (jitted, this CPU's XLA):
-#: z_next, step length and step time, every digit (repr).
+#: step_map(initial_state(), Params()) before ``w`` was added (jitted, recorded on an
+#: Intel Xeon's XLA build): z_next, step length and step time (repr). Another CPU's
+#: build rounds differently: one step is a few hundred Runge-Kutta stages and event
+#: iterations, so the values agree to ``STEP_RTOL``, not to the bit.
 RECORDED_Z_NEXT = [
     -0.03596310027859322,
     0.26823393301745635,
@@ -50,8 +52,14 @@ RECORDED_Z_NEXT = [
 ]
 RECORDED_STEP_LENGTH = 0.5798841317192142
 RECORDED_STEP_TIME = 0.4384694809647859
-#: The paper's gait speed before ``w`` was added (find_gait(Params()).speed).
+STEP_RTOL, STEP_ATOL = 1e-13, 1e-15
+#: The paper's gait speed before ``w`` was added (find_gait(Params()).speed), and the
+#: tolerance its solve justifies: Newton stops at a residual of 1e-10 or less (after
+#: chord steps toward 1e-13), and with the dominant multiplier 0.963 the fixed point's
+#: error is up to 27 times the residual, so two machines agree to about 1e-10 in the
+#: speed, not to round-off (an AMD EPYC's build differs by 1.5e-12).
 RECORDED_SPEED = 0.8813624120355238
+SPEED_RTOL = 1e-10
 
 #: Rollouts a call of the rollout program (shared by two tests: one compilation).
 MEMBERS = 8
@@ -95,19 +103,20 @@ def _leaves(tree):
 def test_w_none_is_the_undisturbed_map_and_w_zero_agrees(gaits, step, step_w):
     z0 = hybrid.initial_state()
     z_next, info = step(z0, PAPER)
-    # To the bit: the default path is the program from before the disturbance.
-    np.testing.assert_array_equal(np.asarray(z_next), RECORDED_Z_NEXT)
-    assert float(info.step_length) == RECORDED_STEP_LENGTH
-    assert float(info.step_time) == RECORDED_STEP_TIME
+    # To round-off: the default path is the program from before the disturbance.
+    close = dict(rtol=STEP_RTOL, atol=STEP_ATOL)
+    np.testing.assert_allclose(np.asarray(z_next), RECORDED_Z_NEXT, **close)
+    np.testing.assert_allclose(float(info.step_length), RECORDED_STEP_LENGTH, **close)
+    np.testing.assert_allclose(float(info.step_time), RECORDED_STEP_TIME, **close)
     g = gaits[0][2]
-    np.testing.assert_allclose(float(g.speed[0]), RECORDED_SPEED, rtol=1e-12)
+    np.testing.assert_allclose(float(g.speed[0]), RECORDED_SPEED, rtol=SPEED_RTOL)
     # w = 0 through the disturbed program: the same numbers to round-off, at the
     # initial state and at the fixed point.
     for z in (z0, jnp.asarray(gaits[0][1])):
         plain = _leaves(step(z, PAPER))
         zero = _leaves(step_w(z, PAPER, jnp.zeros(2)))
         for a, b in zip(plain, zero):
-            np.testing.assert_allclose(b, a, rtol=1e-13, atol=1e-15)
+            np.testing.assert_allclose(b, a, rtol=STEP_RTOL, atol=STEP_ATOL)
 
 
 def test_dP_dw_matches_finite_differences(gaits, step_w, paper_sensitivity):
@@ -189,6 +198,30 @@ def test_gradients_match_finite_differences(gaits):
     for name in ("K", "B"):
         ad = np.array([float(grads[out][name]) for out in robustness.SENSITIVITY_OUTPUTS])
         np.testing.assert_allclose(ad, fd[name], rtol=1e-6)
+
+
+#: The central-difference gradients (the default) against the exact forward-over-forward
+#: ones: measured 7.2e-8 relative at most (four designs, K 1500-1611 N/m, B 0-6 g, every
+#: output in K and B); the bound leaves room for another CPU's rounding.
+GSN_DIFFERENCE_RTOL = 5e-7
+
+
+@pytest.mark.slow  # compiles the exact gradient program (forward over forward, ~45 s)
+def test_gradients_by_differences_are_the_exact_ones_to_their_bound(gaits):
+    for p, z, _, _ in gaits[:2]:
+        _, default = robustness.sensitivity_gradients(p, z, ("K", "B"))
+        sens, exact = robustness.sensitivity_gradients(p, z, ("K", "B"), method="exact")
+        assert int(sens.status) == robustness.OK
+        for out in robustness.SENSITIVITY_OUTPUTS:
+            for name in ("K", "B"):
+                np.testing.assert_allclose(
+                    float(default[out][name]),
+                    float(exact[out][name]),
+                    rtol=GSN_DIFFERENCE_RTOL,
+                    err_msg=f"{out}/{name}",
+                )
+    with pytest.raises(ValueError, match="method"):
+        robustness.sensitivity_gradients(p, z, ("K", "B"), method="adjoint")
 
 
 def test_tolerance_agrees_with_independent_rollouts(gaits, step, step_w):

@@ -31,6 +31,7 @@ from inerjax.cli import main
 from inerjax.hybrid import OK, SCUFF, STATUS_NAMES
 from inerjax.model import hip_position
 from inerjax.params import Settings
+from inerjax.simulate import SCAN_STEPS
 
 STEPS = 20
 #: With K = 800 N/m the robot scuffs (the foot dips more than Settings.scuff_depth below
@@ -140,6 +141,12 @@ def test_new_values_do_not_recompile(rollout, params):
         r = simulate(params.replace(K=1510.0, B=0.0, slope=0.009), steps=STEPS)
         simulate(params, steps=STEPS, z0=rollout.states[-1])
     assert traces.names == []
+    # Another length is more calls of the same compiled scan (and new shapes of the
+    # small operations that join its chunks).
+    with TraceCounter() as traces:
+        longer = simulate(params, steps=2 * SCAN_STEPS + 3)
+    assert traces.count("_scan_steps") == 0 and traces.names
+    np.testing.assert_array_equal(longer.states[: STEPS + 1], rollout.states)
     assert float(r.info.speed[0]) != float(rollout.info.speed[0])
 
 

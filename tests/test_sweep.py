@@ -18,14 +18,12 @@ import jax
 import numpy as np
 import pytest
 
+from conftest import MAIN_K, assert_figure, assert_notebook_is_fresh
 from inerjax import cli, engine, gait, sweep
 from inerjax.cli import sweep as sweep_cli
 from inerjax.params import Params
 
-# The main sweep: K = 1500 folds near B = 1.81 g, K = 1525 loses stability by period
-# doubling near B = 3.22 g, K = 1550 stays stable up to 3.6 g.
-MAIN_K = ["1500", "1525", "1550"]
-MAIN_B = "0:0.0036:4"
+# The main sweep (conftest.main_sweep, shared with the sweep notebook's test).
 # A small sweep for resuming and sharding: three K lines near the anchor, four B.
 SMALL_K = ["1500", "1510", "1520"]
 SMALL_B = "0:0.0006:4"
@@ -35,10 +33,8 @@ FLOAT_COLUMNS = [c for c, u in sweep.SWEEP_COLUMNS.items() if u not in ("text", 
 
 
 @pytest.fixture(scope="module")
-def main_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sweep") / "main"
-    assert cli.main(["sweep", "--K", *MAIN_K, "--B", MAIN_B, "--out", str(out)]) == 0
-    return out
+def main_run(main_sweep):
+    return main_sweep
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +76,7 @@ def test_run_folder_holds_config_csvs_and_figures(main_run):
     assert float(doubling["boundary_multiplier_re"]) < -0.9
     assert abs(float(doubling["boundary_multiplier_im"])) < 1e-9
     for name in ("speed", "step_length", "step_time", "floquet_max"):
-        assert (main_run / f"{name}.png").stat().st_size > 10_000
+        assert_figure(main_run / f"{name}.png")
     assert not (main_run / "speed_map.png").exists()  # three K values: curves, no map
 
 
@@ -290,6 +286,14 @@ def test_progress_line_format(capsys):
     assert (
         err == "sweep: 30/123 designs (chunk 1/1, B column 10/41), 2.5 designs/s, about 37 s left\n"
     )
+
+
+@pytest.mark.slow  # a notebook kernel
+def test_the_sweep_notebook_is_fresh(main_run, tmp_path):
+    """The sweep notebook computes the main sweep (its folder ../runs/notebook_sweep):
+    executed with that folder seeded by this session's run, it reads the sweep back and
+    must print what it is stored with (conftest.assert_notebook_is_fresh)."""
+    assert_notebook_is_fresh("sweep", tmp_path, {"runs/notebook_sweep": main_run})
 
 
 @pytest.mark.slow
