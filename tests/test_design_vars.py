@@ -255,6 +255,7 @@ def small_result(small_problem):
     return opt.optimise(small_problem, starts, opt.OptimiserSettings(steps=STEPS), probe=probe)
 
 
+@pytest.mark.slow  # the six-variable engine (a program of its own, ~40 s to compile)
 def test_six_variables_take_feasible_steps_uphill(small_problem, small_result):
     result, margin = small_result, small_problem.margin
     first = [r for r in result.history if r.iteration == 0]
@@ -289,6 +290,7 @@ def test_six_variables_take_feasible_steps_uphill(small_problem, small_result):
     assert per_start["best_KP2"] == result.per_start[0].best.value("KP2")
 
 
+@pytest.mark.slow  # the six-variable engine
 def test_six_variable_gradients_match_central_differences_of_find_gait(small_result):
     # The paper's design, the first start: implicit derivatives in every variable
     # against central differences of find_gait, warm from its fixed point.

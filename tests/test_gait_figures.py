@@ -167,6 +167,7 @@ def test_gait_checks_its_folder_before_computing(tmp_path, monkeypatch, capsys):
 # -- inerjax optimise: the optimum's gait beside the paper design's ----------------------
 
 
+@pytest.mark.slow  # an end-to-end optimise run with its figures
 def test_optimise_draws_the_optimum_gait_and_the_paper_design(optimise_run):
     folder, printed, summary = optimise_run
     files = {p.name for p in folder.iterdir()}
@@ -190,6 +191,7 @@ def test_optimise_draws_the_optimum_gait_and_the_paper_design(optimise_run):
     assert f"{best['speed']:.5f}" in row and f"{best['step_length']:.4f}" in row
 
 
+@pytest.mark.slow  # an end-to-end optimise run with its figures
 def test_optimise_result_has_the_paper_design_gait(optimise_run, paper_gait):
     _, _, summary = optimise_run
     paper, g = summary["paper_design"], paper_gait

@@ -380,6 +380,7 @@ CLI_ARGS = [
 ]  # fmt: skip
 
 
+@pytest.mark.slow  # an end-to-end optimise run with its grid, map and figures
 def test_cli_writes_the_run_folder(small_result, tmp_path, capsys):
     # small_result first: the compiled program is then already in this process.
     cli_run = tmp_path / "run"
@@ -420,6 +421,7 @@ def test_cli_writes_the_run_folder(small_result, tmp_path, capsys):
     assert config["command"] == "optimise" and config["K_range"] == [1500.0, 1550.0]
 
 
+@pytest.mark.slow  # an optimise run through the command line
 def test_cli_with_other_starts_reuses_the_one_program(small_result, capsys):
     # small_result built the engine's programs in this process; another --starts must
     # not build them again (one program for every batch of starts).

@@ -105,6 +105,7 @@ def test_max_gsn_validation_and_per_start_limits(problem):
         init(pb, np.array([[1600.0, 0.003]] * 3), SETTINGS, probe=lambda *a: None)
 
 
+@pytest.mark.slow  # the GSN programs (test_robustness.py checks the gradients in the quick tier)
 def test_constraint_gradient_is_the_implicit_gsn_gradient(problem, interior):
     """The probe's GSN row: the value of gait_sensitivity and the gradient of
     sensitivity_gradients, which agree with central differences of gait_sensitivity at
@@ -216,6 +217,7 @@ def test_step_down_front_is_the_non_dominated_set(front):
 MIN_STEP_DOWN = 0.04
 
 
+@pytest.mark.slow  # step-down rollouts of two checked designs (~20 s)
 def test_min_step_down_filters_the_final_best(problem):
     """A design below min_step_down is not the final best: the fastest that passes."""
     import dataclasses

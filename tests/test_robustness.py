@@ -10,8 +10,9 @@
 - the tolerance against independent single rollouts; the statuses.
 
 Compilation dominates: the module compiles the two jitted step maps (with and without
-``w``), the norm's program, its gradient program (forward over forward, about a
-minute on 2 cores) and one rollout program of ``MEMBERS`` disturbances, shared by the
+``w``), the norm's program (which gives its gradients too, by central differences of
+first-order passes), the exact gradient program for the comparison (forward over
+forward, slow tier) and one rollout program of ``MEMBERS`` disturbances, shared by the
 nonlinear check and the tolerance; the gaits come from the engine's shared program.
 """
 

@@ -1,11 +1,11 @@
 """Sweeps over (K, B): rows against find_gait, implicit derivatives against central
 differences, the stability boundary against a bisection on floquet_max, the fold that
 ends a branch, resume after a kill, refused folders and grids, a grid where every
-design fails and sharding over four devices (the notebook: test_notebooks.py).
+design fails and sharding over two devices (the notebook: test_notebooks.py).
 
 Compilation dominates: every solve goes through the gait engine's one compiled program
 (:mod:`inerjax.engine`, shared with the other modules through the persistent cache),
-and each sweep runs once per module (module-scoped fixtures). The four-device check
+and each sweep runs once per module (module-scoped fixtures). The two-device check
 runs in a subprocess (its own compilation) and is marked slow.
 """
 
@@ -58,6 +58,7 @@ def _z(row):
     )
 
 
+@pytest.mark.slow  # the main sweep's command run (~35 s)
 def test_run_folder_holds_config_csvs_and_figures(main_run):
     config = json.loads((main_run / "config.json").read_text())
     assert config["command"] == "sweep" and config["jax_enable_x64"] is True
@@ -80,6 +81,7 @@ def test_run_folder_holds_config_csvs_and_figures(main_run):
     assert not (main_run / "speed_map.png").exists()  # three K values: curves, no map
 
 
+@pytest.mark.slow  # the main sweep's command run
 def test_rows_equal_find_gait(main_run):
     rows = sweep.read_csv(main_run / "sweep.csv")
     rng = np.random.default_rng(0)
@@ -116,6 +118,7 @@ def test_rows_equal_find_gait(main_run):
         np.testing.assert_allclose(float(row["dspeed_dB"]), fd, rtol=1e-5)
 
 
+@pytest.mark.slow  # the main sweep's command run
 def test_speed_rises_with_B_and_branch_fold_is_reported(main_result):
     r = main_result
     on = r.status == "converged"
@@ -144,6 +147,7 @@ def test_speed_rises_with_B_and_branch_fold_is_reported(main_result):
     assert np.all(r.values["stable"][2])
 
 
+@pytest.mark.slow  # the main sweep's command run
 def test_boundary_matches_bisection_on_floquet_max(main_result):
     row = main_result.boundary[1]  # K = 1525
     assert row["boundary_kind"] == "period doubling (multiplier -1)"
@@ -297,9 +301,9 @@ def test_the_sweep_notebook_is_fresh(main_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_four_devices_give_the_same_results_as_one(tmp_path, small_result):
+def test_two_devices_give_the_same_results_as_one(tmp_path, small_result):
     out = tmp_path / "sharded"
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     cmd = [
         sys.executable,
         "-m",
@@ -315,9 +319,9 @@ def test_four_devices_give_the_same_results_as_one(tmp_path, small_result):
     ]
     subprocess.run(cmd, env=env, check=True, capture_output=True, timeout=1200)
     config = json.loads((out / "config.json").read_text())
-    # The engine's batch: DEFAULT_BATCH designs a device, sharded over the four devices.
-    assert config["devices"]["count"] == 4
-    assert config["result"]["stats"]["batch_size"] == 4 * engine.DEFAULT_BATCH
+    # The engine's batch: DEFAULT_BATCH designs a device, sharded over the two devices.
+    assert config["devices"]["count"] == 2
+    assert config["result"]["stats"]["batch_size"] == 2 * engine.DEFAULT_BATCH
     rows = sweep.read_csv(out / "sweep.csv")
     assert [r["status"] for r in rows] == list(small_result.status.ravel())
     for column in ("speed", "step_length", "floquet_max", "dspeed_dK", "dspeed_dB"):

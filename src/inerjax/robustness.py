@@ -182,13 +182,6 @@ def _from_linearisation(lin: Linearisation, z_star, tol: float) -> GaitSensitivi
     )
 
 
-def _sensitivity(p: Params, z_star, settings: Settings, tol: float) -> GaitSensitivity:
-    return _from_linearisation(linearise(p, z_star, settings), z_star, tol)
-
-
-_sensitivity_jit = jax.jit(_sensitivity, static_argnames=("settings", "tol"))
-
-
 def _as_state(z_star) -> jax.Array:
     z = jnp.asarray(z_star, jnp.result_type(float))
     if z.shape != (6,):
@@ -201,9 +194,12 @@ def gait_sensitivity(
 ) -> GaitSensitivity:
     """The gait sensitivity norm of the design ``params`` at its fixed point ``z_star``
     (e.g. ``find_gait(params).z``; ``tol`` bounds the residual ``max |P(z*) - z*|``
-    that still counts as a fixed point). One compiled program per ``settings``."""
+    that still counts as a fixed point). It is computed by the program of
+    :func:`sensitivity_gradients` (in K and B, the gradients dropped): one compiled
+    program for both, per ``settings``."""
     require_float64()
-    return _sensitivity_jit(params, _as_state(z_star), settings=settings, tol=tol)
+    z = _as_state(z_star)
+    return _gradients_jit["differences"](params, z, names=("K", "B"), settings=settings, tol=tol)[0]
 
 
 def _flat_norms(lin: Linearisation) -> jax.Array:
