@@ -194,7 +194,7 @@ def test_new_values_reuse_the_one_program(solved, grads):
         gait.gait_gradients(Params(), names=("Q",))
 
 
-def test_cli_gait_json(capsys, grads):
+def test_cli_gait_json(capsys, grads, tmp_path):
     import json
 
     from inerjax.cli import main
@@ -215,6 +215,15 @@ def test_cli_gait_json(capsys, grads):
     assert main(["gait", "--K", str(DESIGNS_K[1]), "--B", str(DESIGNS_B[1]), "--json"]) == 0
     assert json.loads(capsys.readouterr().out) == rec
     assert engine.builds() == builds
+    # a design with no gait: its missing numbers are null, strict JSON (no NaN), on
+    # stdout and in config.json
+    out = tmp_path / "nogait"
+    assert main(["gait", "--K", "1e-3", "--json", "--out", str(out)]) == 0
+    strict = json.loads(capsys.readouterr().out, parse_constant=pytest.fail)
+    assert strict["status"] != "converged" and strict["residual"] is None
+    assert strict["speed"] is None and strict["grad"]["speed"]["K"] is None
+    config = json.loads((out / "config.json").read_text(), parse_constant=pytest.fail)
+    assert config["command"] == "gait"
     # a bad value is one clear line on stderr and exit status 2
     assert main(["gait", "--K", "-3"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

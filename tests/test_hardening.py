@@ -604,11 +604,12 @@ def test_json_is_strict_with_null_for_numbers_that_are_not_finite(tmp_path, caps
     assert _strict_json(rundir.json_text(record)) == rundir.strict(record)
     rundir.write_json(tmp_path / "x.json", record)
     assert _strict_json((tmp_path / "x.json").read_text()) == rundir.strict(record)
-    # A design with no gait: its missing numbers are null on stdout and in config.json.
-    out = tmp_path / "nogait"
-    assert main(["gait", "--K", "1e-3", "--json", "--out", str(out)]) == 0
+    # A design that fails in its first step: stdout and config.json are strict JSON (a
+    # design with no gait, whose numbers are null: tests/test_gait.py).
+    out = tmp_path / "failed"
+    argv = ["simulate", "--steps", "2", "--K", "100", "--json", "--out", str(out)]
+    assert main(argv) == 0
     printed = _strict_json(capsys.readouterr().out)
-    assert printed["status"] != "converged" and printed["residual"] is None
-    assert printed["speed"] is None
+    assert printed["steps_completed"] == 0 and printed["last_step"] is None
     config = _strict_json((out / "config.json").read_text())
-    assert config["command"] == "gait"
+    assert config["command"] == "simulate"
