@@ -196,9 +196,11 @@ def pytest_collection_modifyitems(config, items):
 #: persistent cache keeps: its new entries, by any test process, subprocesses included)
 #: that a whole tier may build from an empty cache (a clean clone, as CI runs it): the
 #: whole suite (``pytest -q --all``) and the quick tier (``pytest -q``). Measured on
-#: 2026-12-20: SEE_BELOW. A new compiled program fails the run; raise the budget
-#: deliberately, with the reason, when one is needed.
-PROGRAM_BUDGET = {"all": 10_000, "quick": 10_000}
+#: 2026-12-20 (a clean clone, 2 cores): 20 and 14; each budget leaves 2 for programs that
+#: compile in about 1 s, the cache's threshold, and may fall either side of it. A new
+#: compiled program fails the run; raise the budget deliberately, with the reason, when
+#: one is needed.
+PROGRAM_BUDGET = {"all": 22, "quick": 16}
 HEAVY_S = 1.0
 
 

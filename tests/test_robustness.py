@@ -162,6 +162,7 @@ def test_closed_form_matches_the_linear_response_summed(paper_sensitivity):
         np.testing.assert_allclose(float(s.gsn[j]) ** 2, total.sum(), rtol=1e-10)
 
 
+@pytest.mark.slow  # nonlinear rollouts (the rollout program and 200-step runs)
 def test_closed_form_matches_small_nonlinear_disturbances(gaits, paper_sensitivity):
     # The disturbed step and 200 after it, from the nonlinear map: the indicators'
     # deviations from the undisturbed rollout (member 0, which cancels the fixed
@@ -225,6 +226,7 @@ def test_gradients_by_differences_are_the_exact_ones_to_their_bound(gaits):
         robustness.sensitivity_gradients(p, z, ("K", "B"), method="adjoint")
 
 
+@pytest.mark.slow  # nonlinear rollouts (the rollout program and 200-step runs)
 def test_tolerance_agrees_with_independent_rollouts(gaits, step, step_w):
     # Steps up on a 6 mm grid: measured on a 2 mm grid, every size up to 36 mm is
     # survived and 38 mm is not (not recovered); here the grid has MEMBERS - 1 sizes.
