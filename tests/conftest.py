@@ -192,15 +192,18 @@ def pytest_collection_modifyitems(config, items):
 
 # -- the compile report and budget ------------------------------------------------------
 
-#: Distinct compiled programs (XLA compilations of at least ``HEAVY_S`` s, the ones the
-#: persistent cache keeps: its new entries, by any test process, subprocesses included)
-#: that a whole tier may build from an empty cache (a clean clone, as CI runs it): the
-#: whole suite (``pytest -q --all``) and the quick tier (``pytest -q``). Measured on
-#: 2026-12-20 (a clean clone, 2 cores): 20 and 14; each budget leaves 2 for programs that
-#: compile in about 1 s, the cache's threshold, and may fall either side of it. A new
-#: compiled program fails the run; raise the budget deliberately, with the reason, when
-#: one is needed.
-PROGRAM_BUDGET = {"all": 22, "quick": 16}
+#: Distinct large compiled programs that a whole tier may build from an empty cache (a
+#: clean clone, as CI runs it): the whole suite (``pytest -q --all``) and the quick tier
+#: (``pytest -q``). They are counted as the persistent cache's new entries (every test
+#: process's, subprocesses included) of at least ``PROGRAM_BYTES``: the programs that
+#: hold the step map's integration loop (195 kB to 2 MB compressed; each compiles in 3 s
+#: or more), not the small ones (90 kB or less) that the cache keeps only when they take
+#: over its 1 s threshold, which depends on the machine's load. Measured on 2026-12-20 (a
+#: clean clone, 2 cores): 15 and 8. A new large program fails the run; raise the budget
+#: deliberately, with the reason, when one is needed.
+PROGRAM_BUDGET = {"all": 15, "quick": 8}
+PROGRAM_BYTES = 150_000
+#: The report lists this process's XLA compilations of at least HEAVY_S seconds.
 HEAVY_S = 1.0
 
 
@@ -234,12 +237,20 @@ jax.monitoring.register_event_listener(COMPILES.event)
 jax.monitoring.register_event_duration_secs_listener(COMPILES.duration)
 
 
-def _cache_entries() -> set[str]:
-    """The persistent cache's compiled programs (every process's), by file name."""
-    return {p.name for p in _CACHE.glob("*-cache")}
+def _cache_entries(min_bytes: int = 0) -> set[str]:
+    """The persistent cache's compiled programs (every process's) of at least
+    ``min_bytes``, by file name."""
+    return {p.name for p in _CACHE.glob("*-cache") if p.stat().st_size >= min_bytes}
 
 
 _CACHE_AT_START = _cache_entries()
+
+
+def _new_large() -> set[str]:
+    """The large programs (``PROGRAM_BYTES``) compiled since the session started."""
+    return _cache_entries(PROGRAM_BYTES) - _CACHE_AT_START
+
+
 _START = time.perf_counter()
 
 
@@ -279,12 +290,13 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
         f"(XLA >= {HEAVY_S:g} s each, {sum(p[1] for p in compiled):.1f} s in all), "
         f"{len(programs) - len(compiled)} loaded from the persistent cache; "
         f"tracing {COMPILES.trace_s:.1f} s, XLA (all sizes) {COMPILES.compile_s:.1f} s; "
-        f"new persistent cache entries (every process): {len(new)}; "
+        f"new persistent cache entries (every process): {len(new)}, "
+        f"{len(_new_large())} of them of {PROGRAM_BYTES // 1000} kB or more; "
         f"session {time.perf_counter() - _START:.0f} s"
     )
     for name, seconds, _ in sorted(compiled, key=lambda p: -p[1])[:10]:
         tr.write_line(f"  {seconds:7.1f} s  {name}")
-    verdict = _budget_verdict(config, len(new))
+    verdict = _budget_verdict(config, len(_new_large()))
     if verdict:
         tr.write_line(verdict)
 
@@ -298,7 +310,7 @@ def _budget_verdict(config, new_programs: int) -> str | None:
     within = new_programs <= budget
     return (
         f"{'within' if within else 'OVER'} the {tier} tier's budget: {new_programs} distinct "
-        f"programs compiled, at most {budget} (conftest.PROGRAM_BUDGET)"
+        f"large programs compiled, at most {budget} (conftest.PROGRAM_BUDGET)"
     )
 
 
@@ -310,6 +322,6 @@ def pytest_sessionfinish(session, exitstatus):
             "compile_s": COMPILES.compile_s,
         }
         return
-    verdict = _budget_verdict(session.config, len(_cache_entries() - _CACHE_AT_START))
+    verdict = _budget_verdict(session.config, len(_new_large()))
     if verdict and verdict.startswith("OVER"):
         session.exitstatus = pytest.ExitCode.TESTS_FAILED

@@ -580,7 +580,7 @@ def test_ctrl_c_removes_the_empty_folder_it_created_and_keeps_finished_files(
     assert _one_line(capsys.readouterr().err) == "inerjax: interrupted"
     assert not out.exists()
     # A folder that holds a finished file is not removed.
-    monkeypatch.setattr(rundir.RunFolder, "__init__", lambda self, folder, names=(): _made(folder))
+    monkeypatch.setattr(rundir.RunFolder, "__init__", lambda self, folder, *a, **k: _made(folder))
     assert main(["pareto", "--out", str(out)]) == 130
     assert (out / "done.txt").read_text() == "kept"
 
@@ -613,3 +613,63 @@ def test_json_is_strict_with_null_for_numbers_that_are_not_finite(tmp_path, caps
     assert printed["steps_completed"] == 0 and printed["last_step"] is None
     config = _strict_json((out / "config.json").read_text())
     assert config["command"] == "simulate"
+
+
+def test_a_folder_that_holds_another_kind_of_run_is_refused(tmp_path, capsys):
+    """One kind of run never overwrites another's: the folder's config.json says which
+    command wrote it; the same command may write it again."""
+    out = tmp_path / "run"
+    assert main(["translational", "--out", str(out)]) == 0
+    assert main(["translational", "--out", str(out)]) == 0  # the same kind: rewritten
+    before = (out / "config.json").read_text()
+    capsys.readouterr()
+    assert main(["simulate", "--steps", "2", "--out", str(out)]) == 2
+    assert _one_line(capsys.readouterr().err) == (
+        f"inerjax: error: {out} holds a 'translational' run, not a 'simulate' run: "
+        "use another --out"
+    )
+    assert (out / "config.json").read_text() == before
+    (out / "config.json").write_text("[1, 2]")
+    assert main(["translational", "--out", str(out)]) == 2
+    assert "holds a config.json that is not a run's" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"steps": 0}, "steps .* must be >= 1"),
+        ({"steps": 2.5}, "steps .* must be >= 1"),
+        ({"max_size": float("nan")}, "must be finite"),
+        ({"max_size": float("inf")}, "must be finite"),
+        ({"step": float("nan")}, "must be finite"),
+        ({"step": 0.0}, "need 0 < step <= max_size"),
+    ],
+)
+def test_tolerance_refuses_a_grid_or_a_rollout_it_cannot_judge(kwargs, message):
+    """Refused before anything is rolled out: no recovery can be seen in 0 steps, and a
+    grid to NaN or infinity has no sizes."""
+    from inerjax import robustness
+
+    with pytest.raises(ValueError, match=message):
+        robustness.tolerance(Params(), np.zeros(6), "step_down", **kwargs)
+
+
+def test_library_entry_points_refuse_bad_arguments_naming_them():
+    """Before any solve or optimiser run: the argument at fault is named."""
+    from inerjax import design, engine, pareto
+
+    problem = design.DesignProblem()
+    for kwargs, message in (
+        ({"points": 0}, "points must be an integer >= 1"),
+        ({"starts": 0}, "starts must be an integer >= 1"),
+        ({"max_size": float("nan")}, "max_size must be a finite"),
+        ({"lower": -1.0}, "lower must be a finite"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            pareto.pareto_front(problem, **kwargs)
+    with pytest.raises(ValueError, match=r"guess must be a step state of shape \(6,\)"):
+        engine.solve(Params(), guess=np.zeros(5))
+    with pytest.raises(ValueError, match="the batch is empty"):
+        engine.solve_vectors(np.zeros((0, 12)))
+    with pytest.raises(ValueError, match="fresh must be one flag or 1 flags"):
+        engine.solve(Params(), guess=np.zeros(6), fresh=[True, False])

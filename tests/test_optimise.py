@@ -442,6 +442,8 @@ def test_cli_with_other_starts_reuses_the_one_program(small_result, capsys):
         (["--vars", "KP1", "--range", "KP1", "2", "1"], "--range KP1 must be finite"),
         (["--vars", "m2"], "give --range m2 LO HI"),
         (["--grid", "1"], "--grid"),
+        (["--K-range", "1500", "1550", "--range", "K", "1400", "1600"], "are both given"),
+        (["--range", "B", "0", "0.001", "--range", "B", "0", "0.002"], "--range B is given twice"),
     ],
 )
 def test_cli_refuses_bad_arguments(args, message, capsys):

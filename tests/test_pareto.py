@@ -273,6 +273,9 @@ def test_cli_writes_its_files(front_run):
         (["--range", "K", "a", "2"], "--range K"),
         (["--vars", "K", "nope"], "--vars"),
         (["--step-down-max", "0"], "--step-down-max"),
+        # the start outside its box is refused, as optimise refuses it (it was clipped)
+        (["--K", "1700", "--range", "K", "1400", "1600"], "the start (--K0 or --K): K = 1700"),
+        (["--range", "K", "1400", "1600", "--range", "K", "1450", "1700"], "given twice"),
     ],
 )
 def test_cli_refuses_bad_arguments(extra, message, tmp_path, capsys):

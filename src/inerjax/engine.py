@@ -342,11 +342,21 @@ def solve_vectors(
     if pm.ndim != 2 or pm.shape[1] != len(PARAM_FIELDS):
         raise ValueError(f"a design matrix has {len(PARAM_FIELDS)} columns {PARAM_FIELDS}")
     n = pm.shape[0]
+    if n == 0:
+        raise ValueError("no designs to solve: the batch is empty")
     if guess is None:
         guess = np.zeros((n, 6))
         fresh = np.ones(n, bool) if fresh is None else fresh
-    guess = np.broadcast_to(np.asarray(guess, float), (n, 6))
-    fresh = np.broadcast_to(np.asarray(False if fresh is None else fresh, bool), (n,))
+    guess = np.asarray(guess, float)
+    if guess.shape not in ((6,), (n, 6)):
+        raise ValueError(
+            f"guess must be a step state of shape (6,) or ({n}, 6) for {n} designs, "
+            f"got shape {guess.shape}"
+        )
+    fresh = np.asarray(False if fresh is None else fresh, bool)
+    if fresh.shape not in ((), (n,)):
+        raise ValueError(f"fresh must be one flag or {n} flags, got shape {fresh.shape}")
+    guess, fresh = np.broadcast_to(guess, (n, 6)), np.broadcast_to(fresh, (n,))
     progs = programs(names, settings, int(batch))
     floquet = floquet and bool(names)  # no leaves, no Floquet derivative
     exact = floquet and floquet_method == "exact"
@@ -404,7 +414,9 @@ def _floquet_by_differences(progs: _Programs, pm, z, jac, dz, one) -> np.ndarray
     names, size = progs.names, progs.size
     cols = [PARAM_FIELDS.index(n) for n in names]
     ok = np.all(np.isfinite(z), axis=1) & np.all(np.isfinite(dz), axis=(1, 2))
-    z0 = np.where(ok[:, None], z, 0.0)
+    # A member without a gait gets NaN points: the step map does not integrate a state
+    # that is not finite (a bounded cost in the batch), and its result is masked.
+    z0 = np.where(ok[:, None], z, np.nan)
     dz0 = np.where(ok[:, None, None], dz, 0.0)
     zs, thetas, h = _points(names)(z0, dz0, pm[:, cols])
     zs, thetas = np.asarray(zs), np.asarray(thetas)  # (size, 2n, 6), (size, 2n, n)

@@ -335,7 +335,8 @@ def _check_points(**points: int) -> None:
 def _as_folder(out, gaits: bool) -> rundir.RunFolder | None:
     if out is None or isinstance(out, rundir.RunFolder):
         return out
-    return rundir.RunFolder(out, (*RUN_FILES, *GAIT_FIGURES) if gaits else RUN_FILES)
+    files = (*RUN_FILES, *GAIT_FIGURES) if gaits else RUN_FILES
+    return rundir.RunFolder(out, files, kind="optimise")
 
 
 def _compared_gaits(problem, result, trajectories: bool, timing) -> dict[str, DesignGait]:

@@ -65,6 +65,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -132,6 +133,17 @@ def check_measure(robustness_measure: str) -> str:
             f"robustness must be one of {ROBUSTNESS_MEASURES}, got {robustness_measure!r}"
         )
     return robustness_measure
+
+
+def check_front_arguments(points, starts, max_size, lower) -> None:
+    """The front's arguments, checked before its runs (each error names the argument)."""
+    for name, value in (("points", points), ("starts", starts)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    if not (isinstance(max_size, (int, float)) and math.isfinite(max_size) and max_size > 0):
+        raise ValueError(f"max_size must be a finite step-down size > 0 [m], got {max_size!r}")
+    if lower is not None and not (math.isfinite(lower) and lower > 0):
+        raise ValueError(f"lower must be a finite GSN limit > 0, got {lower!r}")
 
 
 def gsn_levels(g_fast: float, g_low: float, points: int) -> np.ndarray:
@@ -393,8 +405,10 @@ def pareto_front(
     from both ends. ``problem``'s own ``max_gsn`` and ``min_step_down`` are ignored. A
     design ``passes_step_down`` where its tolerance is at least ``min_step_down``
     (default: the first 2 mm step). ``ValueError`` where the unconstrained problem has
-    no feasible design."""
+    no feasible design; a bad ``points``, ``starts``, ``max_size`` or ``lower`` before any
+    work."""
     check_measure(robustness)
+    check_front_arguments(points, starts, max_size, lower)
     say = progress or (lambda line: None)
     problem = dataclasses.replace(problem, max_gsn=None, min_step_down=None)
     t0, timing = time.perf_counter(), {}

@@ -44,6 +44,7 @@ or (for the norm) whose gait is unstable reports why (``STATUS_NAMES``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -408,12 +409,21 @@ def tolerance(
     status is NO_GAIT where ``z_star`` is not finite or ``|P(z*) - z*| > tol`` (2-norm,
     from the undisturbed member), STEP_FAILURE where the step from it fails; an
     unstable gait is rolled out as any other (its small disturbances do not recover).
-    One compiled program per ``(grid length, steps, settings)``, shared by the kinds."""
+    One compiled program per ``(steps, settings)``, shared by the kinds and grids. Raises
+    ``ValueError`` for ``steps < 1`` (no recovery can be seen in no steps) and for a
+    ``step`` or ``max_size`` that is not finite."""
     if kind not in TOLERANCE_KINDS:
         raise ValueError(f"unknown disturbance kind {kind!r}; choose from {tuple(TOLERANCE_KINDS)}")
     direction, default_step = TOLERANCE_KINDS[kind]
     step = default_step if step is None else float(step)
-    n = int(np.floor(max_size / step + 1e-9))
+    max_size = float(max_size)
+    if not (math.isfinite(step) and math.isfinite(max_size)):
+        raise ValueError(f"step and max_size must be finite, got step={step}, max_size={max_size}")
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(
+            f"steps (undisturbed steps after the disturbed one) must be >= 1, got {steps!r}"
+        )
+    n = int(np.floor(max_size / step + 1e-9)) if step > 0 else 0
     if not (step > 0 and n >= 1):
         raise ValueError(f"need 0 < step <= max_size, got step={step}, max_size={max_size}")
     sizes = np.round(step * np.arange(n + 1), 12)  # 0.036, not 0.036000000000000004

@@ -206,15 +206,33 @@ def prepare(folder: str | Path, names: Iterable[str] = ()) -> Path:
     return folder
 
 
+def check_kind(folder: str | Path, kind: str) -> None:
+    """Refuse ``folder`` when its ``config.json`` is not that of a ``kind`` run."""
+    config = Path(folder) / "config.json"
+    if not config.is_file():
+        return
+    try:
+        old = json.loads(config.read_text()).get("command")
+    except (OSError, ValueError, AttributeError):
+        old = None
+    if old != kind:
+        what = f"a '{old}' run" if isinstance(old, str) else "a config.json that is not a run's"
+        raise RunFolderError(f"{folder} holds {what}, not a '{kind}' run: use another --out")
+
+
 class RunFolder:
     """A command's run folder, checked when built (:func:`prepare`), written by
     :meth:`save`: all of the run's files appear, or none, or the error names which did.
 
     ``names`` are the files the run may write (checked beforehand, and named in an
-    error as not written)."""
+    error as not written). ``kind``, the command, is what its ``config.json`` records:
+    a folder whose ``config.json`` records another (or none that can be read) is
+    refused, so that one kind of run never overwrites another's."""
 
-    def __init__(self, folder: str | Path, names: Iterable[str] = ()):
+    def __init__(self, folder: str | Path, names: Iterable[str] = (), kind: str | None = None):
         self.names = list(names)
+        if kind is not None:
+            check_kind(folder, kind)
         self.path = prepare(folder, self.names)
         self._staged: list[tuple[str, Path]] = []
 

@@ -108,8 +108,9 @@ def add_force_option(parser: argparse.ArgumentParser) -> None:
 
 def run_folder(args: argparse.Namespace, names: Sequence[str]) -> rundir.RunFolder | None:
     """The run folder (``--out``), created and checked before any computation (a folder
-    that cannot be written is an error, exit status 2); None with ``--no-write``."""
-    return None if args.no_write else rundir.RunFolder(args.out, names)
+    that cannot be written, or that holds another kind of run, is an error, exit status
+    2); None with ``--no-write``."""
+    return None if args.no_write else rundir.RunFolder(args.out, names, kind=args.command)
 
 
 def save_run(folder: rundir.RunFolder | None, stage, expected=None):

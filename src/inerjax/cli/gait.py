@@ -220,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
     params = common.params_from_args(args)
     # Checked (created, writable) before computing: a bad folder is exit status 2.
     names = (*_GAIT_FILES, *_GAIT_FIGURES)
-    folder = None if args.out is None else rundir.RunFolder(args.out, names)
+    folder = None if args.out is None else rundir.RunFolder(args.out, names, kind="gait")
     # The gait engine's shared program (traced program on disk, compiled one in the
     # XLA cache: a rerun skips both; sweep and optimise read the same ones).
     g, grads = gait_mod.gait_gradients(params)

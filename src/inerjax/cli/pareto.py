@@ -132,6 +132,8 @@ def run(args: argparse.Namespace) -> int:
     if not 0.002 <= args.step_down_max <= 1.0:
         raise ValueError(f"--step-down-max must be in [0.002, 1] m, got {args.step_down_max:g}")
     problem = problem_options.design_problem(args)
+    with problem_options.named_options():  # the start, as optimise refuses it
+        problem.check_inside(problem.base_theta())
     folder = common.run_folder(args, RUN_FILES)  # checked before computing
     front = front_module.pareto_front(
         problem,

@@ -96,6 +96,8 @@ def design_problem(args: argparse.Namespace, **fields) -> DesignProblem:
     ``fields`` (the command's own, e.g. ``max_gsn``); its errors name the options."""
     ranges = {}
     for name, lo, hi in args.range or []:
+        if name in ranges:
+            raise ValueError(f"--range {name} is given twice: give each variable's box once")
         try:
             ranges[name] = (float(lo), float(hi))
         except ValueError:

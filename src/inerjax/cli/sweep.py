@@ -231,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
     spec = _spec(args)
     out: Path | None = None if args.no_write else args.out
     writer = out is not None and jax.process_index() == 0
-    folder = rundir.RunFolder(out, _SWEEP_FILES) if writer else None
+    folder = rundir.RunFolder(out, _SWEEP_FILES, kind="sweep") if writer else None
     devices = jax.devices()
     config = common.run_config(
         args,
