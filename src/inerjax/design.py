@@ -144,9 +144,7 @@ def _merged_ranges(variables, ranges, legacy) -> dict[str, tuple[Any, str]]:
         if name not in variables:
             raise ValueError(f"{name}_range is given but {name} is not a variable {variables}")
         if name in given and tuple(map(float, given[name])) != tuple(map(float, box)):
-            raise ValueError(
-                f"{name}_range and a range of {name} are both given, and differ: give one"
-            )
+            raise ValueError(f"{name}_range and a range of {name} are both given, and differ")
         boxes[name] = (box, f"{name}_range")
     return boxes
 
