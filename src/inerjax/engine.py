@@ -50,6 +50,7 @@ from inerjax.fixed_point import (
 )
 from inerjax.floquet import (
     FLOQUET_METHODS,
+    check_method,
     difference_points,
     floquet_derivative,
     floquet_from_differences,
@@ -336,8 +337,7 @@ def solve_vectors(
     gets the status ``INVALID``, and its neighbours are solved as usual."""
     require_float64()
     names = check_names(names)
-    if floquet_method not in FLOQUET_METHODS:
-        raise ValueError(f"floquet_method must be one of {FLOQUET_METHODS}, not {floquet_method!r}")
+    check_method(floquet_method)
     pm = np.atleast_2d(np.asarray(pm, float))
     if pm.ndim != 2 or pm.shape[1] != len(PARAM_FIELDS):
         raise ValueError(f"a design matrix has {len(PARAM_FIELDS)} columns {PARAM_FIELDS}")

@@ -45,6 +45,14 @@ STEP_SCALES = {
 }
 
 
+def check_method(method: str, argument: str = "floquet_method") -> str:
+    """``method`` if it is one of ``FLOQUET_METHODS``; else a ``ValueError`` naming
+    ``argument``."""
+    if method not in FLOQUET_METHODS:
+        raise ValueError(f"{argument} must be one of {FLOQUET_METHODS}, not {method!r}")
+    return method
+
+
 def difference_steps(theta, names) -> jax.Array:
     """The central-difference steps ``h_j`` (n,) for the leaves ``names`` at ``theta``."""
     scales = jnp.asarray([STEP_SCALES[n] for n in names], jnp.asarray(theta).dtype)
@@ -119,6 +127,7 @@ __all__ = [
     "FLOQUET_METHODS",
     "FLOQUET_STEP",
     "STEP_SCALES",
+    "check_method",
     "difference_points",
     "difference_steps",
     "floquet_derivative",

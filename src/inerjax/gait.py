@@ -44,6 +44,8 @@ from inerjax.engine import (
     NewtonOptions,
     status_name,
 )
+from inerjax.fixed_point import leaves_vector
+from inerjax.floquet import check_method
 from inerjax.params import PARAM_FIELDS, Params, Settings, require_float64
 
 __all__ = [
@@ -92,7 +94,7 @@ def _floquet_differences(g: Gait, jac, dz, p: Params, names, settings: Settings)
     """``d floquet_max / dtheta`` by central differences of the exact Jacobian along
     the implicit tangents (:func:`inerjax.floquet.floquet_from_differences`): one
     vmapped evaluation of the map's z-Jacobian at the ``2 n`` points."""
-    theta = jnp.stack([jnp.asarray(getattr(p, n), g.z.dtype) for n in names])
+    theta = leaves_vector(p, names, g.z.dtype)
     zs, thetas, h = engine.difference_points(g.z, dz, theta, names)
     jacs = jax.vmap(
         lambda z, th: engine.evaluate(z, engine.with_leaves(p, names, th), (), settings).jac
@@ -141,10 +143,7 @@ def solve_gait(
     grad): ``guess`` a post-impact state, by default the rollout of the paper's initial
     state. Differentiable in ``p`` by the implicit rule; the derivative of
     ``floquet_max`` as ``floquet_method`` says (``engine.FLOQUET_METHODS``)."""
-    if floquet_method not in engine.FLOQUET_METHODS:
-        raise ValueError(
-            f"floquet_method must be one of {engine.FLOQUET_METHODS}, not {floquet_method!r}"
-        )
+    check_method(floquet_method)
     fresh = guess is None
     dtype = jnp.result_type(float)
     z0 = hybrid.initial_state(dtype) if fresh else jnp.asarray(guess, dtype)

@@ -33,8 +33,8 @@ program).
 
 **Tolerance**: the largest size ``h`` on a grid such that every disturbance of size
 ``0 < h' <= h`` is survived, found by rollouts of all the sizes (``vmap`` over
-``ROLLOUT_BATCH`` of them a call, one compiled program for any grid): the disturbed step from ``z*`` and ``steps``
-undisturbed steps after it. Survived: no step fails and the distance ``|z - z*|``
+``ROLLOUT_BATCH`` of them a call, one compiled program for any grid): the disturbed
+step from ``z*`` and ``steps`` undisturbed steps after it. Survived: no step fails and the distance ``|z - z*|``
 (the plain 2-norm of the step state) after the last step is smaller than right after
 the disturbed step. Survival need not be monotonic in ``h``, so the whole grid is run.
 
@@ -53,8 +53,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from inerjax import hybrid
-from inerjax.fixed_point import check_names, evaluate, with_leaves
-from inerjax.floquet import FLOQUET_METHODS, difference_points
+from inerjax.fixed_point import check_names, evaluate, leaves_vector, with_leaves
+from inerjax.floquet import check_method, difference_points
 from inerjax.params import Params, Settings, require_float64
 
 #: The disturbances of the norm, the columns of ``w = [dh, dv]``.
@@ -227,7 +227,7 @@ def _sensitivity_gradients(p: Params, z_star, names, settings: Settings, tol: fl
 
 def _sensitivity_differences(p: Params, z_star, names, settings: Settings, tol: float):
     n = len(names)
-    theta = jnp.stack([jnp.asarray(getattr(p, n), z_star.dtype) for n in names])
+    theta = leaves_vector(p, names, z_star.dtype)
     ev = evaluate(z_star, p, names, settings)
     dz = jnp.linalg.solve(jnp.eye(z_star.shape[0], dtype=z_star.dtype) - ev.jac, ev.jp)
     zs, thetas, h = difference_points(z_star, dz, theta, names)
@@ -264,9 +264,7 @@ def sensitivity_gradients(
     method)``."""
     require_float64()
     names = check_names(names)
-    if method not in FLOQUET_METHODS:
-        raise ValueError(f"method must be one of {FLOQUET_METHODS}, not {method!r}")
-    sens, total = _gradients_jit[method](
+    sens, total = _gradients_jit[check_method(method, "method")](
         params, _as_state(z_star), names=names, settings=settings, tol=tol
     )
     grads = {

@@ -141,9 +141,13 @@ def json_text(obj: Any, indent: int | None = None) -> str:
     return json.dumps(strict(obj), indent=indent, allow_nan=False)
 
 
+def _json_file_text(obj: Any) -> str:
+    return json_text(obj, indent=2) + "\n"
+
+
 def write_json(path: str | Path, obj: Any) -> Path:
     """``obj`` as indented strict JSON (:func:`json_text`) and a final newline."""
-    return write_text(path, json_text(obj, indent=2) + "\n")
+    return write_text(path, _json_file_text(obj))
 
 
 def _csv_file(path: Path, header: Sequence[str] | None, rows: Iterable[Sequence[Any]]) -> None:
@@ -249,7 +253,7 @@ class RunFolder:
         self.write_with(name, lambda tmp: tmp.write_text(text))
 
     def json(self, name: str, obj: Any) -> None:
-        self.text(name, json_text(obj, indent=2) + "\n")
+        self.text(name, _json_file_text(obj))
 
     def csv(self, name: str, header: Sequence[str] | None, rows: Iterable[Sequence[Any]]):
         self.write_with(name, lambda tmp: _csv_file(tmp, header, rows))

@@ -1,12 +1,12 @@
 """Rollouts of the running robot: many steps of the step map from an initial state, and
 the time history of a step for figures.
 
-:func:`simulate` iterates :func:`inerjax.hybrid.step_map` by calls of one jitted ``lax.scan``
-of ``SCAN_STEPS`` steps (the paper's Section V runs 150 steps from
+:func:`simulate` iterates :func:`inerjax.hybrid.step_map` by calls of one jitted
+``lax.scan`` of ``SCAN_STEPS`` steps (the paper's Section V runs 150 steps from
 :func:`inerjax.hybrid.initial_state`). Once a step fails, the later steps are not run: a
 ``lax.cond`` skips them and marks them ``NOT_RUN``, and the steps before are kept; a
-``progress`` callback is told the steps done as they are. :func:`step_trajectory` re-integrates one step's stance and flight on a
-fine grid of equal Runge-Kutta steps, with the phase times and the leg target alpha
+``progress`` callback is told the steps done as they are. :func:`step_trajectory`
+re-integrates one step's stance and flight on a fine grid of equal Runge-Kutta steps, with the phase times and the leg target alpha
 found by the step map, so its end points are the step map's lift-off and touch-down
 states. All of it needs float64 (:func:`inerjax.params.require_float64`).
 
