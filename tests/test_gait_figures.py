@@ -164,6 +164,23 @@ def test_gait_checks_its_folder_before_computing(tmp_path, monkeypatch, capsys):
     assert "--margin" in capsys.readouterr().err
 
 
+def test_gait_prints_its_result_before_drawing(tmp_path, capsys, monkeypatch, paper_gait):
+    """An interrupted drawing (Ctrl-C, a timeout's signal) loses no result: the JSON is
+    out first, and no temporary file stays in the folder."""
+    from inerjax.cli import gait as gait_cli
+
+    def interrupt(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(gait_cli, "_stage_figures", interrupt)
+    out = tmp_path / "run"
+    assert main(["gait", "--json", "--out", str(out)]) == 130
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["converged"] is True
+    assert captured.err.strip().splitlines()[-1] == "inerjax: interrupted"
+    assert not out.exists()  # created by this run and left empty: removed
+
+
 # -- inerjax optimise: the optimum's gait beside the paper design's ----------------------
 
 

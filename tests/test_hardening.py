@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 import threading
+import warnings
 from pathlib import Path
 
 import jax
@@ -17,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from inerjax import Params, budget, rundir, sweep, sweep_files, sweep_lines
+from inerjax import Params, budget, pareto, rundir, sweep, sweep_files, sweep_lines, xla_cache
 from inerjax import gait as gait_mod
 from inerjax import optimise as opt
 from inerjax import translational as tr
@@ -331,6 +332,10 @@ def test_sweep_temporary_files_are_unique_per_process(tmp_path):
         (["optimise", "--starts", "100000000"], ["100,000,000 starts"]),
         (["optimise", "--grid", "100000"], ["a 100,000 x 100,000 grid"]),
         (["optimise", "--map", "100000"], ["a 100,000 x 100,000 map"]),
+        (
+            ["pareto", "--steps", "100000", "--points", "100000"],
+            ["100,000 levels", "100,003 step-down checks", "more than the 24 h limit"],
+        ),
         (["simulate", "--steps", "100000000"], ["100,000,000 steps", "more than the 24 h"]),
         (["translational", "--t-end", "1e7"], ["10,000,000,001 time samples"]),
     ],
@@ -349,6 +354,7 @@ def test_jobs_that_cannot_finish_are_refused_at_once(
     monkeypatch.setattr(opt, "default_starts", no_building)
     monkeypatch.setattr(simulate, "simulate", no_building)
     monkeypatch.setattr(tr, "analyse_translational", no_building)
+    monkeypatch.setattr(pareto, "pareto_front", no_building)
     out = tmp_path / "run"
     assert main([*argv, "--out", str(out)]) == 2
     captured = capsys.readouterr()
@@ -392,6 +398,34 @@ def test_estimates_and_limits():
     assert est.at_least and "at least" in est.describe()
     default = budget.optimise_estimate(4, 40, 7, 13)
     assert 60 < default.seconds < 600  # the default job: about 3 minutes after compiling
+    # One step-down check: 0, 2 mm, ..., 0.1 m.
+    checked = budget.optimise_estimate(4, 40, 7, 13, min_step_down=0.1)
+    assert checked.seconds - default.seconds == pytest.approx(51 * budget.STEP_DOWN_SIZE_S)
+    # The stored K, B front's run (docs/robust/kb/config.json: 2016 s in all) is the
+    # measurement the costs come from; the estimate is within a factor of two of it.
+    front = budget.pareto_estimate(10, 4, 40, 0.1)
+    assert 1000 < front.seconds < 4000 and "13 step-down checks of 51 sizes" in front.what
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["optimise", "--min-step-down", "1000"], "--min-step-down must be in (0, 1] m"),
+        (["pareto", "--step-down-max", "2"], "--step-down-max must be in [0.002, 1] m"),
+        (["gait", "--animation-steps", "51"], "--animation-steps must be <= 50"),
+    ],
+)
+def test_unbounded_work_is_refused_naming_the_option(argv, message, tmp_path, capsys, monkeypatch):
+    def no_solving(*args, **kwargs):
+        raise AssertionError("solved before the arguments were checked")
+
+    monkeypatch.setattr(gait_mod, "gait_gradients", no_solving)
+    monkeypatch.setattr(opt, "run_optimisation", no_solving)
+    monkeypatch.setattr(pareto, "pareto_front", no_solving)
+    out = tmp_path / "run"
+    assert main([*argv, "--out", str(out)]) == 2
+    assert _one_line(capsys.readouterr().err).startswith(f"inerjax: error: {message}")
+    assert not out.exists()
 
 
 def test_progress_reports_a_long_rollout_without_changing_it():
@@ -478,7 +512,7 @@ import jax.numpy as jnp
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")
     jax.jit(lambda x: jnp.sin(x) * 2.5 + jnp.cos(x) ** 3)(jnp.ones(5)).block_until_ready()
-print(json.dumps([str(w.message) for w in caught]))
+print(json.dumps([xla_cache.cache_hits(), [str(w.message) for w in caught]]))
 """
 
 
@@ -489,12 +523,16 @@ def test_a_damaged_compilation_cache_entry_is_repaired(tmp_path):
         "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
     }
 
+    hits = []
+
     def run() -> list[str]:
         done = subprocess.run(
             [sys.executable, "-c", _CACHE_RUN], capture_output=True, text=True, env=env
         )
         assert done.returncode == 0, done.stderr
-        return json.loads(done.stdout.strip().splitlines()[-1])
+        loaded, warned = json.loads(done.stdout.strip().splitlines()[-1])
+        hits.append(loaded)
+        return warned
 
     assert run() == []
     (entry,) = tmp_path.glob("jit__lambda-*-cache")
@@ -506,6 +544,65 @@ def test_a_damaged_compilation_cache_entry_is_repaired(tmp_path):
     assert any("removed the damaged compilation cache entry" in w for w in warned)
     assert entry.stat().st_size == size  # written again by that run's compilation
     assert run() == []  # and read back cleanly
+    # What was loaded is counted by what happened: nothing in the first run; the
+    # damaged program compiled in the second (JAX's small programs loaded), read back in
+    # the third.
+    assert hits[0] == 0 and hits[2] == hits[1] + 1, hits
+
+
+def test_the_cache_repair_removes_only_what_fails_to_deserialise(tmp_path):
+    """A read that fails (permission denied in a shared cache) removes nothing; an entry
+    read and not deserialised is removed; the warning names only what was removed."""
+
+    class Cache:
+        path = tmp_path
+
+    class Module:
+        _cache = Cache()
+
+    def failing(error):
+        def original(key, *args):
+            raise error
+
+        return original
+
+    entry = tmp_path / "k-cache"
+    entry.write_bytes(b"x")
+    read = xla_cache.repairing(failing(PermissionError("denied")), Module)
+    with warnings.catch_warnings(record=True) as caught, pytest.raises(PermissionError):
+        warnings.simplefilter("always")
+        read("k")
+    assert entry.exists() and not caught
+    read = xla_cache.repairing(failing(ValueError("not an executable")), Module)
+    with warnings.catch_warnings(record=True) as caught, pytest.raises(ValueError):
+        warnings.simplefilter("always")
+        read("k")
+    assert not entry.exists()
+    assert [str(w.message) for w in caught] == [
+        f"inerjax: removed the damaged compilation cache entry {entry}; it is written again "
+        "after this compilation"
+    ]
+    with warnings.catch_warnings(record=True) as caught, pytest.raises(ValueError):
+        warnings.simplefilter("always")
+        read("k")  # gone already: nothing removed, nothing said
+    assert not caught
+
+
+def test_the_build_line_says_what_happened(tmp_path):
+    from inerjax import engine
+
+    assert engine._built(2, 2) == "loaded from the compilation cache"
+    folder = jax.config.jax_compilation_cache_dir
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    try:
+        jax.config.update("jax_compilation_cache_dir", str(tmp_path))
+        assert engine._built(2, 0) == f"compiled; kept in {tmp_path}"
+        assert engine._built(2, 1) == f"1 of 2 compiled; kept in {tmp_path}"
+        jax.config.update("jax_compilation_cache_dir", str(blocked / "jax"))
+        assert engine._built(1, 0) == f"compiled; not kept ({blocked / 'jax'} cannot be written)"
+    finally:
+        jax.config.update("jax_compilation_cache_dir", folder)
 
 
 # -- small: negative numbers as values ---------------------------------------------------------
@@ -572,12 +669,12 @@ def test_ctrl_c_is_one_line_and_exit_130(command, tmp_path, capsys, monkeypatch)
 def test_ctrl_c_removes_the_empty_folder_it_created_and_keeps_finished_files(
     tmp_path, capsys, monkeypatch
 ):
-    from inerjax import pareto
 
     monkeypatch.setattr(pareto, "pareto_front", _interrupt)
     out = tmp_path / "front"
     assert main(["pareto", "--out", str(out)]) == 130
-    assert _one_line(capsys.readouterr().err) == "inerjax: interrupted"
+    estimate, last = capsys.readouterr().err.strip().splitlines()
+    assert estimate.startswith("pareto: estimate: 10 levels") and last == "inerjax: interrupted"
     assert not out.exists()
     # A folder that holds a finished file is not removed.
     monkeypatch.setattr(rundir.RunFolder, "__init__", lambda self, folder, *a, **k: _made(folder))
@@ -673,3 +770,21 @@ def test_library_entry_points_refuse_bad_arguments_naming_them():
         engine.solve_vectors(np.zeros((0, 12)))
     with pytest.raises(ValueError, match="fresh must be one flag or 1 flags"):
         engine.solve(Params(), guess=np.zeros(6), fresh=[True, False])
+    # Params takes what find_gait takes: scalars and 1-D fields of one length.
+    with pytest.raises(ValueError, match=r"K must be a scalar or a 1-D array .* shape \(2, 2\)"):
+        Params(K=np.full((2, 2), 1500.0))
+    with pytest.raises(ValueError, match="one common length, got K: 2, B: 3"):
+        Params(K=np.full(2, 1500.0), B=np.zeros(3))
+    assert Params(K=np.full(2, 1500.0), B=np.zeros(1)).K.shape == (2,)
+    # The robustness functions take one design and say so.
+    from inerjax import robustness
+
+    batch = Params(K=np.array([1500.0, 1510.0]))
+    for call in (
+        lambda: robustness.gait_sensitivity(batch, np.zeros(6)),
+        lambda: robustness.sensitivity_gradients(batch, np.zeros(6)),
+        lambda: robustness.tolerance(batch, np.zeros(6), "step_down"),
+        lambda: robustness.rollouts(batch, np.zeros(6), np.zeros((1, 2))),
+    ):
+        with pytest.raises(ValueError, match=r"params must be one design .* K of shape \(2,\)"):
+            call()

@@ -29,6 +29,7 @@ __all__ = [
     "grid_count",
     "machine_memory",
     "optimise_estimate",
+    "pareto_estimate",
     "simulate_estimate",
     "sweep_estimate",
     "translational_estimate",
@@ -71,6 +72,15 @@ TRANSLATIONAL_SAMPLE_BYTES = 650
 OPTIMISE_EVALUATION_S = 0.36
 OPTIMISE_GRID_DESIGN_S = 1.0
 OPTIMISE_MAP_DESIGN_S = 0.3
+
+#: One evaluation of a robustness-constrained design [s] (``inerjax pareto``: a fresh
+#: solve from the paper's initial state with the GSN and its gradient), and one size of
+#: a design's step-down check (a 200-step rollout on the 2 mm grid, with the design's
+#: re-solve shared out) [s]: the stored K, B front (``docs/robust/kb/config.json``,
+#: ``timing_s``): the robust end's 4 starts x 41 calls took 214 s (1.3 s an evaluation),
+#: the 13 checks of 51 sizes 761 s (1.15 s a size).
+PARETO_EVALUATION_S = 1.3
+STEP_DOWN_SIZE_S = 1.15
 
 #: The least a sweep's batched call costs, however few its designs [s]: README, Sweeps,
 #: the 3 x 41 sweep's 63 batched solves of 3 designs took 45 s (0.7 s a call; the
@@ -255,19 +265,33 @@ def sweep_estimate(
     return Estimate(what, seconds, memory, at_least=True)
 
 
+def step_down_sizes(max_size: float, step: float = 2e-3) -> float:
+    """The sizes a step-down check rolls out: ``0, step, ..., max_size``."""
+    return math.floor(float(max_size) / step + 1e-9) + 1.0
+
+
 def optimise_estimate(
-    starts: int, steps: int, grid: int, map_n: int, reachable: bool = False
+    starts: int,
+    steps: int,
+    grid: int,
+    map_n: int,
+    reachable: bool = False,
+    min_step_down: float | None = None,
 ) -> Estimate:
     """``inerjax optimise``: ``starts`` designs for up to ``steps`` trial steps each
     (``steps + 1`` batched calls; with ``reachable`` each a fresh solve, as a grid
-    design's), a ``grid x grid`` comparison grid and a ``map_n x map_n`` branch map."""
+    design's), a ``grid x grid`` comparison grid, a ``map_n x map_n`` branch map and,
+    with ``min_step_down`` [m], one step-down check of the result (the first that
+    passes ends the checks; up to 60 are made)."""
     evaluations = float(starts) * (float(steps) + 1.0)
     grid_points, map_points = float(grid) ** 2, float(map_n) ** 2
     per_evaluation = OPTIMISE_GRID_DESIGN_S if reachable else OPTIMISE_EVALUATION_S
+    sizes = 0.0 if min_step_down is None else step_down_sizes(min_step_down)
     seconds = (
         evaluations * per_evaluation
         + grid_points * OPTIMISE_GRID_DESIGN_S
         + map_points * OPTIMISE_MAP_DESIGN_S
+        + sizes * STEP_DOWN_SIZE_S
     )
     memory = (
         PROCESS_BYTES["optimise"]
@@ -280,7 +304,31 @@ def optimise_estimate(
         parts.append(f"a {grid:,} x {grid:,} grid")
     if map_n:
         parts.append(f"a {map_n:,} x {map_n:,} map")
+    if sizes:
+        parts.append(f"a step-down check of {sizes:,.0f} sizes")
     what = f"{int(evaluations + grid_points + map_points):,} designs ({', '.join(parts)})"
+    return Estimate(what, seconds, memory)
+
+
+def pareto_estimate(points: int, starts: int, steps: int, max_size: float) -> Estimate:
+    """``inerjax pareto``: the two ends' runs (``starts`` designs each) and the
+    ``points`` levels (``2 points`` starts), each start up to ``steps + 1`` calls, then
+    the step-down check of every level's design and of the three references. A
+    refinement of the verified span can add up to ``2 points`` starts more, and starts
+    that converge early take fewer calls: about, not a bound."""
+    evaluations = (2.0 * float(starts) + 2.0 * float(points)) * (float(steps) + 1.0)
+    sizes = step_down_sizes(max_size)
+    checks = float(points) + 3.0
+    seconds = evaluations * PARETO_EVALUATION_S + checks * sizes * STEP_DOWN_SIZE_S
+    memory = (
+        PROCESS_BYTES["optimise"]
+        + (2.0 * float(starts) + 2.0 * float(points)) * OPTIMISE_BATCH_DESIGN_BYTES
+        + evaluations * OPTIMISE_HISTORY_ROW_BYTES
+    )
+    what = (
+        f"{points:,} levels ({2 * (starts + points):,} starts x {steps + 1:,} calls, "
+        f"{points + 3:,} step-down checks of {sizes:,.0f} sizes)"
+    )
     return Estimate(what, seconds, memory)
 
 

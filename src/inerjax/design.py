@@ -201,8 +201,8 @@ class DesignProblem:
         object.__setattr__(self, "max_gsn", check_max_gsn(self.max_gsn))
         if self.min_step_down is not None:
             value = float(self.min_step_down)
-            if not (value > 0 and math.isfinite(value)):
-                raise ValueError(f"min_step_down must be > 0 m, got {self.min_step_down!r}")
+            if not 0 < value <= (top := robustness.MAX_STEP_DOWN):
+                raise ValueError(f"min_step_down must be in (0, {top:g}] m, got {value!r}")
             object.__setattr__(self, "min_step_down", value)
 
     @property

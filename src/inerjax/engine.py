@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from inerjax import exported
+from inerjax import exported, xla_cache
 
 # The engine's API includes the one-design solve it batches.
 from inerjax.fixed_point import (
@@ -177,21 +177,12 @@ class _Programs:
         if not kinds:
             return
         t0 = time.perf_counter()
-        cached = (
-            all(exported.is_cached(self._name(k), *self.shapes(k)) for k in kinds)
-            and len(self.devices) == 1
-        )
-        where = exported.cache_dir()
+        hits = xla_cache.cache_hits()
+        what = f"the gait engine ({', '.join(kinds)}; batches of {self.size})"
+        first = 80 if "floquet" in kinds else 40
         report(
-            "inerjax: "
-            + ("loading" if cached else "compiling")
-            + f" the gait engine ({', '.join(kinds)}; batches of {self.size})"
-            + (
-                ""
-                if cached
-                else f" - the first run takes about {80 if 'floquet' in kinds else 40} s on a 2-core CPU"
-                + (f"; kept in {where.parent}" if where else "; no compilation cache is set")
-            )
+            f"inerjax: building {what} - compiling takes about {first} s on a 2-core CPU, "
+            "loading a compiled program from the cache a few seconds"
         )
 
         def compile_(kind, lowered):
@@ -211,12 +202,33 @@ class _Programs:
                 setattr(self, k, fut.result())
                 self.builds += 1
         self.timings["build_s"] = time.perf_counter() - t0
+        report(
+            f"inerjax: {what} ready in {self.timings['build_s']:.1f} s: "
+            + _built(len(kinds), xla_cache.cache_hits() - hits)
+        )
 
     def put(self, x: np.ndarray, replicated: bool = False):
         # make_array_from_callback works with one process and with jax.distributed
         # alike: each process supplies the shards of its own devices.
         sharding = self.replicated if replicated else self.sharding
         return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+
+
+def _built(programs: int, loaded: int) -> str:
+    """What a build did, by what happened: the cache hits it saw (JAX's events) and
+    whether the compiled programs could be kept."""
+    if loaded >= programs:
+        return "loaded from the compilation cache"
+    done = "compiled" if loaded == 0 else f"{programs - loaded} of {programs} compiled"
+    folder = xla_cache.writable_folder()
+    if folder is not None:
+        return f"{done}; kept in {folder}"
+    where = jax.config.jax_compilation_cache_dir
+    return (
+        f"{done}; not kept ({where} cannot be written)"
+        if where
+        else (f"{done}; not kept (no compilation cache is set)")
+    )
 
 
 _PROGRAMS: dict[Any, _Programs] = {}

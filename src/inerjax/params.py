@@ -117,12 +117,43 @@ def _validate(name: str, value: Any) -> None:
         raise ValueError(f"|slope| must be < 0.5 rad, got {value!r}")
 
 
+def _check_batch_shapes(leaves: dict[str, Any]) -> None:
+    """Fields are scalars or 1-D arrays, and the 1-D ones of one length (or 1): a batch
+    of designs, as every entry point takes it."""
+    lengths = {}
+    for name, value in leaves.items():
+        shape = np.shape(value)
+        if len(shape) > 1:
+            raise ValueError(
+                f"{name} must be a scalar or a 1-D array (a batch of designs), got shape {shape}"
+            )
+        if shape and shape[0] != 1:
+            lengths[name] = shape[0]
+    if len(set(lengths.values())) > 1:
+        sizes = ", ".join(f"{n}: {k}" for n, k in lengths.items())
+        raise ValueError(f"batched fields must have one common length, got {sizes}")
+
+
+def require_one_design(p: Params) -> None:
+    """Raise ``ValueError`` unless every field of ``p`` is a scalar (one design), for
+    the functions that take one design (``jax.vmap`` them over a batch)."""
+    batched = [n for n in PARAM_FIELDS if np.ndim(getattr(p, n)) > 0]
+    if batched:
+        shape = np.shape(getattr(p, batched[0]))
+        raise ValueError(
+            f"params must be one design (scalar fields), got {batched[0]} of shape {shape}; "
+            "call it per design or jax.vmap it over the batch"
+        )
+
+
 @dataclasses.dataclass(frozen=True)
 class Params:
     """Physical and control parameters of the running robot (SI units).
 
     Defaults are the paper's: Table I, Table II, B = 0 and slope phi = 0.008 rad.
-    Any field may be an array (a batch of designs); batch shapes must broadcast.
+    Any field may be a 1-D array (a batch of designs); the 1-D fields have one length
+    (or length 1), the scalars are shared by every design. Validated: a ``ValueError``
+    names the field at fault.
     """
 
     m1: Any = PAPER_VALUES["m1"]
@@ -139,6 +170,7 @@ class Params:
     slope: Any = PAPER_VALUES["slope"]
 
     def __post_init__(self):
+        _check_batch_shapes({n: v for n in PARAM_FIELDS if _is_concrete(v := getattr(self, n))})
         for name in PARAM_FIELDS:
             value = getattr(self, name)
             if _is_concrete(value):

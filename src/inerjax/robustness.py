@@ -55,7 +55,7 @@ import numpy as np
 from inerjax import hybrid
 from inerjax.fixed_point import check_names, evaluate, leaves_vector, with_leaves
 from inerjax.floquet import check_method, difference_points
-from inerjax.params import Params, Settings, require_float64
+from inerjax.params import Params, Settings, require_float64, require_one_design
 
 #: The disturbances of the norm, the columns of ``w = [dh, dv]``.
 DISTURBANCES = ("step_down", "push")
@@ -72,6 +72,11 @@ TOLERANCE_KINDS = {
     "step_up": ((-1.0, 0.0), 2e-3),  # dh < 0, sizes given as |dh| [m]
     "push": ((0.0, 1.0), 0.02),  # dv > 0, forward (downhill) [m/s]
 }
+#: The largest step down a tolerance check of a design (``inerjax optimise
+#: --min-step-down``, ``inerjax pareto --step-down-max``) searches to [m]: above it a
+#: check rolls out more than 500 sizes of the 2 mm grid (about 10 minutes a design on
+#: this machine) for a drop longer than the leg (l0 = 0.8 m).
+MAX_STEP_DOWN = 1.0
 
 OK, NO_GAIT, STEP_FAILURE, UNSTABLE = range(4)
 STATUS_NAMES = {
@@ -183,7 +188,10 @@ def _from_linearisation(lin: Linearisation, z_star, tol: float) -> GaitSensitivi
     )
 
 
-def _as_state(z_star) -> jax.Array:
+def _one_design(params: Params, z_star) -> jax.Array:
+    """``z_star`` as a step state, after checking that ``params`` is one design (these
+    functions take one; ``jax.vmap`` them, or call them per design, for a batch)."""
+    require_one_design(params)
     z = jnp.asarray(z_star, jnp.result_type(float))
     if z.shape != (6,):
         raise ValueError(f"z_star must be a step state of shape (6,), got {z.shape}")
@@ -199,7 +207,7 @@ def gait_sensitivity(
     :func:`sensitivity_gradients` (in K and B, the gradients dropped): one compiled
     program for both, per ``settings``."""
     require_float64()
-    z = _as_state(z_star)
+    z = _one_design(params, z_star)
     return _gradients_jit["differences"](params, z, names=("K", "B"), settings=settings, tol=tol)[0]
 
 
@@ -265,7 +273,7 @@ def sensitivity_gradients(
     require_float64()
     names = check_names(names)
     sens, total = _gradients_jit[check_method(method, "method")](
-        params, _as_state(z_star), names=names, settings=settings, tol=tol
+        params, _one_design(params, z_star), names=names, settings=settings, tol=tol
     )
     grads = {
         out: {n: total[r, k] for k, n in enumerate(names)}
@@ -352,7 +360,7 @@ def rollouts(
         raise ValueError(f"ws must have shape (n, 2) with n >= 1, got {ws.shape}")
     n, size = ws.shape[0], ROLLOUT_BATCH
     ws = jnp.concatenate([ws, jnp.zeros((-n % size, 2), ws.dtype)])
-    z = _as_state(z_star)
+    z = _one_design(params, z_star)
     parts = [
         _rollouts_jit(params, z, ws[i : i + size], steps=steps, settings=settings)
         for i in range(0, ws.shape[0], size)
@@ -410,6 +418,7 @@ def tolerance(
     One compiled program per ``(steps, settings)``, shared by the kinds and grids. Raises
     ``ValueError`` for ``steps < 1`` (no recovery can be seen in no steps) and for a
     ``step`` or ``max_size`` that is not finite."""
+    require_one_design(params)
     if kind not in TOLERANCE_KINDS:
         raise ValueError(f"unknown disturbance kind {kind!r}; choose from {tuple(TOLERANCE_KINDS)}")
     direction, default_step = TOLERANCE_KINDS[kind]

@@ -11,12 +11,22 @@ also deletes the entry's files (``<key>-cache`` and ``<key>-atime``); the compil
 that JAX then runs writes the entry afresh, and the next run reads it. inerjax's own
 cache of traced programs (:mod:`inerjax.exported`) replaces its bad files the same way.
 
+Only an entry that was read and then failed to decompress or deserialise counts as
+damaged: a read that fails (``OSError``: a permission denied in a shared cache, a cache
+folder that cannot be created) removes nothing, and the warning says what was removed
+only when a file was.
+
+:func:`cache_hits` counts the programs this process loaded from the cache (JAX's
+``/jax/compilation_cache/cache_hits`` event), so that a caller can say whether a
+program was compiled or loaded by what happened rather than by what it expected.
+
 This reaches into a private module of JAX; where it has changed (no such function), the
 repair is skipped and JAX behaves as it does without it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import warnings
@@ -24,7 +34,34 @@ from pathlib import Path
 
 import jax
 
-__all__ = ["enable", "install_repair"]
+__all__ = ["cache_hits", "enable", "install_repair", "writable_folder"]
+
+#: JAX's event for a program read from the persistent compilation cache.
+CACHE_HIT_EVENT = "/jax/compilation_cache/cache_hits"
+_HITS = [0]
+
+
+def _listen(event: str, **_) -> None:
+    if event == CACHE_HIT_EVENT:
+        _HITS[0] += 1
+
+
+jax.monitoring.register_event_listener(_listen)
+
+
+def cache_hits() -> int:
+    """How many compiled programs this process has loaded from the persistent cache."""
+    return _HITS[0]
+
+
+def writable_folder() -> Path | None:
+    """The persistent cache's folder where it is local, exists and can be written (so
+    compiled programs are kept there); None otherwise."""
+    folder = jax.config.jax_compilation_cache_dir
+    if not folder or "://" in str(folder):
+        return None
+    path = Path(str(folder))
+    return path if path.is_dir() and os.access(path, os.W_OK | os.X_OK) else None
 
 
 def _remove_entry(compilation_cache, key: str) -> Path | None:
@@ -34,11 +71,36 @@ def _remove_entry(compilation_cache, key: str) -> Path | None:
         return None
     entry = Path(str(folder)) / f"{key}-cache"
     try:
-        entry.unlink(missing_ok=True)
-        (Path(str(folder)) / f"{key}-atime").unlink(missing_ok=True)
+        entry.unlink()  # FileNotFoundError: nothing was removed
     except OSError:
         return None
+    with contextlib.suppress(OSError):
+        (Path(str(folder)) / f"{key}-atime").unlink()
     return entry
+
+
+def repairing(original, compilation_cache):
+    """``original`` (JAX's ``get_executable_and_time``), but an entry that was read and
+    failed to decompress or deserialise is removed (a warning names it); a read that
+    failed (``OSError``) is raised as it is, nothing removed."""
+
+    @functools.wraps(original)
+    def get_executable_and_time(cache_key, *args, **kwargs):
+        try:
+            return original(cache_key, *args, **kwargs)
+        except OSError:
+            raise  # not read (permissions, I/O): another user's entry may be good
+        except Exception:  # read, but it does not decompress or deserialise
+            entry = _remove_entry(compilation_cache, cache_key)
+            if entry is not None:
+                warnings.warn(
+                    f"inerjax: removed the damaged compilation cache entry {entry}; "
+                    "it is written again after this compilation",
+                    stacklevel=2,
+                )
+            raise
+
+    return get_executable_and_time
 
 
 def install_repair() -> bool:
@@ -54,20 +116,7 @@ def install_repair() -> bool:
     if getattr(original, "_inerjax_repairs", False):
         return True
 
-    @functools.wraps(original)
-    def get_executable_and_time(cache_key, *args, **kwargs):
-        try:
-            return original(cache_key, *args, **kwargs)
-        except Exception:
-            entry = _remove_entry(compilation_cache, cache_key)
-            if entry is not None:
-                warnings.warn(
-                    f"inerjax: removed the damaged compilation cache entry {entry}; "
-                    "it is written again after this compilation",
-                    stacklevel=2,
-                )
-            raise
-
+    get_executable_and_time = repairing(original, compilation_cache)
     get_executable_and_time._inerjax_repairs = True
     compilation_cache.get_executable_and_time = get_executable_and_time
     return True

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,11 @@ from inerjax.params import PARAM_FIELDS, UNITS, Settings
 #: What ``--out DIR`` writes: config.json and, where the gait exists, the figures.
 _GAIT_FILES = ("config.json",)
 _GAIT_FIGURES = ("trajectory.png", "animation.gif", "floquet.png")
+
+#: The most periodic steps animation.gif shows: the GIF keeps at most 200 frames
+#: (``plots.animate_steps``), so more steps would leave fewer than 4 frames a step,
+#: while each step drawn costs about 17 ms and 0.13 MB.
+MAX_ANIMATION_STEPS = 50
 
 
 def add_parser(subparsers) -> None:
@@ -56,7 +62,7 @@ def add_parser(subparsers) -> None:
         type=common.positive_int,
         default=3,
         metavar="N",
-        help="periodic steps shown in animation.gif (default: 3)",
+        help=f"periodic steps shown in animation.gif, at most {MAX_ANIMATION_STEPS} (default: 3)",
     )
     parser.add_argument(
         "--margin",
@@ -217,6 +223,11 @@ def _save_gait(folder, args, rec, g, params):
 def run(args: argparse.Namespace) -> int:
     if args.margin is not None and not 0 < args.margin <= 1:
         raise ValueError(f"--margin must be in (0, 1], got {args.margin:g}")
+    if args.animation_steps > MAX_ANIMATION_STEPS:
+        raise ValueError(
+            f"--animation-steps must be <= {MAX_ANIMATION_STEPS}, got {args.animation_steps}: "
+            "animation.gif keeps at most 200 frames"
+        )
     params = common.params_from_args(args)
     # Checked (created, writable) before computing: a bad folder is exit status 2.
     names = (*_GAIT_FILES, *_GAIT_FIGURES)
@@ -227,13 +238,16 @@ def run(args: argparse.Namespace) -> int:
     rec = gait_record(g, grads)
     if args.robustness and rec["converged"]:
         rec["robustness"] = robustness.report(params, np.asarray(g.z))
-    written, error = _save_gait(folder, args, rec, g, params) if folder is not None else ([], None)
+    # The result first, then the drawing: an interrupted or failed drawing loses nothing.
     if args.json:
-        print(rundir.json_text(rec))
+        print(rundir.json_text(rec), flush=True)
     else:
         _print_gait(rec, params)
         if "robustness" in rec:
             _print_robustness(rec["robustness"])
+        sys.stdout.flush()
+    written, error = _save_gait(folder, args, rec, g, params) if folder is not None else ([], None)
+    if not args.json:
         if folder is not None and not rec["converged"]:
             print("no gait: trajectory.png, animation.gif and floquet.png not drawn")
         common.print_written(written if error is None else [], args.out)

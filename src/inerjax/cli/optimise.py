@@ -232,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
     )
     # Refused before the starts are built; the estimate printed once they are valid.
     estimate = budget.optimise_estimate(
-        args.starts, args.steps, args.grid, args.map, args.reachable
+        args.starts, args.steps, args.grid, args.map, args.reachable, args.min_step_down
     )
     budget.check("optimise", estimate, args.force, quiet=True)
     with problem_options.named_options():

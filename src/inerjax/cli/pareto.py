@@ -6,8 +6,8 @@ import argparse
 import sys
 from typing import Any
 
+from inerjax import budget, robustness, rundir
 from inerjax import pareto as front_module
-from inerjax import rundir
 from inerjax.cli import common
 from inerjax.cli import problem as problem_options
 from inerjax.design import OptimiserSettings
@@ -37,10 +37,12 @@ def add_parser(subparsers) -> None:
             "batched run. --robustness step-down reports the verified designs not "
             "dominated in (speed, step-down tolerance); the optimiser still constrains "
             "the GSN, its smooth surrogate. Writes config.json, pareto.csv (one row a "
-            "level) and pareto.png; progress lines on stderr."
+            "level) and pareto.png; progress lines on stderr. A job estimated over 24 h "
+            "or the machine's memory is refused (--force runs it)."
         ),
     )
     common.add_output_options(parser, "runs/pareto")
+    common.add_force_option(parser)
     problem_options.add_design_options(parser)
     parser.add_argument(
         "--robustness",
@@ -129,11 +131,17 @@ def _print(front, summary: dict[str, Any]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not 0.002 <= args.step_down_max <= 1.0:
-        raise ValueError(f"--step-down-max must be in [0.002, 1] m, got {args.step_down_max:g}")
+    top = robustness.MAX_STEP_DOWN
+    if not 0.002 <= args.step_down_max <= top:
+        raise ValueError(
+            f"--step-down-max must be in [0.002, {top:g}] m, got {args.step_down_max:g}"
+        )
+    estimate = budget.pareto_estimate(args.points, args.starts, args.steps, args.step_down_max)
+    budget.check("pareto", estimate, args.force, quiet=True)
     problem = problem_options.design_problem(args)
     with problem_options.named_options():  # the start, as optimise refuses it
         problem.check_inside(problem.base_theta())
+    budget.check("pareto", estimate, args.force)
     folder = common.run_folder(args, RUN_FILES)  # checked before computing
     front = front_module.pareto_front(
         problem,
