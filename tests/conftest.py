@@ -18,6 +18,9 @@ import pytest
 _CACHE = Path(__file__).resolve().parent.parent / ".pytest_cache" / "jax"
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+# One engine thread a process: the two test workers use the two cores already (the
+# engine's threads are tested on their own, tests/test_gait.py).
+os.environ.setdefault("INERJAX_THREADS", "1")
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])

@@ -194,6 +194,55 @@ def test_new_values_reuse_the_one_program(solved, grads):
         gait.gait_gradients(Params(), names=("Q",))
 
 
+@pytest.mark.parametrize(
+    ("m", "size", "devices"),
+    [(1, 4, 1), (3, 4, 1), (1, 8, 2), (3, 8, 2), (4, 8, 2), (8, 8, 2), (5, 12, 3)],
+)
+def test_a_chunk_is_spread_evenly_over_the_devices(m, size, devices):
+    """Every design in exactly one slot, in order within its device; the designs of a
+    chunk shared out as evenly as the devices allow; a spare slot solves a design of its
+    own device (where it has one), so it adds no slower member."""
+    src, slots = engine.layout(m, size, devices)
+    per = size // devices
+    assert src.shape == (size,) and sorted(src[slots]) == list(range(m))
+    assert list(src[slots]) == list(range(m))
+    counts = np.bincount(slots // per, minlength=devices)
+    assert counts.max() - counts[counts > 0].min() <= 1 and counts.max() == -(-m // devices)
+    for k in range(devices):
+        mine = set(src[slots][slots // per == k])
+        if mine:
+            assert set(src[k * per : (k + 1) * per]) == mine
+
+
+def test_chunks_are_the_fewest_of_even_sizes():
+    assert [len(c) for c in engine.chunks(9, 4)] == [3, 3, 3]
+    assert [len(c) for c in engine.chunks(5, 4)] == [3, 2]
+    assert [len(c) for c in engine.chunks(4, 4)] == [4]
+    assert np.concatenate(engine.chunks(9, 4)).tolist() == list(range(9))
+
+
+def test_threads_change_no_result(solved, monkeypatch):
+    """Chunks solved at once on two threads give the results of one thread, to the bit:
+    every chunk is a call of the one compiled program, and a design's result does not
+    depend on the chunk it is in."""
+    K = np.linspace(1500.0, 1560.0, 9)
+    p = batch_params(K=K, B=np.linspace(0.0, 0.002, 9))
+    solutions = []
+    for threads in (1, 2):
+        monkeypatch.setattr(engine, "THREADS", threads)
+        solutions.append(engine.solve(p, floquet=False))
+    one, two = solutions
+    assert np.all(one.gait.status == gait.CONVERGED)
+    for a, b in zip(one.gait, two.gait):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(one.dz, two.dz)
+    np.testing.assert_array_equal(one.doutputs, two.doutputs)
+    # Design 4 alone (its chunk: four copies of it) as in the middle of the call.
+    alone = engine.solve(batch_params(K=K[4:5], B=np.asarray(p.B)[4:5]), floquet=False)
+    for a, b in zip(alone.gait, one.gait):
+        np.testing.assert_array_equal(a[0], b[4])
+
+
 def test_cli_gait_json(capsys, grads, tmp_path):
     import json
 

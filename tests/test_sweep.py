@@ -300,27 +300,44 @@ def test_the_sweep_notebook_is_fresh(main_run, tmp_path):
     assert_notebook_is_fresh("sweep", tmp_path, {"runs/notebook_sweep": main_run})
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
 @pytest.mark.slow
-def test_two_devices_give_the_same_results_as_one(tmp_path, small_result):
-    out = tmp_path / "sharded"
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
-    cmd = [
-        sys.executable,
-        "-m",
-        "inerjax",
-        "sweep",
-        "--K",
-        *SMALL_K,
-        "--B",
-        SMALL_B,
-        "--out",
-        str(out),
-        "--no-figures",
-    ]
-    subprocess.run(cmd, env=env, check=True, capture_output=True, timeout=1200)
+def test_two_processes_give_the_same_results_as_one(tmp_path, small_result):
+    """The multi-host path, run: two processes on this machine (``jax.distributed`` on
+    localhost, one device each) sweep the small grid together; the engine's batch is
+    sharded over both processes' devices, process 0 writes the run folder, and it holds
+    the one-process results."""
+    out, port = tmp_path / "distributed", _free_port()
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+
+    def process(i):
+        argv = ["sweep", "--K", *SMALL_K, "--B", SMALL_B, "--out", str(out), "--no-figures"]
+        argv += ["--distributed", "--coordinator", f"localhost:{port}"]
+        argv += ["--num-processes", "2", "--process-id", str(i)]
+        return subprocess.Popen(
+            [sys.executable, "-m", "inerjax", *argv],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+
+    procs = [process(i) for i in (0, 1)]
+    try:
+        outputs = [p.communicate(timeout=900) for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    assert [p.returncode for p in procs] == [0, 0], [o[1][-2000:] for o in outputs]
     config = json.loads((out / "config.json").read_text())
-    # The engine's batch: DEFAULT_BATCH designs a device, sharded over the two devices.
-    assert config["devices"]["count"] == 2
+    assert config["devices"]["count"] == 2 and config["devices"]["processes"] == 2
     assert config["result"]["stats"]["batch_size"] == 2 * engine.DEFAULT_BATCH
     rows = sweep.read_csv(out / "sweep.csv")
     assert [r["status"] for r in rows] == list(small_result.status.ravel())

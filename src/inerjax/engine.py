@@ -5,7 +5,8 @@ every entry point calls.
 **The host side** (:func:`solve`): any batch of designs (``Params`` with leaves of shape
 ``(n,)`` or scalars), padded to a fixed batch (``DEFAULT_BATCH`` designs a device, so
 that every caller shares one compiled program), chunked and sharded over the local JAX
-devices. The programs' traced form is kept on disk (:mod:`inerjax.exported`) and their
+devices; the chunks run at once on :data:`THREADS` host threads (XLA runs two calls of
+one compiled program concurrently, each on its own core). The programs' traced form is kept on disk (:mod:`inerjax.exported`) and their
 compiled form in JAX's persistent compilation cache when one is set (the ``inerjax``
 command sets ``~/.cache/inerjax/jax``): a new process then neither traces nor compiles.
 ``find_gait``, ``gait_gradients``, ``inerjax gait``, ``sweep``, ``optimise``, the
@@ -15,6 +16,7 @@ notebooks and the benchmarks all go through :func:`solve`.
 from __future__ import annotations
 
 import concurrent.futures
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -61,6 +63,34 @@ from inerjax.params import PARAM_FIELDS, Params, Settings, require_float64
 #: least a design at small batches (it runs as long as its slowest member; see the
 #: benchmarks), and one size for every caller means one program to compile.
 DEFAULT_BATCH = 4
+
+
+def _threads() -> int:
+    text = os.environ.get("INERJAX_THREADS", "").strip()
+    if text:
+        try:
+            return max(int(text), 1)
+        except ValueError:
+            raise ValueError(f"INERJAX_THREADS must be an integer >= 1, got {text!r}") from None
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except AttributeError:  # not Linux
+        return max(os.cpu_count() or 1, 1)
+
+
+#: Host threads that run a call's chunks at once: ``$INERJAX_THREADS``, by default one a
+#: core this process may use. Every chunk is one call of the same compiled program, and
+#: a design's result does not depend on its chunk (``tests/test_gait.py``).
+THREADS = _threads()
+
+
+def chunks(n: int, size: int) -> list[np.ndarray]:
+    """The designs ``0 .. n-1`` as the fewest chunks of at most ``size``, of even sizes
+    (a batch waits for its slowest member: 3 + 2, not 4 + 1). A call of ``size`` or
+    fewer stays one chunk: split in two, each half costs about what the whole does (a
+    vmapped member costs little beside the batch's loops), so a second thread would
+    gain nothing."""
+    return np.array_split(np.arange(n), -(-n // size))
 
 
 # -- the two batched programs ----------------------------------------------------------
@@ -154,11 +184,23 @@ class _Programs:
             f"-{hash(self.settings) & 0xFFFFFFFF:08x}"
         )
 
-    def _lower(self, kind: str):
+    def _function(self, kind: str) -> Callable:
+        """The program's function; over several devices a ``shard_map`` of it, so that
+        each device runs its own shard's loops (a loop of the sharded batch would
+        otherwise wait for every device at every iteration of every loop)."""
         fn = program_function(kind, self.names, self.settings)
+        if len(self.devices) == 1:
+            return fn
+        spec, every = jax.sharding.PartitionSpec("designs"), jax.sharding.PartitionSpec()
+        n_args = len(self.shapes(kind))
+        in_specs = (spec,) * (n_args - 1) + ((every,) if kind == "solve" else (spec,))
+        return jax.shard_map(fn, mesh=self.mesh, in_specs=in_specs, out_specs=spec, check_vma=False)
+
+    def _lower(self, kind: str):
+        fn = self._function(kind)
         shapes = self.shapes(kind)
         # The traced program on disk where possible (one device: jax.export).
-        if len(self.devices) == 1 and exported.cache_dir() is not None:
+        if exported.cache_dir() is not None and jax.process_count() == 1:
             exp = exported.load_or_export(self._name(kind), fn, *shapes)
             return jax.jit(exp.call).lower(*shapes)
         return jax.jit(fn).lower(*shapes)
@@ -376,18 +418,17 @@ def solve_vectors(
     opts = progs.put(np.asarray(options, float), replicated=True)
     # One evaluation of the map with its Jacobian at the guess: the differences' points.
     one = progs.put(np.asarray(options._replace(max_iterations=1), float), replicated=True)
-    parts = [
-        _solve_chunk(
-            progs,
-            pm[i : i + progs.size],
-            guess[i : i + progs.size],
-            fresh[i : i + progs.size],
-            opts,
-            "exact" if exact else ("differences" if floquet else None),
-            one,
-        )
-        for i in range(0, n, progs.size)
-    ]
+    mode = "exact" if exact else ("differences" if floquet else None)
+
+    def part(rows: np.ndarray) -> Solution:
+        return _solve_chunk(progs, pm[rows], guess[rows], fresh[rows], opts, mode, one)
+
+    parts = chunks(n, progs.size)
+    if len(parts) == 1:
+        parts = [part(parts[0])]
+    else:
+        with concurrent.futures.ThreadPoolExecutor(min(THREADS, len(parts))) as pool:
+            parts = list(pool.map(part, parts))
     cat = lambda *a: np.concatenate(a)
     return Solution(
         Gait(*[cat(*[pt.gait[f] for pt in parts]) for f in range(len(Gait._fields))]),
@@ -397,23 +438,39 @@ def solve_vectors(
     )
 
 
+def layout(m: int, size: int, devices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where the ``m <= size`` designs of a chunk go in the padded batch of ``size``
+    slots, ``size / devices`` a device: spread evenly over the devices (4 designs on 2
+    devices are 2 and 2, so both work), each device's spare slots a copy of its last
+    design (no slower member than its own). Returns ``src`` (size,), the design each
+    slot solves, and ``slots`` (m,), the slot of each design."""
+    per_device, share = size // devices, -(-m // devices)
+    slots = np.array([i // share * per_device + i % share for i in range(m)])
+    src = np.full(size, m - 1)
+    for k in range(devices):
+        mine = np.arange(k * share, min((k + 1) * share, m))
+        if mine.size:
+            src[k * per_device : (k + 1) * per_device] = mine[-1]
+            src[k * per_device : k * per_device + mine.size] = mine
+    return src, slots
+
+
 def _solve_chunk(progs: _Programs, pm, guess, fresh, opts, floquet, one) -> Solution:
-    m, size = pm.shape[0], progs.size
-    pad = lambda a: np.concatenate([a, np.repeat(a[-1:], size - m, 0)])
-    args = [progs.put(np.ascontiguousarray(pad(a))) for a in (pm, guess, fresh)]
+    src, slots = layout(pm.shape[0], progs.size, len(progs.devices))
+    args = [progs.put(np.ascontiguousarray(a[src])) for a in (pm, guess, fresh)]
     out = progs.solve(*args, opts)
     nf = len(Gait._fields)
     gait_arrays, (jac, dz, dout) = out[:nf], out[nf:]
-    host = [_to_host(a)[:m] for a in gait_arrays]
-    dz_h, dout_h = _to_host(dz)[:m], _to_host(dout)[:m]
-    dfl = np.full((m, 1, dz_h.shape[-1]), np.nan)
+    host = [_to_host(a)[slots] for a in gait_arrays]
+    dz_h, dout_h = _to_host(dz)[slots], _to_host(dout)[slots]
+    dfl = np.full((len(slots), 1, dz_h.shape[-1]), np.nan)
     if floquet == "exact":
         (d,) = progs.floquet(args[0], out[Gait._fields.index("z")], jac, dz)
-        dfl = _to_host(d)[:m, None, :]
+        dfl = _to_host(d)[slots, None, :]
     elif floquet == "differences":
         z_h = _to_host(out[Gait._fields.index("z")])
-        d = _floquet_by_differences(progs, pad(pm), z_h, _to_host(jac), _to_host(dz), one)
-        dfl = d[:m, None, :]
+        d = _floquet_by_differences(progs, pm[src], z_h, _to_host(jac), _to_host(dz), one)
+        dfl = d[slots, None, :]
     return Solution(Gait(*host), progs.names, dz_h, np.concatenate([dout_h, dfl], axis=1))
 
 
