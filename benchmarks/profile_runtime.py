@@ -111,13 +111,13 @@ def work(call: dict, r: float, warmup: int) -> tuple[list[float], float, int]:
     """Each design's map-equivalents and what the chunk paid (each device: its batch
     times its slowest member), and the Newton evaluations of the chunk's Floquet
     differences."""
-    from inerjax import engine
+    from inerjax import batches
 
     per = []
     for f, it, ev in zip(call["fresh"], call["iterations"], call["evaluations"]):
         per.append(warmup * f + (ev - it) + r * it)
     fd = 2 * call["names"] if call["floquet"] == "differences" else 0
-    src, slots = engine.layout(call["designs"], call["size"], call["devices"])
+    src, slots = batches.layout(call["designs"], call["size"], call["devices"])
     batch = call["size"] // call["devices"]
     paid = 0.0
     for k in range(call["devices"]):

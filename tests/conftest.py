@@ -184,13 +184,15 @@ def pytest_addoption(parser):
 
 
 def pytest_collection_modifyitems(config, items):
-    """Leave out the slow tier unless ``--all`` is given or ``-m`` chooses the tests."""
-    if config.getoption("--all") or config.getoption("markexpr"):
+    """Leave out the slow tier unless ``--all`` is given or ``-m`` chooses the tests, and
+    the multihost test (two processes under ``jax.distributed``) unless ``-m`` does."""
+    if config.getoption("markexpr"):
         return
-    slow = [item for item in items if "slow" in item.keywords]
-    if slow:
-        config.hook.pytest_deselected(items=slow)
-        items[:] = [item for item in items if "slow" not in item.keywords]
+    left_out = ("multihost",) if config.getoption("--all") else ("slow", "multihost")
+    out = [item for item in items if any(m in item.keywords for m in left_out)]
+    if out:
+        config.hook.pytest_deselected(items=out)
+        items[:] = [item for item in items if item not in out]
 
 
 # -- the compile report and budget ------------------------------------------------------

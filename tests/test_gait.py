@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from conftest import run_batch
-from inerjax import engine, gait, hybrid
+from inerjax import batches, engine, gait, hybrid
 from inerjax.params import Params, batch_params
 
 # Designs on the paper's branch, B > 0 among them (B at gram scale, see issue 4).
@@ -202,7 +202,7 @@ def test_a_chunk_is_spread_evenly_over_the_devices(m, size, devices):
     """Every design in exactly one slot, in order within its device; the designs of a
     chunk shared out as evenly as the devices allow; a spare slot solves a design of its
     own device (where it has one), so it adds no slower member."""
-    src, slots = engine.layout(m, size, devices)
+    src, slots = batches.layout(m, size, devices)
     per = size // devices
     assert src.shape == (size,) and sorted(src[slots]) == list(range(m))
     assert list(src[slots]) == list(range(m))
@@ -215,10 +215,10 @@ def test_a_chunk_is_spread_evenly_over_the_devices(m, size, devices):
 
 
 def test_chunks_are_the_fewest_of_even_sizes():
-    assert [len(c) for c in engine.chunks(9, 4)] == [3, 3, 3]
-    assert [len(c) for c in engine.chunks(5, 4)] == [3, 2]
-    assert [len(c) for c in engine.chunks(4, 4)] == [4]
-    assert np.concatenate(engine.chunks(9, 4)).tolist() == list(range(9))
+    assert [len(c) for c in batches.chunks(9, 4)] == [3, 3, 3]
+    assert [len(c) for c in batches.chunks(5, 4)] == [3, 2]
+    assert [len(c) for c in batches.chunks(4, 4)] == [4]
+    assert np.concatenate(batches.chunks(9, 4)).tolist() == list(range(9))
 
 
 def test_threads_change_no_result(solved, monkeypatch):
@@ -229,7 +229,7 @@ def test_threads_change_no_result(solved, monkeypatch):
     p = batch_params(K=K, B=np.linspace(0.0, 0.002, 9))
     solutions = []
     for threads in (1, 2):
-        monkeypatch.setattr(engine, "THREADS", threads)
+        monkeypatch.setattr(batches, "THREADS", threads)
         solutions.append(engine.solve(p, floquet=False))
     one, two = solutions
     assert np.all(one.gait.status == gait.CONVERGED)

@@ -308,7 +308,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.slow
+@pytest.mark.multihost  # two processes compiling at once: about 2 minutes, not in CI
 def test_two_processes_give_the_same_results_as_one(tmp_path, small_result):
     """The multi-host path, run: two processes on this machine (``jax.distributed`` on
     localhost, one device each) sweep the small grid together; the engine's batch is
@@ -338,6 +338,36 @@ def test_two_processes_give_the_same_results_as_one(tmp_path, small_result):
     assert [p.returncode for p in procs] == [0, 0], [o[1][-2000:] for o in outputs]
     config = json.loads((out / "config.json").read_text())
     assert config["devices"]["count"] == 2 and config["devices"]["processes"] == 2
+    assert config["result"]["stats"]["batch_size"] == 2 * engine.DEFAULT_BATCH
+    rows = sweep.read_csv(out / "sweep.csv")
+    assert [r["status"] for r in rows] == list(small_result.status.ravel())
+    for column in ("speed", "step_length", "floquet_max", "dspeed_dK", "dspeed_dB"):
+        np.testing.assert_allclose(
+            [float(r[column]) for r in rows], small_result.values[column].ravel(), rtol=1e-9
+        )
+
+
+@pytest.mark.slow
+def test_two_devices_give_the_same_results_as_one(tmp_path, small_result):
+    out = tmp_path / "sharded"
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    cmd = [
+        sys.executable,
+        "-m",
+        "inerjax",
+        "sweep",
+        "--K",
+        *SMALL_K,
+        "--B",
+        SMALL_B,
+        "--out",
+        str(out),
+        "--no-figures",
+    ]
+    subprocess.run(cmd, env=env, check=True, capture_output=True, timeout=1200)
+    config = json.loads((out / "config.json").read_text())
+    # The engine's batch: DEFAULT_BATCH designs a device, sharded over the two devices.
+    assert config["devices"]["count"] == 2
     assert config["result"]["stats"]["batch_size"] == 2 * engine.DEFAULT_BATCH
     rows = sweep.read_csv(out / "sweep.csv")
     assert [r["status"] for r in rows] == list(small_result.status.ravel())

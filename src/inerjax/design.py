@@ -200,8 +200,8 @@ class DesignProblem:
         object.__setattr__(self, "B_range", ranges.get("B"))
         object.__setattr__(self, "max_gsn", check_max_gsn(self.max_gsn))
         if self.min_step_down is not None:
-            value = float(self.min_step_down)
-            if not 0 < value <= (top := robustness.MAX_STEP_DOWN):
+            value, top = float(self.min_step_down), robustness.MAX_STEP_DOWN
+            if not 0 < value <= top:
                 raise ValueError(f"min_step_down must be in (0, {top:g}] m, got {value!r}")
             object.__setattr__(self, "min_step_down", value)
 

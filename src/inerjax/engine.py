@@ -5,7 +5,7 @@ every entry point calls.
 **The host side** (:func:`solve`): any batch of designs (``Params`` with leaves of shape
 ``(n,)`` or scalars), padded to a fixed batch (``DEFAULT_BATCH`` designs a device, so
 that every caller shares one compiled program), chunked and sharded over the local JAX
-devices; the chunks run at once on :data:`THREADS` host threads (XLA runs two calls of
+devices; the chunks run at once on :data:`inerjax.batches.THREADS` host threads (XLA runs two calls of
 one compiled program concurrently, each on its own core). The programs' traced form is kept on disk (:mod:`inerjax.exported`) and their
 compiled form in JAX's persistent compilation cache when one is set (the ``inerjax``
 command sets ``~/.cache/inerjax/jax``): a new process then neither traces nor compiles.
@@ -16,7 +16,6 @@ notebooks and the benchmarks all go through :func:`solve`.
 from __future__ import annotations
 
 import concurrent.futures
-import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -26,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from inerjax import exported, xla_cache
+from inerjax import batches, exported, xla_cache
 
 # The engine's API includes the one-design solve it batches.
 from inerjax.fixed_point import (
@@ -63,34 +62,6 @@ from inerjax.params import PARAM_FIELDS, Params, Settings, require_float64
 #: least a design at small batches (it runs as long as its slowest member; see the
 #: benchmarks), and one size for every caller means one program to compile.
 DEFAULT_BATCH = 4
-
-
-def _threads() -> int:
-    text = os.environ.get("INERJAX_THREADS", "").strip()
-    if text:
-        try:
-            return max(int(text), 1)
-        except ValueError:
-            raise ValueError(f"INERJAX_THREADS must be an integer >= 1, got {text!r}") from None
-    try:
-        return max(len(os.sched_getaffinity(0)), 1)
-    except AttributeError:  # not Linux
-        return max(os.cpu_count() or 1, 1)
-
-
-#: Host threads that run a call's chunks at once: ``$INERJAX_THREADS``, by default one a
-#: core this process may use. Every chunk is one call of the same compiled program, and
-#: a design's result does not depend on its chunk (``tests/test_gait.py``).
-THREADS = _threads()
-
-
-def chunks(n: int, size: int) -> list[np.ndarray]:
-    """The designs ``0 .. n-1`` as the fewest chunks of at most ``size``, of even sizes
-    (a batch waits for its slowest member: 3 + 2, not 4 + 1). A call of ``size`` or
-    fewer stays one chunk: split in two, each half costs about what the whole does (a
-    vmapped member costs little beside the batch's loops), so a second thread would
-    gain nothing."""
-    return np.array_split(np.arange(n), -(-n // size))
 
 
 # -- the two batched programs ----------------------------------------------------------
@@ -423,11 +394,11 @@ def solve_vectors(
     def part(rows: np.ndarray) -> Solution:
         return _solve_chunk(progs, pm[rows], guess[rows], fresh[rows], opts, mode, one)
 
-    parts = chunks(n, progs.size)
+    parts = batches.chunks(n, progs.size)
     if len(parts) == 1:
         parts = [part(parts[0])]
     else:
-        with concurrent.futures.ThreadPoolExecutor(min(THREADS, len(parts))) as pool:
+        with concurrent.futures.ThreadPoolExecutor(min(batches.THREADS, len(parts))) as pool:
             parts = list(pool.map(part, parts))
     cat = lambda *a: np.concatenate(a)
     return Solution(
@@ -438,25 +409,8 @@ def solve_vectors(
     )
 
 
-def layout(m: int, size: int, devices: int) -> tuple[np.ndarray, np.ndarray]:
-    """Where the ``m <= size`` designs of a chunk go in the padded batch of ``size``
-    slots, ``size / devices`` a device: spread evenly over the devices (4 designs on 2
-    devices are 2 and 2, so both work), each device's spare slots a copy of its last
-    design (no slower member than its own). Returns ``src`` (size,), the design each
-    slot solves, and ``slots`` (m,), the slot of each design."""
-    per_device, share = size // devices, -(-m // devices)
-    slots = np.array([i // share * per_device + i % share for i in range(m)])
-    src = np.full(size, m - 1)
-    for k in range(devices):
-        mine = np.arange(k * share, min((k + 1) * share, m))
-        if mine.size:
-            src[k * per_device : (k + 1) * per_device] = mine[-1]
-            src[k * per_device : k * per_device + mine.size] = mine
-    return src, slots
-
-
 def _solve_chunk(progs: _Programs, pm, guess, fresh, opts, floquet, one) -> Solution:
-    src, slots = layout(pm.shape[0], progs.size, len(progs.devices))
+    src, slots = batches.layout(pm.shape[0], progs.size, len(progs.devices))
     args = [progs.put(np.ascontiguousarray(a[src])) for a in (pm, guess, fresh)]
     out = progs.solve(*args, opts)
     nf = len(Gait._fields)
