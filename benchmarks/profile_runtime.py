@@ -117,7 +117,7 @@ def work(call: dict, r: float, warmup: int) -> tuple[list[float], float, int]:
     for f, it, ev in zip(call["fresh"], call["iterations"], call["evaluations"]):
         per.append(warmup * f + (ev - it) + r * it)
     fd = 2 * call["names"] if call["floquet"] == "differences" else 0
-    src, slots = batches.layout(call["designs"], call["size"], call["devices"])
+    _, slots = batches.layout(call["designs"], call["size"], call["devices"])
     batch = call["size"] // call["devices"]
     paid = 0.0
     for k in range(call["devices"]):
@@ -130,7 +130,6 @@ def work(call: dict, r: float, warmup: int) -> tuple[list[float], float, int]:
 
 def entry_points(stage: list) -> None:
     """Run every entry point once warm (the first run compiles; the log is cleared)."""
-    import numpy as np
 
     from inerjax import Params, design, gait, sweep
     from inerjax import optimise as opt
@@ -157,7 +156,6 @@ def entry_points(stage: list) -> None:
     opt.run_optimisation(problem, starts, progress=progress)
     set_stage("reachable probe (a pareto level's trials)")
     opt.optimise(problem, starts, opt.OptimiserSettings(steps=3, reachable=True))
-    del np
 
 
 def child(threads: int) -> dict:

@@ -300,6 +300,17 @@ def test_the_sweep_notebook_is_fresh(main_run, tmp_path):
     assert_notebook_is_fresh("sweep", tmp_path, {"runs/notebook_sweep": main_run})
 
 
+def _assert_holds_the_small_sweep(out, small_result):
+    """The run folder ``out`` holds the one-process sweep of the small grid: the same
+    statuses, the numbers to 1e-9 relative."""
+    rows = sweep.read_csv(out / "sweep.csv")
+    assert [r["status"] for r in rows] == list(small_result.status.ravel())
+    for column in ("speed", "step_length", "floquet_max", "dspeed_dK", "dspeed_dB"):
+        np.testing.assert_allclose(
+            [float(r[column]) for r in rows], small_result.values[column].ravel(), rtol=1e-9
+        )
+
+
 def _free_port() -> int:
     import socket
 
@@ -339,12 +350,7 @@ def test_two_processes_give_the_same_results_as_one(tmp_path, small_result):
     config = json.loads((out / "config.json").read_text())
     assert config["devices"]["count"] == 2 and config["devices"]["processes"] == 2
     assert config["result"]["stats"]["batch_size"] == 2 * engine.DEFAULT_BATCH
-    rows = sweep.read_csv(out / "sweep.csv")
-    assert [r["status"] for r in rows] == list(small_result.status.ravel())
-    for column in ("speed", "step_length", "floquet_max", "dspeed_dK", "dspeed_dB"):
-        np.testing.assert_allclose(
-            [float(r[column]) for r in rows], small_result.values[column].ravel(), rtol=1e-9
-        )
+    _assert_holds_the_small_sweep(out, small_result)
 
 
 @pytest.mark.slow
@@ -369,9 +375,4 @@ def test_two_devices_give_the_same_results_as_one(tmp_path, small_result):
     # The engine's batch: DEFAULT_BATCH designs a device, sharded over the two devices.
     assert config["devices"]["count"] == 2
     assert config["result"]["stats"]["batch_size"] == 2 * engine.DEFAULT_BATCH
-    rows = sweep.read_csv(out / "sweep.csv")
-    assert [r["status"] for r in rows] == list(small_result.status.ravel())
-    for column in ("speed", "step_length", "floquet_max", "dspeed_dK", "dspeed_dB"):
-        np.testing.assert_allclose(
-            [float(r[column]) for r in rows], small_result.values[column].ravel(), rtol=1e-9
-        )
+    _assert_holds_the_small_sweep(out, small_result)

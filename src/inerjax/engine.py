@@ -5,9 +5,9 @@ every entry point calls.
 **The host side** (:func:`solve`): any batch of designs (``Params`` with leaves of shape
 ``(n,)`` or scalars), padded to a fixed batch (``DEFAULT_BATCH`` designs a device, so
 that every caller shares one compiled program), chunked and sharded over the local JAX
-devices; the chunks run at once on :data:`inerjax.batches.THREADS` host threads (XLA runs two calls of
-one compiled program concurrently, each on its own core). The programs' traced form is kept on disk (:mod:`inerjax.exported`) and their
-compiled form in JAX's persistent compilation cache when one is set (the ``inerjax``
+devices (:mod:`inerjax.batches`); the chunks run at once on host threads (XLA runs two
+calls of one compiled program concurrently, each on its own core). The programs' traced
+form is kept on disk (:mod:`inerjax.exported`) and their compiled form in JAX's persistent compilation cache when one is set (the ``inerjax``
 command sets ``~/.cache/inerjax/jax``): a new process then neither traces nor compiles.
 ``find_gait``, ``gait_gradients``, ``inerjax gait``, ``sweep``, ``optimise``, the
 notebooks and the benchmarks all go through :func:`solve`.
@@ -170,7 +170,7 @@ class _Programs:
     def _lower(self, kind: str):
         fn = self._function(kind)
         shapes = self.shapes(kind)
-        # The traced program on disk where possible (one device: jax.export).
+        # The traced program on disk where possible (one process: jax.export).
         if exported.cache_dir() is not None and jax.process_count() == 1:
             exp = exported.load_or_export(self._name(kind), fn, *shapes)
             return jax.jit(exp.call).lower(*shapes)
@@ -237,11 +237,8 @@ def _built(programs: int, loaded: int) -> str:
     if folder is not None:
         return f"{done}; kept in {folder}"
     where = jax.config.jax_compilation_cache_dir
-    return (
-        f"{done}; not kept ({where} cannot be written)"
-        if where
-        else (f"{done}; not kept (no compilation cache is set)")
-    )
+    why = f"{where} cannot be written" if where else "no compilation cache is set"
+    return f"{done}; not kept ({why})"
 
 
 _PROGRAMS: dict[Any, _Programs] = {}

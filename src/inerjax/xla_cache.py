@@ -54,28 +54,30 @@ def cache_hits() -> int:
     return _HITS[0]
 
 
+def _local(folder) -> Path | None:
+    """``folder`` as a local path; None where none is set or it is remote (``gs://``)."""
+    return None if not folder or "://" in str(folder) else Path(str(folder))
+
+
 def writable_folder() -> Path | None:
     """The persistent cache's folder where it is local, exists and can be written (so
     compiled programs are kept there); None otherwise."""
-    folder = jax.config.jax_compilation_cache_dir
-    if not folder or "://" in str(folder):
-        return None
-    path = Path(str(folder))
-    return path if path.is_dir() and os.access(path, os.W_OK | os.X_OK) else None
+    path = _local(jax.config.jax_compilation_cache_dir)
+    return path if path and path.is_dir() and os.access(path, os.W_OK | os.X_OK) else None
 
 
 def _remove_entry(compilation_cache, key: str) -> Path | None:
     cache = getattr(compilation_cache, "_cache", None)
-    folder = getattr(cache, "path", None) or jax.config.jax_compilation_cache_dir
-    if not folder or "://" in str(folder):  # only a local file cache is repaired
+    folder = _local(getattr(cache, "path", None) or jax.config.jax_compilation_cache_dir)
+    if folder is None:  # only a local file cache is repaired
         return None
-    entry = Path(str(folder)) / f"{key}-cache"
+    entry = folder / f"{key}-cache"
     try:
         entry.unlink()  # FileNotFoundError: nothing was removed
     except OSError:
         return None
     with contextlib.suppress(OSError):
-        (Path(str(folder)) / f"{key}-atime").unlink()
+        (folder / f"{key}-atime").unlink()
     return entry
 
 
