@@ -133,3 +133,47 @@ def test_stored_front_is_verified_and_agrees_with_its_summary(name):
     # Down the front the speed does not rise as the limit tightens.
     speeds = [r["speed"] for r in rows]
     assert all(a >= b - 1e-12 for a, b in zip(speeds, speeds[1:]))
+
+
+def test_a_front_seeds_each_level_with_its_fastest_design_within_the_limit():
+    # The stored K, B front as seeds of the co-design problem: its verified designs,
+    # fastest first, K and B from the file and the gains at the paper's values.
+    from pathlib import Path
+
+    from inerjax.design import DesignProblem
+    from inerjax.params import PARAM_FIELDS
+
+    stored = Path(__file__).resolve().parents[1] / "docs" / "robust" / "kb" / "pareto.csv"
+    records = fronts.read_front(stored)
+    problem = DesignProblem(variables=("K", "B", "KP1", "KD1", "KP2", "KD2"))
+    base = {f: float(getattr(problem.base, f)) for f in PARAM_FIELDS}
+    seeds = fronts.front_seeds(records, problem.variables, base)
+    verified = sorted(fronts.designs(records, verified_only=True), key=lambda r: -r["speed"])
+    assert len(seeds) == len(verified) >= 2
+    for seed, r in zip(seeds, verified):
+        np.testing.assert_array_equal(seed.theta, [r["K"], r["B"], 1.0, 0.1, -10.0, -0.5])
+        np.testing.assert_array_equal(seed.z, [r[f"z{i}"] for i in range(6)])
+        assert seed.gsn == r["gsn_step_down"]
+    # Each level gets the fastest seed within its limit; a level below every seed none.
+    gsn = [s.gsn for s in seeds]
+    levels = [max(gsn) + 1.0, gsn[1], min(gsn) - 1.0]
+    assigned = fronts.seed_starts(levels, seeds)
+    assert [i for i, _ in assigned] == [0, 1]
+    assert assigned[0][1] is seeds[0]
+    within = [s for s in seeds if s.gsn <= gsn[1]]
+    assert assigned[1][1] is within[0]
+    # A front over a variable the problem does not vary is refused, naming it.
+    with pytest.raises(ValueError, match="varies B"):
+        fronts.front_seeds(records, ("K",), base)
+    with pytest.raises(ValueError, match="no verified design"):
+        fronts.front_seeds([dict(r, same_gait=False) for r in records], problem.variables, base)
+
+
+def test_at_bounds_names_the_box_bounds_a_design_is_on():
+    from inerjax.active_set import at_bounds
+    from inerjax.design import DesignProblem
+
+    problem = DesignProblem()  # K 1400-1800 N/m, B 0-6 g
+    assert at_bounds(problem, [1611.06, 0.006]) == "B:upper"
+    assert at_bounds(problem, [1400.0, 0.0]) == "K:lower B:lower"
+    assert at_bounds(problem, [1500.0, 0.003]) == "none"

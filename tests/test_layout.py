@@ -66,3 +66,13 @@ def test_no_module_imports_a_private_name_of_another():
                     if a.name.startswith("_") and not a.name.startswith("__")
                 ]
     assert private == []
+
+
+def test_the_command_line_loads_matplotlib_only_to_draw():
+    # Every subcommand's module is imported by inerjax.cli; none draws at import.
+    import subprocess
+    import sys
+
+    code = "import sys, inerjax.cli; print(sorted(m for m in sys.modules if 'matplotlib' in m))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

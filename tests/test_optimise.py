@@ -8,14 +8,20 @@ through the persistent cache) goes through the gait engine's one compiled progra
 (:mod:`inerjax.engine`), shared with the other modules.
 """
 
+import contextlib
 import csv
+import io
 import json
+import pickle
+import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from conftest import assert_figure
-from inerjax import engine, gait
+from inerjax import checkpoint, engine, gait
 from inerjax import optimise as opt
 from inerjax.cli import main
 
@@ -129,6 +135,34 @@ def test_reachable_trials_are_solved_fresh_and_keep_the_followed_gait():
     assert reach.best.speed <= _smooth_optimum(1620.0)[2] + 1e-12 < runs[False].best.speed
 
 
+def test_a_best_that_is_not_reached_is_not_the_headline(capsys):
+    # Warm trials follow the first gait past K = 1620, where a fresh solve finds the
+    # other one: the optimiser's best is not verified, and the headline is the fastest
+    # iterate that is (K <= 1620); the faster one is reported on its own line.
+    from inerjax.cli.optimise import _print_optimise
+
+    problem = opt.DesignProblem(K_range=(1400.0, 1800.0), B_range=(0.0, 0.006))
+    two_gaits = _two_gait_probe([])
+    probe = lambda *args: _with_gait_extras(two_gaits(*args))
+    settings = opt.OptimiserSettings(steps=80)
+    run = opt.run_optimisation(
+        problem, [[1600.0, 0.001]], settings, grid_points=0, map_points=0, probe=probe
+    )
+    best, verified = run.result.best, run.summary["reevaluation"]["verified_best"]
+    assert best.K > 1620 and not run.summary["reevaluation"]["same_gait"]
+    assert verified["found"] and not verified["same_as_best"] and verified["K"] <= 1620.0
+    # the fastest feasible accepted iterate at K <= 1620, whose fresh solve is its gait
+    reached = [r for r in run.result.history if r.feasible and r.K <= 1620.0]
+    assert verified["speed"] == max(r.speed for r in reached) < best.speed
+    _print_optimise(run.summary, [], None)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("optimise: best verified design K = ")
+    assert f"speed {verified['speed']:.5f} m/s" in lines[0]
+    assert lines[1].startswith("optimise: faster, not verified: K = ")
+    assert f"speed {best.speed:.5f} m/s" in lines[1]
+    assert any("same gait: False" in line for line in lines)
+
+
 def _state_arrays(state):
     """Copies of every array of an OptimiserState (to check that step changes none)."""
     parts = [state.status, state.counts, *state.iterates[:-1], *state.trials, *state.donors]
@@ -176,8 +210,11 @@ def test_stepping_by_hand_is_the_driver():
 
 def _smooth_probe_with_gaits(theta, guess, fresh):
     """The smooth probe with the gait fields that the report reads."""
-    pr = _smooth_probe(theta, guess, fresh)
-    n = len(theta)
+    return _with_gait_extras(_smooth_probe(theta, guess, fresh))
+
+
+def _with_gait_extras(pr):
+    n = len(pr.status)
     extra = {
         "step_length": np.full(n, 0.5),
         "step_time": np.full(n, 0.4),
@@ -211,6 +248,9 @@ def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
     best = result.best
     assert repr(run.result.history) == repr(result.history)
     reevaluation = opt.reevaluate(problem, probe, best.K, best.B, best.z)
+    verified = opt.verified_best(problem, probe, result, reevaluation, 3)
+    assert verified["same_as_best"] and verified["speed"] == best.speed
+    reevaluation["verified_best"] = verified
     grid = opt.grid_search(problem, probe, 3, 3)
     branch = opt.branch_map(
         problem, probe, [best.K, best.B], best.z, 4, 4, batch_size=3, settings=settings
@@ -225,9 +265,11 @@ def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
         "branch_map",
         "total",
     }
+    # the probe is not the engine's: no call is kept in the folder
+    assert written.pop("calls") == {"from_run_folder": 0, "computed": 0}
     assert written == json.loads(json.dumps(summary))
     assert written == json.loads(
-        json.dumps({k: v for k, v in run.summary.items() if k != "timing_s"})
+        json.dumps({k: v for k, v in run.summary.items() if k not in ("timing_s", "calls")})
     )
     # history.csv: every evaluated design, every digit.
     with (folder / "history.csv").open() as f:
@@ -380,14 +422,83 @@ CLI_ARGS = [
 ]  # fmt: skip
 
 
+def test_kept_calls_are_keyed_on_every_argument_and_survive_torn_files(tmp_path):
+    calls = []
+
+    @checkpoint.memoised("square")
+    def square(x, scale=1.0, names=("K",)):
+        calls.append(x)
+        return {"y": np.asarray(x) ** 2 * scale, "names": names}
+
+    x = np.array([1.0, 2.0])
+    with checkpoint.kept_in(tmp_path) as store:
+        first = square(x)
+        square(x, scale=2.0)  # another argument: another call
+        square(x.astype(np.float32))  # another dtype: another call
+        again = square(x.copy())  # the same bits: from the folder
+    assert len(calls) == 3 and (store.hits, store.misses) == (1, 3)
+    np.testing.assert_array_equal(again["y"], first["y"])
+    assert again["names"] == ("K",)
+    square(x)  # no store open: the function itself
+    assert len(calls) == 4
+    kept = sorted((tmp_path / checkpoint.CALLS_FOLDER).glob("square-*.pkl"))
+    assert len(kept) == 3
+    # The key holds the computing modules' source: other code, other files.
+    path = checkpoint.Store(tmp_path).path("square", (x,), {})
+    assert path.exists()
+    other = checkpoint.Store(tmp_path)
+    other.source = "another source"
+    assert other.path("square", (x,), {}) != path
+    # A torn file is computed again and rewritten; a temporary file is never read.
+    path.write_bytes(b"torn")
+    (path.parent / ".square-x.1.tmp.pkl").write_bytes(b"torn")
+    with checkpoint.kept_in(tmp_path) as store:
+        square(x)
+        square(x)
+    assert (store.hits, store.misses) == (1, 1) and len(calls) == 5
+    # A file that would build anything but NumPy's or inerjax's types is not loaded.
+    path.write_bytes(pickle.dumps(contextlib.nullcontext()))
+    with checkpoint.kept_in(tmp_path) as store:
+        square(x)
+    assert store.misses == 1
+    # An argument without a canonical encoding: computed, not kept.
+    with checkpoint.kept_in(tmp_path) as store:
+        square(x, names=print)
+    assert (store.hits, store.misses) == (0, 0) and len(calls) == 7
+
+
+@pytest.fixture(scope="module")
+def cli_run(small_result, tmp_path_factory):
+    """``inerjax optimise`` (CLI_ARGS) run once, whole: its folder, stdout and stderr.
+    small_result first: the compiled program is then already in this process."""
+    out = tmp_path_factory.mktemp("optimise") / "run"
+    with contextlib.redirect_stdout(io.StringIO()) as printed:
+        with contextlib.redirect_stderr(io.StringIO()) as progress:
+            assert main([*CLI_ARGS, "--out", str(out), "--json"]) == 0
+    return out, printed.getvalue(), progress.getvalue()
+
+
+def _assert_same_run(folder, whole, resumed_summary):
+    """``folder`` holds the files of the uninterrupted run ``whole`` (the CSVs to the
+    byte, result.json but for the times and the call counts); the call counts of the
+    two (from the folder, computed) are returned."""
+    for name in ("history.csv", "grid.csv", "branch_map.csv"):
+        assert (folder / name).read_bytes() == (whole / name).read_bytes(), name
+    summaries = [json.loads((f / "result.json").read_text()) for f in (whole, folder)]
+    assert summaries[1] == resumed_summary
+    calls = [s.pop("calls") for s in summaries]
+    for s in summaries:
+        s.pop("timing_s")
+    assert summaries[0] == summaries[1]
+    assert calls[0]["from_run_folder"] == 0
+    return calls
+
+
 @pytest.mark.slow  # an end-to-end optimise run with its grid, map and figures
-def test_cli_writes_the_run_folder(small_result, tmp_path, capsys):
-    # small_result first: the compiled program is then already in this process.
-    cli_run = tmp_path / "run"
-    assert main([*CLI_ARGS, "--out", str(cli_run), "--json"]) == 0
-    captured = capsys.readouterr()
-    summary = json.loads(captured.out)
-    progress = [line for line in captured.err.splitlines() if line.startswith("optimise: ")]
+def test_cli_writes_the_run_folder(cli_run):
+    cli_run, out, err = cli_run
+    summary = json.loads(out)
+    progress = [line for line in err.splitlines() if line.startswith("optimise: ")]
     assert any("iteration 1/6" in line for line in progress)
     for name in ("config.json", "result.json", "history.csv", "grid.csv", "branch_map.csv"):
         assert (cli_run / name).stat().st_size > 0, name
@@ -419,6 +530,69 @@ def test_cli_writes_the_run_folder(small_result, tmp_path, capsys):
     } <= set(rows[0])
     config = json.loads((cli_run / "config.json").read_text())
     assert config["command"] == "optimise" and config["K_range"] == [1500.0, 1550.0]
+    # Every engine call was computed and kept in the folder (state/calls), none reused.
+    assert summary["calls"]["from_run_folder"] == 0 and summary["calls"]["computed"] > 0
+    kept = list((cli_run / checkpoint.CALLS_FOLDER).glob("solve-*.pkl"))
+    assert len(kept) == summary["calls"]["computed"]
+
+
+@pytest.mark.slow  # reruns of the CLI run, interrupted and resumed
+def test_an_interrupted_run_resumes_to_the_same_files(cli_run, tmp_path, monkeypatch, capsys):
+    whole = cli_run[0]
+    out = tmp_path / "interrupted"
+    from inerjax.cli import optimise as cli_optimise
+
+    shown = cli_optimise._progress
+
+    def interrupt_at_iteration_2(info):
+        shown(info)
+        if info.get("iteration") == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli_optimise, "_progress", interrupt_at_iteration_2)
+    assert main([*CLI_ARGS, "--out", str(out), "--json"]) == 130
+    err = capsys.readouterr().err
+    assert err.endswith(
+        f"inerjax: interrupted; what finished is kept in {out}: "
+        + "rerun the same command to resume\n"
+    )
+    assert not (out / "result.json").exists()
+    monkeypatch.undo()
+    # The same command resumes: the starts and iterations 1 and 2 come from the folder.
+    assert main([*CLI_ARGS, "--out", str(out), "--json"]) == 0
+    captured = capsys.readouterr()
+    full, resumed = _assert_same_run(out, whole, json.loads(captured.out))
+    assert resumed["from_run_folder"] == 3
+    assert resumed["from_run_folder"] + resumed["computed"] == full["computed"]
+    total = full["computed"]
+    assert f"optimise: resumed: 3 of {total} computations taken from" in captured.err
+    # A finished run rerun computes nothing and writes the same files.
+    assert main([*CLI_ARGS, "--out", str(out), "--json"]) == 0
+    again = _assert_same_run(out, whole, json.loads(capsys.readouterr().out))[1]
+    assert again == {"from_run_folder": total, "computed": 0}
+
+
+@pytest.mark.slow  # a CLI process killed by SIGKILL, then the rerun
+def test_a_run_killed_by_sigkill_resumes_to_the_same_files(cli_run, tmp_path, capsys):
+    whole = cli_run[0]
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "inerjax", *CLI_ARGS, "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in proc.stderr:
+            if line.startswith("optimise: iteration 2/"):
+                proc.send_signal(signal.SIGKILL)
+                break
+        proc.wait(timeout=600)
+    finally:
+        proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    assert not (out / "result.json").exists()
+    assert main([*CLI_ARGS, "--out", str(out), "--json"]) == 0
+    full, resumed = _assert_same_run(out, whole, json.loads(capsys.readouterr().out))
+    # at least the starts and iterations 1 and 2 were kept before the kill
+    assert resumed["from_run_folder"] >= 3
+    assert resumed["from_run_folder"] + resumed["computed"] == full["computed"]
 
 
 @pytest.mark.slow  # an optimise run through the command line

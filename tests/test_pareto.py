@@ -12,16 +12,21 @@ checks read."""
 import contextlib
 import io
 import json
+import re
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from inerjax import design, fronts, gait, pareto, robustness
+from inerjax import checkpoint, design, fronts, gait, pareto, robustness
 from inerjax.active_set import plan_step
 from inerjax.cli import main
 from inerjax.gradient_projection import final_result, finished, init, step
 
 RANGES = {"K": (1400.0, 1800.0), "B": (0.0, 0.006)}
+#: The stored co-design front (a seed front that varies the gains).
+COUPLED_FRONT = Path(__file__).resolve().parents[1] / "docs" / "robust" / "coupled" / "pareto.csv"
 SETTINGS = design.OptimiserSettings(steps=12, reachable=True)  # as pareto_front's default
 # A short step-down grid (2 mm up to 2 cm): the checks' rollouts stay cheap.
 MAX_SIZE = 0.02
@@ -194,7 +199,7 @@ def test_robust_end_is_the_least_gsn_found(problem, front):
 @pytest.mark.slow  # the front: an optimiser run and its rollouts (~40 s)
 def test_step_down_front_is_the_non_dominated_set(front):
     recs = [dict(r) for r in front.records]
-    pareto.mark_non_dominated(recs)
+    fronts.mark_non_dominated(recs)
     kept = [r for r in recs if r["non_dominated"]]
     assert kept and all(fronts.is_verified(r) for r in kept)
     for r in recs:
@@ -207,7 +212,7 @@ def test_step_down_front_is_the_non_dominated_set(front):
     # A design that is not verified is no candidate, however fast and tolerant it is.
     before = [r["non_dominated"] for r in recs]
     fake = dict(recs[0], same_gait=False, speed=recs[0]["speed"] + 1.0, step_down_tolerance=1.0)
-    pareto.mark_non_dominated([*recs, fake])
+    fronts.mark_non_dominated([*recs, fake])
     assert not fake["non_dominated"] and [r["non_dominated"] for r in recs] == before
 
 
@@ -254,6 +259,11 @@ def test_cli_writes_its_files(front_run):
     pareto.csv to every digit."""
     out, printed, front = front_run
     assert "pass the step-down test" in printed and "robust end (least GSN)" in printed
+    # The headline is the fastest verified design; the fast optimum follows.
+    fastest = max(r["speed"] for r in front.records if fronts.is_verified(r))
+    lines = printed.splitlines()
+    assert lines[0].startswith(f"pareto: fastest verified design {fastest:.5f} m/s (level ")
+    assert lines[1].startswith(f"pareto: fast optimum {front.fast.speed:.5f} m/s")
     assert {p.name for p in out.iterdir()} >= {"config.json", "pareto.csv", "pareto.png"}
     rows = fronts.read_front(out / "pareto.csv")
     summary = json.loads((out / "config.json").read_text())["summary"]
@@ -264,7 +274,36 @@ def test_cli_writes_its_files(front_run):
     assert rows[-1]["max_gsn"] == summary["lower_bound"]["g_low"]
     # The files are the computed front's, to every digit.
     assert [r["speed"] for r in rows] == [r["speed"] for r in front.records]
+    assert [r["at_bounds"] for r in rows] == [r["at_bounds"] for r in front.records]
     assert summary["fast_gsn"] == front.fast_gsn
+
+
+@pytest.mark.slow  # the front's last third recomputed, then a rerun that computes nothing
+def test_a_front_killed_two_thirds_through_resumes_to_the_same_file(front_run, tmp_path, capsys):
+    """The state a kill leaves: the calls kept in the order they finished, the last ones
+    missing. The same command in that folder computes only those and writes the same
+    pareto.csv, byte for byte; rerun once more, it computes nothing."""
+    out = tmp_path / "killed"
+    shutil.copytree(front_run[0], out)  # the files with their times
+    kept = sorted((out / checkpoint.CALLS_FOLDER).glob("*.pkl"), key=lambda p: p.stat().st_mtime_ns)
+    total, left = len(kept), 2 * len(kept) // 3
+    for path in kept[left:]:
+        path.unlink()
+    (out / "pareto.csv").unlink()
+    assert main([*FRONT_ARGS, "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    # Only the missing calls are computed (a call made twice in a run is kept once, so
+    # the calls taken from the folder may outnumber its files).
+    where = re.escape(str(out / checkpoint.CALLS_FOLDER))
+    found = re.search(rf"pareto: resumed: (\d+) of (\d+) computations taken from {where} ", err)
+    assert found, err[-2000:]
+    hits, calls = int(found[1]), int(found[2])
+    assert calls - hits == total - left and hits >= left
+    assert f"({total - left} computed now)" in err
+    assert (out / "pareto.csv").read_bytes() == (front_run[0] / "pareto.csv").read_bytes()
+    assert main([*FRONT_ARGS, "--out", str(out)]) == 0
+    assert f"({0} computed now)" in capsys.readouterr().err
+    assert (out / "pareto.csv").read_bytes() == (front_run[0] / "pareto.csv").read_bytes()
 
 
 @pytest.mark.parametrize(
@@ -276,6 +315,8 @@ def test_cli_writes_its_files(front_run):
         # the start outside its box is refused, as optimise refuses it (it was clipped)
         (["--K", "1700", "--range", "K", "1400", "1600"], "the start (--K0 or --K): K = 1700"),
         (["--range", "K", "1400", "1600", "--range", "K", "1450", "1700"], "given twice"),
+        (["--seed-front", "no/such.csv"], "--seed-front no/such.csv cannot be read"),
+        (["--seed-front", str(COUPLED_FRONT)], "varies KP1, not a variable"),
     ],
 )
 def test_cli_refuses_bad_arguments(extra, message, tmp_path, capsys):

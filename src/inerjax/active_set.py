@@ -178,3 +178,16 @@ def plan_step(
         tangent_projector(normals, active, free),
         restoration_step(normals, restore, g, free, settings.feasibility_offset),
     )
+
+
+def at_bounds(problem: DesignProblem, theta) -> str:
+    """The box bounds a design is on, as "B:upper K:lower" (the variables' order), or
+    "none"."""
+    on = [
+        f"{n}:{'lower' if v <= lo else 'upper'}"
+        for n, v, lo, hi, free in zip(
+            problem.variables, theta, problem.lower, problem.upper, problem.free
+        )
+        if free and (v <= lo or v >= hi)
+    ]
+    return " ".join(on) or "none"

@@ -310,23 +310,26 @@ def optimise_estimate(
     return Estimate(what, seconds, memory)
 
 
-def pareto_estimate(points: int, starts: int, steps: int, max_size: float) -> Estimate:
+def pareto_estimate(
+    points: int, starts: int, steps: int, max_size: float, seeded: bool = False
+) -> Estimate:
     """``inerjax pareto``: the two ends' runs (``starts`` designs each) and the
-    ``points`` levels (``2 points`` starts), each start up to ``steps + 1`` calls, then
-    the step-down check of every level's design and of the three references. A
-    refinement of the verified span can add up to ``2 points`` starts more, and starts
-    that converge early take fewer calls: about, not a bound."""
-    evaluations = (2.0 * float(starts) + 2.0 * float(points)) * (float(steps) + 1.0)
+    ``points`` levels (``2 points`` starts, ``3 points`` with a seed front), each start
+    up to ``steps + 1`` calls, then the step-down check of every level's design and of
+    the three references. A refinement of the verified span can add up to ``2 points``
+    starts more, and starts that converge early take fewer calls: about, not a bound."""
+    n_starts = 2 * starts + (3 if seeded else 2) * points
+    evaluations = float(n_starts) * (float(steps) + 1.0)
     sizes = step_down_sizes(max_size)
     checks = float(points) + 3.0
     seconds = evaluations * PARETO_EVALUATION_S + checks * sizes * STEP_DOWN_SIZE_S
     memory = (
         PROCESS_BYTES["optimise"]
-        + (2.0 * float(starts) + 2.0 * float(points)) * OPTIMISE_BATCH_DESIGN_BYTES
+        + float(n_starts) * OPTIMISE_BATCH_DESIGN_BYTES
         + evaluations * OPTIMISE_HISTORY_ROW_BYTES
     )
     what = (
-        f"{points:,} levels ({2 * (starts + points):,} starts x {steps + 1:,} calls, "
+        f"{points:,} levels ({n_starts:,} starts x {steps + 1:,} calls, "
         f"{points + 3:,} step-down checks of {sizes:,.0f} sizes)"
     )
     return Estimate(what, seconds, memory)

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from inerjax import batches, exported, xla_cache
+from inerjax import batches, checkpoint, exported, xla_cache
 
 # The engine's API includes the one-design solve it batches.
 from inerjax.fixed_point import (
@@ -342,6 +342,7 @@ def solve(
     )
 
 
+@checkpoint.memoised("solve")
 def solve_vectors(
     pm,
     guess=None,

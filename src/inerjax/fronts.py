@@ -19,7 +19,9 @@ from __future__ import annotations
 import csv
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
+
+import numpy as np
 
 Record = dict[str, Any]
 
@@ -111,3 +113,68 @@ def compare(
             }
         )
     return out
+
+
+class Seed(NamedTuple):
+    """A design given to the front as a start (another front's design, say): its
+    variables (d,) [SI], its fixed point and its GSN of a step down there."""
+
+    theta: np.ndarray
+    z: np.ndarray
+    gsn: float
+
+
+def seed_starts(levels, seeds: Sequence[Seed]) -> list[tuple[int, Seed]]:
+    """Each level's seed: ``(i, seed)`` for every level ``i`` that some seed is feasible
+    for by its recorded GSN (``gsn <= levels[i]``), the fastest such seed by the order
+    given (``seeds`` fastest first, as a front's designs are); levels without one are
+    left out."""
+    out = []
+    for i, limit in enumerate(levels):
+        within = [s for s in seeds if s.gsn <= limit]
+        if within:
+            out.append((i, within[0]))
+    return out
+
+
+def mark_non_dominated(records: list[dict[str, Any]]) -> None:
+    """``non_dominated``: a verified design that no other verified design is at least as
+    fast and as tolerant of a step down as, and strictly better in one (equal designs
+    are both kept); a design that is not verified is not a candidate (False), so it
+    cannot push a verified one off the front."""
+    for r in records:
+        r["non_dominated"] = False
+    found = [r for r in records if is_verified(r) and r["step_down_tolerance"] is not None]
+    for r in found:
+        s, t = r["speed"], r["step_down_tolerance"]
+        r["non_dominated"] = not any(
+            o["speed"] >= s
+            and o["step_down_tolerance"] >= t
+            and (o["speed"] > s or o["step_down_tolerance"] > t)
+            for o in found
+        )
+
+
+def front_seeds(records: Sequence[Record], variables: Sequence[str], base: dict[str, float]):
+    """A front's verified designs as :class:`Seed` s of a problem over ``variables``,
+    fastest first: each record's values of the variables it has, ``base`` (every Params
+    field of the problem's base design, e.g. the paper's gains) for the others.
+    ``ValueError`` for a front with no verified design or that varies a field the
+    problem does not."""
+    found = sorted(designs(records, verified_only=True), key=lambda r: -r["speed"])
+    if not found:
+        raise ValueError("the seed front has no verified design")
+    own = [k for k in found[0] if k in base]
+    if not own:
+        raise ValueError("the seed front has no design variable columns: not a pareto.csv")
+    extra = [k for k in own if k not in variables]
+    if extra:
+        raise ValueError(f"the seed front varies {extra[0]}, not a variable {tuple(variables)}")
+    return [
+        Seed(
+            theta=np.array([float(r[n]) if n in r else float(base[n]) for n in variables]),
+            z=np.array([float(r[f"z{i}"]) for i in range(6)]),
+            gsn=float(r["gsn_step_down"]),
+        )
+        for r in found
+    ]

@@ -38,7 +38,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from inerjax import gait, rundir
+from inerjax import checkpoint, gait, rundir
 from inerjax.active_set import StepPlan, plan_step
 from inerjax.design import (
     ACCEPTED,
@@ -179,6 +179,55 @@ def reevaluate(problem: DesignProblem, probe: ProbeFn, *design_and_z) -> dict[st
     return out
 
 
+#: |z_fresh - z*| below which a fresh solve found the optimiser's gait.
+SAME_GAIT_TOL = 1e-6
+
+
+def _row_design(row: Iterate) -> dict[str, Any]:
+    out = {"start": row.start, "iteration": row.iteration, **dict(zip(row.variables, row.theta))}
+    keys = ("speed", "floquet_max", "max_compression")
+    return {**out, **{k: getattr(row, k) for k in keys}}
+
+
+def verified_best(
+    problem: DesignProblem,
+    probe: ProbeFn,
+    result: OptimisationResult,
+    reevaluation: dict[str, Any] | None,
+    batch: int,
+    max_checks: int = 64,
+) -> dict[str, Any] | None:
+    """The fastest feasible accepted iterate that is *verified*: solved afresh from the
+    paper's initial state (as ``find_gait`` solves it) it is the same gait (within
+    SAME_GAIT_TOL) and feasible, so a robot started there runs it. The optimiser's best
+    is verified by ``reevaluation``; where it is not, the next fastest distinct feasible
+    iterates are re-solved, ``batch`` a call, until one is (at most ``max_checks``
+    designs in all). Returns the design with ``same_as_best``, ``checked`` and ``found``
+    (None without a best)."""
+    best = result.best
+    if best is None or reevaluation is None:
+        return None
+    if reevaluation["same_gait"] and reevaluation["fresh"]["feasible"]:
+        return {"found": True, "same_as_best": True, "checked": 1, **_row_design(best)}
+    rows, seen = [], {best.theta}
+    for r in sorted((r for r in result.history if r.feasible), key=lambda r: -r.speed):
+        if r.theta not in seen and len(rows) < max_checks - 1:
+            seen.add(r.theta)
+            rows.append(r)
+    checked = 1
+    for i in range(0, len(rows), batch):
+        chunk = rows[i : i + batch]
+        n = len(chunk)
+        pr = probe(np.array([r.theta for r in chunk]), np.zeros((n, 6)), np.ones(n, bool))
+        checked += n
+        ok = feasible(problem, pr.status, pr.values)
+        for m, r in enumerate(chunk):
+            same = pr.status[m] == gait.CONVERGED and np.max(np.abs(pr.z[m] - r.z)) < SAME_GAIT_TOL
+            if same and ok[m]:
+                return {"found": True, "same_as_best": False, "checked": checked, **_row_design(r)}
+    return {"found": False, "same_as_best": False, "checked": checked}
+
+
 # -- the whole run: optimisation, references, run folder --------------------------------
 
 #: A progress callback: called with a dict (``stage``: "optimise", "grid" or
@@ -249,6 +298,8 @@ def _references(problem, probe, result, settings, grid_points, map_points, repor
     if best is not None:
         t = time.perf_counter()
         reevaluation = reevaluate(problem, probe, best.theta, best.z)
+        verified = verified_best(problem, probe, result, reevaluation, batch)
+        reevaluation = {**reevaluation, "verified_best": verified}
         timing["reevaluation"] = time.perf_counter() - t
     if map_axes(problem) is None:  # one variable: no map (result.json's maps_skipped)
         grid_points = map_points = 0
@@ -409,18 +460,27 @@ def run_optimisation(
                 best=best,
             )
 
-    result = optimise(problem, starts, settings, probe=probe, callback=callback)
-    timing = {"optimise": time.perf_counter() - t0}
-    refs = _references(plain, map_probe, result, settings, grid_points, map_points, report, timing)
+    # Every solve is kept in the run folder as it finishes: a rerun resumes (checkpoint).
+    with checkpoint.kept_in(None if folder is None else folder.path) as store:
+        result = optimise(problem, starts, settings, probe=probe, callback=callback)
+        timing = {"optimise": time.perf_counter() - t0}
+        refs = _references(
+            plain, map_probe, result, settings, grid_points, map_points, report, timing
+        )
+        drawn = _compared_gaits(problem, result, folder is not None, timing) if gaits else None
+    resumed = checkpoint.resumed_text(store)
+    if resumed is not None:
+        report("resumed", resumed)
     summary = summarise(result, grid=refs[1], reevaluation=refs[0], branch=refs[2])
     if map_axes(problem) is None and (grid_points or map_points):
         summary["maps_skipped"] = f"a map needs two variables; the problem has {problem.variables}"
     if not draws_paths(problem):
         summary["paths_png"] = "not drawn: it is drawn over (K, B) as the first two variables"
-    drawn = _compared_gaits(problem, result, folder is not None, timing) if gaits else None
     summary.update(gaits_summary(drawn) if drawn is not None else {})
     timing["total"] = time.perf_counter() - t0
     summary["timing_s"] = timing
+    if store is not None:
+        summary["calls"] = {"from_run_folder": store.hits, "computed": store.misses}
     run = OptimisationRun(summary, [], None, result, *refs, drawn)
     written, error = _save(folder, config or {}, run)
     return run._replace(written=written, error=error)

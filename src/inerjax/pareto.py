@@ -21,7 +21,10 @@ sensitivity norm of a step down (``gsn_step_down`` [m/m], smaller is more robust
    starts ``0 .. points-1`` at the fast optimum (the first is on its constraint, the
    others are pulled into theirs by the restoration step) and starts ``points ..
    2 points - 1`` at the robust end (feasible for every level: they climb in speed
-   under their limits). The front is approached from both of its ends.
+   under their limits). The front is approached from both of its ends. ``seeds``
+   (another front's designs, e.g. the K, B front's with the paper's gains for a
+   co-design front: ``inerjax pareto --seed-front``) add one start a level, the
+   fastest seed within its limit, so the level's design is never slower than it.
 4. **The front designs.** Level ``i``'s design is the fastest accepted iterate of the
    whole run (any start) that is feasible for level ``i``'s problem (floquet_max and
    compression within their limits, ``gsn_step_down <= eps_i``): by construction the
@@ -67,12 +70,13 @@ import collections
 import dataclasses
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from inerjax import gait, robustness
+from inerjax.active_set import at_bounds
 from inerjax.design import (
     DesignProblem,
     OptimiserSettings,
@@ -82,7 +86,7 @@ from inerjax.design import (
     gsn_columns,
     model_probe,
 )
-from inerjax.fronts import in_front, is_verified
+from inerjax.fronts import Seed, in_front, is_verified, mark_non_dominated, seed_starts
 from inerjax.gradient_projection import final_result, finished, init, optimise, step
 from inerjax.optimisation_result import Iterate, OptimisationResult
 from inerjax.params import PAPER_VALUES
@@ -206,15 +210,28 @@ def lower_bound(robust: OptimisationResult | None, g_fast: float, lower=None) ->
     return {"g_low": FALLBACK_FRACTION * g_fast, "source": source}
 
 
-def run_levels(problem, levels, ends: list[Iterate], settings, say) -> OptimisationResult:
+def run_levels(
+    problem, levels, ends: list[Iterate], settings, say, seeds: Sequence[Seed] = ()
+) -> OptimisationResult:
     """The problems ``gsn_step_down <= levels[i]`` as the starts of one run, warm from
     the fixed points of ``ends``: ``len(levels)`` starts at each (the fast optimum, then
-    the robust end when there is one)."""
+    the robust end when there is one), then one start a level at its seed
+    (:func:`seed_starts`). A seed feasible for its level is a feasible accepted
+    iterate of the run (its first evaluation), so the level's design is at least as
+    fast (:func:`fastest_within`): a front seeded with another front never falls below
+    it where its seeds verify."""
     n = len(levels)
+    seeded = seed_starts(levels, seeds)
     limits = tuple(float(v) for v in levels) * len(ends)
+    limits += tuple(float(levels[i]) for i, _ in seeded)
     constrained = dataclasses.replace(problem, max_gsn=limits)
-    starts = np.concatenate([np.tile(np.asarray(e.theta), (n, 1)) for e in ends])
-    guesses = np.concatenate([np.tile(e.z, (n, 1)) for e in ends])
+    starts = np.concatenate(
+        [np.tile(np.asarray(e.theta), (n, 1)) for e in ends]
+        + [np.reshape([s.theta for _, s in seeded], (-1, len(problem.variables)))]
+    )
+    guesses = np.concatenate(
+        [np.tile(e.z, (n, 1)) for e in ends] + [np.reshape([s.z for _, s in seeded], (-1, 6))]
+    )
     state = init(constrained, starts, settings, guesses=guesses)
     while not finished(state):
         state = step(state)
@@ -309,6 +326,7 @@ def design_record(problem, limit, row: Iterate | None, end, refined, max_size, m
     out.update({k: None if row is None else getattr(row, k) for k in keys})
     out["stability_slack"] = None if row is None else problem.margin - row.floquet_max
     out["gsn_slack"] = None if row is None else float(limit) - row.gsn_step_down
+    out["at_bounds"] = None if row is None else at_bounds(problem, row.theta)
     checks = check_design(problem, row.theta, row.z, max_size) if row is not None else {}
     out.update({k: checks.get(k) for k in CHECK_KEYS})
     tol = checks.get("step_down_tolerance")
@@ -329,24 +347,6 @@ CHECK_KEYS = (
     "step_down_first_failure",
     "step_down_failure",
 )
-
-
-def mark_non_dominated(records: list[dict[str, Any]]) -> None:
-    """``non_dominated``: a verified design that no other verified design is at least as
-    fast and as tolerant of a step down as, and strictly better in one (equal designs
-    are both kept); a design that is not verified is not a candidate (False), so it
-    cannot push a verified one off the front."""
-    for r in records:
-        r["non_dominated"] = False
-    found = [r for r in records if is_verified(r) and r["step_down_tolerance"] is not None]
-    for r in found:
-        s, t = r["speed"], r["step_down_tolerance"]
-        r["non_dominated"] = not any(
-            o["speed"] >= s
-            and o["step_down_tolerance"] >= t
-            and (o["speed"] > s or o["step_down_tolerance"] > t)
-            for o in found
-        )
 
 
 def reference(problem: DesignProblem, theta, z, max_size: float, checked=()) -> dict[str, Any]:
@@ -399,12 +399,15 @@ def pareto_front(
     max_size: float = 0.1,
     min_step_down: float = robustness.TOLERANCE_KINDS["step_down"][1],
     progress: ProgressFn | None = None,
+    seeds: Sequence[Seed] = (),
 ) -> ParetoFront:
     """The epsilon-constraint front of speed against the GSN of a step down (see the
     module docstring): ``points`` levels, one batched optimiser run of ``settings``
     from both ends. ``problem``'s own ``max_gsn`` and ``min_step_down`` are ignored. A
     design ``passes_step_down`` where its tolerance is at least ``min_step_down``
-    (default: the first 2 mm step). ``ValueError`` where the unconstrained problem has
+    (default: the first 2 mm step). ``seeds`` (:class:`Seed`, fastest first: another
+    front's designs, :func:`front_seeds`) start the constrained run too, one a level
+    (:func:`run_levels`). ``ValueError`` where the unconstrained problem has
     no feasible design; a bad ``points``, ``starts``, ``max_size`` or ``lower`` before any
     work."""
     check_measure(robustness)
@@ -427,13 +430,12 @@ def pareto_front(
     t = time.perf_counter()
     robust_row = robust.best if "design" in low else None
     ends = [fast] if robust_row is None else [fast, robust_row]
-    constrained = run_levels(problem, levels, ends, settings, say)
+    constrained = run_levels(problem, levels, ends, settings, say, seeds)
     timing["constrained"] = time.perf_counter() - t
     t = time.perf_counter()
     checks = (max_size, min_step_down)
-    records, rows = level_records(
-        problem, levels, constrained, ("fast", "robust"), checks, False, say
-    )
+    names = ("fast", "robust")[: len(ends)] + ("seed",)
+    records, rows = level_records(problem, levels, constrained, names, checks, False, say)
     timing["checks"] = time.perf_counter() - t
     t = time.perf_counter()
     records, refinement = refine(problem, fast, records, rows, points, settings, checks, say)
@@ -443,9 +445,8 @@ def pareto_front(
         r["level"] = i
     t = time.perf_counter()
     mark_non_dominated(records)
-    robust_start = next(
-        (r for r in constrained.history if r.start == points and r.iteration == 0), None
-    )
+    firsts = [r for r in constrained.history if r.start == points and r.iteration == 0]
+    robust_start = firsts[0] if robust_row is not None and firsts else None
     refs = references(problem, fast, robust_start, max_size, records)
     timing["checks"] += time.perf_counter() - t
     timing["total"] = time.perf_counter() - t0

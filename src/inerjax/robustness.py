@@ -52,7 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from inerjax import hybrid
+from inerjax import checkpoint, hybrid
 from inerjax.fixed_point import check_names, evaluate, leaves_vector, with_leaves
 from inerjax.floquet import check_method, difference_points
 from inerjax.params import Params, Settings, require_float64, require_one_design
@@ -198,6 +198,7 @@ def _one_design(params: Params, z_star) -> jax.Array:
     return z
 
 
+@checkpoint.memoised("gait_sensitivity")
 def gait_sensitivity(
     params: Params, z_star: jax.Array, settings: Settings = Settings(), *, tol: float = 1e-8
 ) -> GaitSensitivity:
@@ -255,6 +256,7 @@ _gradients_jit = {
 }
 
 
+@checkpoint.memoised("sensitivity_gradients")
 def sensitivity_gradients(
     params: Params,
     z_star: jax.Array,
@@ -344,6 +346,7 @@ _rollouts_jit = jax.jit(_batched_rollouts, static_argnames=("steps", "settings")
 ROLLOUT_BATCH = 8
 
 
+@checkpoint.memoised("rollouts")
 def rollouts(
     params: Params,
     z_star: jax.Array,

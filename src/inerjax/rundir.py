@@ -20,6 +20,7 @@ were written and which were not (:class:`WriteError`).
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import os
@@ -307,19 +308,27 @@ class RunFolder:
 # -- what a run records about itself ----------------------------------------------------------
 
 
-def _package_source() -> dict[str, Any]:
-    """The package's commit (with ``dirty`` when the checkout has edits) where it runs
-    from a git checkout, and always the SHA-256 of its source files, so that a run can be
-    traced to the code that made it even from an installed copy."""
+@functools.cache
+def source_sha256() -> str:
+    """The SHA-256 of the package's source files (their paths and contents)."""
     import hashlib
-    import subprocess
 
     root = Path(__file__).resolve().parent
     h = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
         h.update(path.relative_to(root).as_posix().encode())
         h.update(path.read_bytes())
-    record: dict[str, Any] = {"source_sha256": h.hexdigest()}
+    return h.hexdigest()
+
+
+def _package_source() -> dict[str, Any]:
+    """The package's commit (with ``dirty`` when the checkout has edits) where it runs
+    from a git checkout, and always the SHA-256 of its source files, so that a run can be
+    traced to the code that made it even from an installed copy."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent
+    record: dict[str, Any] = {"source_sha256": source_sha256()}
     try:
         git = ["git", "-C", str(root)]
         commit = subprocess.run(

@@ -11,7 +11,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from inerjax import rundir
+from inerjax import checkpoint, rundir
 from inerjax.params import DESCRIPTIONS, PAPER_VALUES, PARAM_FIELDS, UNITS, Params
 
 EXIT_USAGE = 2
@@ -55,7 +55,8 @@ def guarded(handler: Callable[[argparse.Namespace], int], args: argparse.Namespa
     run folder that cannot be used becomes one stderr line and exit status 2, a failure
     to write status 1, Ctrl-C one line and status 130 (a run folder this run created and
     left empty is removed; a file is only ever renamed into place whole, so what a run
-    finished stays)."""
+    finished stays; where it kept its calls, :mod:`inerjax.checkpoint`, the line says
+    that a rerun resumes)."""
     out = getattr(args, "out", None)
     existed = out is None or Path(out).exists()
     try:
@@ -64,7 +65,9 @@ def guarded(handler: Callable[[argparse.Namespace], int], args: argparse.Namespa
         if not existed:
             with contextlib.suppress(OSError):
                 Path(out).rmdir()  # only if empty
-        print("inerjax: interrupted", file=sys.stderr)
+        kept = out is not None and (Path(out) / checkpoint.CALLS_FOLDER).is_dir()
+        resume = f"; what finished is kept in {out}: rerun the same command to resume"
+        print("inerjax: interrupted" + (resume if kept else ""), file=sys.stderr)
         return EXIT_INTERRUPTED
     except (ValueError, rundir.RunFolderError) as err:
         return fail(str(err))

@@ -175,13 +175,36 @@ def _map_point(bf: dict[str, Any]) -> str:
     return ", ".join(f"{n} = {bf[n]:g}" for n in names)
 
 
+def _print_verified(summary: dict[str, Any]) -> bool:
+    """The headline where the optimiser's best is not verified (the paper's initial
+    state does not run into it): the best verified design, or that none was found.
+    Whether the best is verified (then nothing is printed)."""
+    vb = (summary.get("reevaluation") or {}).get("verified_best")
+    if vb is None or vb["same_as_best"]:
+        return True
+    if vb["found"]:
+        print(
+            f"optimise: best verified design {_design_text(vb, summary['problem']['variables'])}: "
+            f"speed {vb['speed']:.5f} m/s, floquet_max {vb['floquet_max']:.6f} (start "
+            f"{vb['start']}, iteration {vb['iteration']}; re-solved from the paper's initial "
+            "state it is the same gait)"
+        )
+    else:
+        print(
+            f"optimise: no verified design: none of the {vb['checked']} fastest feasible "
+            "designs is the gait a robot started in the paper's initial state runs into"
+        )
+    return False
+
+
 def _print_optimise(summary: dict[str, Any], written: list[str], out: Path) -> None:
     if not summary["found"]:
         print("optimise: no feasible design found (see history.csv for why each start failed)")
     else:
         b, c = summary["best"], summary["constraints"]
+        label = "best design" if _print_verified(summary) else "faster, not verified:"
         print(
-            f"optimise: best design {_design_text(b, summary['problem']['variables'])}: "
+            f"optimise: {label} {_design_text(b, summary['problem']['variables'])}: "
             f"speed {b['speed']:.5f} m/s, step length "
             f"{b['step_length']:.4f} m, step time {b['step_time']:.4f} s"
         )
@@ -192,6 +215,9 @@ def _print_optimise(summary: dict[str, Any], written: list[str], out: Path) -> N
         )
         kkt = summary["kkt"]
         print(f"  relative projected gradient {kkt['relative_projected_gradient']:.1e}")
+        stopped = summary["iterations"]["per_start"][b["start"]]["status"]
+        if stopped != "converged":
+            print(f"  its start {b['start']}: {stopped}, so not a converged optimum")
         re = summary.get("reevaluation")
         if re is not None:
             f = re["fresh"]

@@ -6,12 +6,13 @@ import argparse
 import sys
 from typing import Any
 
-from inerjax import budget, robustness, rundir
+from inerjax import budget, checkpoint, fronts, robustness, rundir
 from inerjax import pareto as front_module
 from inerjax.cli import common
 from inerjax.cli import problem as problem_options
 from inerjax.design import OptimiserSettings
 from inerjax.fronts import is_verified
+from inerjax.params import PARAM_FIELDS
 
 RUN_FILES = ("config.json", "pareto.csv", "pareto.png")
 
@@ -74,9 +75,36 @@ def add_parser(subparsers) -> None:
         metavar="M",
         help="largest step down [m] of each design's tolerance test, 2 mm grid (default: 0.1)",
     )
+    parser.add_argument(
+        "--seed-front",
+        default=None,
+        metavar="CSV",
+        help="another front's pareto.csv (e.g. docs/robust/kb/pareto.csv) whose verified "
+        "designs also start the levels, the fastest within each level's limit, the other "
+        "variables at their base values (the paper's gains): no level is slower than its "
+        "seed (default: none)",
+    )
     problem_options.add_reachable_option(parser, default=True)
     common.add_param_options(parser)
     parser.set_defaults(handler=run)
+
+
+def _seeds(path: str | None, problem) -> list:
+    """The --seed-front designs as seeds of ``problem`` (each checked inside its box)."""
+    if path is None:
+        return []
+    try:
+        records = fronts.read_front(path)
+    except (OSError, KeyError, ValueError) as err:
+        raise ValueError(f"--seed-front {path} cannot be read as a pareto.csv: {err}") from None
+    base = {f: float(getattr(problem.base, f)) for f in PARAM_FIELDS}
+    try:
+        seeds = fronts.front_seeds(records, problem.variables, base)
+        for i, seed in enumerate(seeds):
+            problem.check_inside(seed.theta, f"--seed-front design {i}")
+    except (ValueError, KeyError) as err:
+        raise ValueError(f"--seed-front {path}: {err}") from None
+    return seeds
 
 
 def _progress(line: str) -> None:
@@ -94,9 +122,32 @@ def _stage(run: rundir.RunFolder, args, front) -> None:
     )
 
 
-def _print(front, summary: dict[str, Any]) -> None:
+def _print_headline(front) -> bool:
+    """The first line: the fastest verified front design (re-solved from the paper's
+    initial state to the same gait, and surviving the first step down), or that there
+    is none. Whether the fast optimum is that design."""
+    verified = [r for r in front.records if is_verified(r)]
+    if not verified:
+        print(
+            "pareto: no verified design: none re-solves to its gait from the paper's "
+            "initial state and survives the first step down"
+        )
+        return False
+    r = max(verified, key=lambda r: r["speed"])
+    values = ", ".join(f"{n} = {r[n]:g}" for n in front.problem.variables)
+    tol = r["step_down_tolerance"]
     print(
-        f"pareto: fast optimum {front.fast.speed:.5f} m/s, GSN {front.fast_gsn:.4f}; "
+        f"pareto: fastest verified design {r['speed']:.5f} m/s (level {r['level']}), GSN "
+        f"{r['gsn_step_down']:.4f}, step-down tolerance "
+        f"{'n/a' if tol is None else f'{tol:.3f} m'}, at {values}"
+    )
+    return r["speed"] == front.fast.speed
+
+
+def _print(front, summary: dict[str, Any]) -> None:
+    fast = "fast optimum" if _print_headline(front) else "fast optimum (not verified)"
+    print(
+        f"pareto: {fast} {front.fast.speed:.5f} m/s, GSN {front.fast_gsn:.4f}; "
         f"{summary['found']} of {len(front.records)} levels found, "
         f"{summary['same_gait']} re-solve to the same gait from the paper's initial state, "
         f"{summary['passes_step_down']} pass the step-down test; "
@@ -136,22 +187,31 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(
             f"--step-down-max must be in [0.002, {top:g}] m, got {args.step_down_max:g}"
         )
-    estimate = budget.pareto_estimate(args.points, args.starts, args.steps, args.step_down_max)
+    estimate = budget.pareto_estimate(
+        args.points, args.starts, args.steps, args.step_down_max, args.seed_front is not None
+    )
     budget.check("pareto", estimate, args.force, quiet=True)
     problem = problem_options.design_problem(args)
     with problem_options.named_options():  # the start, as optimise refuses it
         problem.check_inside(problem.base_theta())
     budget.check("pareto", estimate, args.force)
+    seeds = _seeds(args.seed_front, problem)
     folder = common.run_folder(args, RUN_FILES)  # checked before computing
-    front = front_module.pareto_front(
-        problem,
-        points=args.points,
-        robustness=args.robustness,
-        starts=args.starts,
-        settings=OptimiserSettings(steps=args.steps, reachable=args.reachable),
-        max_size=args.step_down_max,
-        progress=_progress,
-    )
+    # Every solve and check is kept in the run folder as it finishes: a rerun resumes.
+    with checkpoint.kept_in(None if folder is None else folder.path) as store:
+        front = front_module.pareto_front(
+            problem,
+            points=args.points,
+            robustness=args.robustness,
+            starts=args.starts,
+            settings=OptimiserSettings(steps=args.steps, reachable=args.reachable),
+            max_size=args.step_down_max,
+            progress=_progress,
+            seeds=seeds,
+        )
+    resumed = checkpoint.resumed_text(store)
+    if resumed is not None:
+        _progress(resumed)
     summary = front_module.summary(front)
     written, error = common.save_run(folder, lambda run: _stage(run, args, front), RUN_FILES)
     if args.json:

@@ -10,7 +10,7 @@ import sys
 import time
 from typing import Any
 
-from inerjax import budget, plots, rundir
+from inerjax import budget, rundir
 from inerjax.cli import common
 from inerjax.hybrid import OK
 from inerjax.params import PARAM_FIELDS, UNITS, Params, Settings
@@ -74,6 +74,8 @@ _SIMULATE_FIGURES = ("trajectory.png", "speed.png", "animation.gif")
 def _simulate_figures(run: rundir.RunFolder, traj, params, rows, completed: int, n: int):
     """Stage trajectory.png, speed.png and animation.gif: ``traj``, the time histories of
     the last completed steps, and the speed of every completed step."""
+    from inerjax import plots  # matplotlib only when figures are drawn
+
     shown = int(traj.t.shape[0])
     first = completed - shown
     span = f"step {first + 1}" if shown == 1 else f"steps {first + 1}-{completed}"

@@ -10,7 +10,7 @@ from typing import Any
 
 import jax
 
-from inerjax import budget, plots, rundir, sweep
+from inerjax import budget, rundir, sweep
 from inerjax.cli import common
 from inerjax.params import PAPER_VALUES, PARAM_FIELDS
 
@@ -158,6 +158,8 @@ def _sweep_figure_names(result) -> list[str]:
 
 
 def _sweep_figures(run: rundir.RunFolder, result) -> None:
+    from inerjax import plots  # matplotlib only when figures are drawn
+
     for quantity in ("speed", "step_length", "step_time"):
         run.write_with(
             f"{quantity}.png", lambda p, q=quantity: plots.plot_sweep_quantity(result, q, p)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from inerjax import budget, plots, rundir
+from inerjax import budget, rundir
 from inerjax import translational as tr
 from inerjax.cli import common
 
@@ -91,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
     }
 
     def stage(run: rundir.RunFolder) -> None:
+        from inerjax import plots  # matplotlib only when figures are drawn
+
         run.write_with("fig5.png", lambda p: plots.plot_translational_conditions(analysis, p))
         run.write_with("fig6.png", lambda p: plots.plot_translational_sweep(analysis, p))
         run.json("config.json", common.run_config(args, command="translational"))
