@@ -162,6 +162,13 @@ def test_a_front_seeds_each_level_with_its_fastest_design_within_the_limit():
     assert assigned[0][1] is seeds[0]
     within = [s for s in seeds if s.gsn <= gsn[1]]
     assert assigned[1][1] is within[0]
+    # The levels get one at each seed's own GSN inside their span (none twice).
+    span = [gsn[1], gsn[-1]]
+    merged = fronts.seeded_levels(span, seeds)
+    assert list(merged) == sorted(
+        {*span, *(g for g in gsn if span[1] <= g <= span[0])}, reverse=True
+    )
+    assert len(merged) == len(gsn) - 1  # the fastest seed lies above the span
     # A front over a variable the problem does not vary is refused, naming it.
     with pytest.raises(ValueError, match="varies B"):
         fronts.front_seeds(records, ("K",), base)

@@ -405,6 +405,10 @@ def test_estimates_and_limits():
     # measurement the costs come from; the estimate is within a factor of two of it.
     front = budget.pareto_estimate(10, 4, 40, 0.1)
     assert 1000 < front.seconds < 4000 and "13 step-down checks of 51 sizes" in front.what
+    # Seeded with a front of 10 designs: a level more a seed, each with one more start.
+    seeded = budget.pareto_estimate(10, 4, 40, 0.1, seeds=10)
+    assert seeded.what == "20 levels (58 starts x 41 calls, 23 step-down checks of 51 sizes)"
+    assert seeded.seconds > front.seconds
 
 
 @pytest.mark.parametrize(

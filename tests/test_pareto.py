@@ -275,6 +275,26 @@ def test_cli_writes_its_files(front_run):
     # The files are the computed front's, to every digit.
     assert [r["speed"] for r in rows] == [r["speed"] for r in front.records]
     assert [r["at_bounds"] for r in rows] == [r["at_bounds"] for r in front.records]
+    # history.csv: every design of every run, in order, with its run and its GSN limit.
+    history = fronts.read_front(out / "history.csv")
+    runs = {"unconstrained": front.unconstrained, "robust_end": front.robust}
+    runs.update(constrained=front.constrained, refinement=front.refinement)
+    expected = [
+        (name, r.start, r.iteration, repr(r.speed), r.accepted)
+        for name, result in runs.items()
+        if result is not None
+        for r in result.history
+    ]
+    assert [
+        (h["run"], h["start"], h["iteration"], repr(h["speed"]), h["accepted"]) for h in history
+    ] == expected
+    limits = front.constrained.problem.max_gsn
+    assert all(h["max_gsn"] == limits[h["start"]] for h in history if h["run"] == "constrained")
+    assert all(
+        h["max_gsn"] is None
+        for h in history
+        if h["run"] != "constrained" and h["run"] != "refinement"
+    )
     assert summary["fast_gsn"] == front.fast_gsn
 
 

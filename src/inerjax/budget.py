@@ -311,17 +311,19 @@ def optimise_estimate(
 
 
 def pareto_estimate(
-    points: int, starts: int, steps: int, max_size: float, seeded: bool = False
+    points: int, starts: int, steps: int, max_size: float, seeds: int = 0
 ) -> Estimate:
     """``inerjax pareto``: the two ends' runs (``starts`` designs each) and the
-    ``points`` levels (``2 points`` starts, ``3 points`` with a seed front), each start
-    up to ``steps + 1`` calls, then the step-down check of every level's design and of
-    the three references. A refinement of the verified span can add up to ``2 points``
-    starts more, and starts that converge early take fewer calls: about, not a bound."""
-    n_starts = 2 * starts + (3 if seeded else 2) * points
+    ``points`` levels, one more a seed (``seeds``: a seed front's designs), at two
+    starts a level and one more a seeded level, each start up to ``steps + 1`` calls,
+    then the step-down check of every level's design and of the three references. A
+    refinement of the verified span can add up to ``2 points`` starts more, and starts
+    that converge early take fewer calls: about, not a bound."""
+    levels = points + seeds
+    n_starts = 2 * starts + 2 * levels + min(seeds, levels)
     evaluations = float(n_starts) * (float(steps) + 1.0)
     sizes = step_down_sizes(max_size)
-    checks = float(points) + 3.0
+    checks = float(levels) + 3.0
     seconds = evaluations * PARETO_EVALUATION_S + checks * sizes * STEP_DOWN_SIZE_S
     memory = (
         PROCESS_BYTES["optimise"]
@@ -329,8 +331,8 @@ def pareto_estimate(
         + evaluations * OPTIMISE_HISTORY_ROW_BYTES
     )
     what = (
-        f"{points:,} levels ({n_starts:,} starts x {steps + 1:,} calls, "
-        f"{points + 3:,} step-down checks of {sizes:,.0f} sizes)"
+        f"{levels:,} levels ({n_starts:,} starts x {steps + 1:,} calls, "
+        f"{levels + 3:,} step-down checks of {sizes:,.0f} sizes)"
     )
     return Estimate(what, seconds, memory)
 

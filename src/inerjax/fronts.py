@@ -124,6 +124,20 @@ class Seed(NamedTuple):
     gsn: float
 
 
+def seeded_levels(levels, seeds: Sequence[Seed]) -> np.ndarray:
+    """``levels`` (decreasing) with the GSN of every seed inside their span added (a
+    value within 1e-9 relative of a level is that level): the front then has a level
+    at each seed's own GSN, so at equal GSN it is at least as fast as the seed front."""
+    levels = np.asarray(levels, float)
+    extra = [
+        s.gsn
+        for s in seeds
+        if levels[-1] <= s.gsn <= levels[0]
+        and not np.any(np.isclose(s.gsn, levels, rtol=1e-9, atol=0.0))
+    ]
+    return np.array(sorted({*levels.tolist(), *extra}, reverse=True))
+
+
 def seed_starts(levels, seeds: Sequence[Seed]) -> list[tuple[int, Seed]]:
     """Each level's seed: ``(i, seed)`` for every level ``i`` that some seed is feasible
     for by its recorded GSN (``gsn <= levels[i]``), the fastest such seed by the order

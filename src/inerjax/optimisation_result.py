@@ -8,6 +8,7 @@ their units :func:`history_units`), :func:`active_constraints` and :func:`summar
 
 from __future__ import annotations
 
+import collections
 import math
 from typing import Any, NamedTuple
 
@@ -462,3 +463,8 @@ def row_plan(problem: DesignProblem, settings: OptimiserSettings, row: Iterate) 
         values.append(row.gsn_step_down)
     x = problem.to_box(np.asarray(row.theta))
     return plan_step(problem, settings, x, np.array(values), np.array(row.gradients), np.array(g))
+
+
+def start_status(result: OptimisationResult) -> dict[str, int]:
+    """How many starts of a run ended how ("converged", "steps exhausted", ...)."""
+    return dict(collections.Counter(s.status for s in result.per_start))

@@ -66,7 +66,6 @@ tolerance): ``non_dominated`` in the records, and :attr:`ParetoFront.front`.
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import math
 import time
@@ -75,7 +74,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from inerjax import gait, robustness
+from inerjax import fronts, gait, robustness
 from inerjax.active_set import at_bounds
 from inerjax.design import (
     DesignProblem,
@@ -86,9 +85,9 @@ from inerjax.design import (
     gsn_columns,
     model_probe,
 )
-from inerjax.fronts import Seed, in_front, is_verified, mark_non_dominated, seed_starts
+from inerjax.fronts import Seed, in_front, is_verified
 from inerjax.gradient_projection import final_result, finished, init, optimise, step
-from inerjax.optimisation_result import Iterate, OptimisationResult
+from inerjax.optimisation_result import Iterate, OptimisationResult, start_status
 from inerjax.params import PAPER_VALUES
 
 #: The robustness measures a front is drawn against.
@@ -221,7 +220,7 @@ def run_levels(
     fast (:func:`fastest_within`): a front seeded with another front never falls below
     it where its seeds verify."""
     n = len(levels)
-    seeded = seed_starts(levels, seeds)
+    seeded = fronts.seed_starts(levels, seeds)
     limits = tuple(float(v) for v in levels) * len(ends)
     limits += tuple(float(levels[i]) for i, _ in seeded)
     constrained = dataclasses.replace(problem, max_gsn=limits)
@@ -423,7 +422,7 @@ def pareto_front(
     robust = run_robust_end(problem, starts, settings, say) if lower is None else None
     timing["robust_end"] = time.perf_counter() - t
     low = lower_bound(robust, g_fast, lower)
-    levels = gsn_levels(g_fast, low["g_low"], points)
+    levels = fronts.seeded_levels(gsn_levels(g_fast, low["g_low"], points), seeds)
     say(
         f"fast optimum {fast.speed:.5f} m/s, GSN {g_fast:.4f}; levels {g_fast:.4f} .. {levels[-1]:.4f}"
     )
@@ -444,7 +443,7 @@ def pareto_front(
     for i, r in enumerate(records):
         r["level"] = i
     t = time.perf_counter()
-    mark_non_dominated(records)
+    fronts.mark_non_dominated(records)
     firsts = [r for r in constrained.history if r.start == points and r.iteration == 0]
     robust_start = firsts[0] if robust_row is not None and firsts else None
     refs = references(problem, fast, robust_start, max_size, records)
@@ -507,13 +506,12 @@ def summary(front: ParetoFront) -> dict[str, Any]:
         "verified": sum(is_verified(r) for r in found),
         "refined_levels": sum(bool(r["refined"]) for r in front.records),
         "front": len(front.front),
+        "distinct_front_designs": len(
+            {tuple(r[n] for n in front.problem.variables) for r in front.front}
+        ),
+        "seeded_levels": sum(r["source_end"] == "seed" for r in found),
         "non_dominated": sum(bool(r["non_dominated"]) for r in found),
         "references": front.references,
         "start_status": {name: start_status(run) for name, run in runs.items()},
         "timing_s": front.timing,
     }
-
-
-def start_status(result: OptimisationResult) -> dict[str, int]:
-    """How many starts of a run ended how ("converged", "steps exhausted", ...)."""
-    return dict(collections.Counter(s.status for s in result.per_start))

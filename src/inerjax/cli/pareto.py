@@ -12,9 +12,10 @@ from inerjax.cli import common
 from inerjax.cli import problem as problem_options
 from inerjax.design import OptimiserSettings
 from inerjax.fronts import is_verified
+from inerjax.optimisation_result import history_records
 from inerjax.params import PARAM_FIELDS
 
-RUN_FILES = ("config.json", "pareto.csv", "pareto.png")
+RUN_FILES = ("config.json", "pareto.csv", "history.csv", "pareto.png")
 
 
 def add_parser(subparsers) -> None:
@@ -38,8 +39,10 @@ def add_parser(subparsers) -> None:
             "batched run. --robustness step-down reports the verified designs not "
             "dominated in (speed, step-down tolerance); the optimiser still constrains "
             "the GSN, its smooth surrogate. Writes config.json, pareto.csv (one row a "
-            "level) and pareto.png; progress lines on stderr. A job estimated over 24 h "
-            "or the machine's memory is refused (--force runs it)."
+            "level), history.csv (every design each run evaluated, with why a trial was "
+            "rejected) and pareto.png; progress lines on stderr. Every computation is kept "
+            "in DIR/state as it finishes: the same command rerun in DIR resumes. A job "
+            "estimated over 24 h or the machine's memory is refused (--force runs it)."
         ),
     )
     common.add_output_options(parser, "runs/pareto")
@@ -111,11 +114,33 @@ def _progress(line: str) -> None:
     print(f"pareto: {line}", file=sys.stderr, flush=True)
 
 
+def history_rows(front) -> list[dict[str, Any]]:
+    """history.csv: every evaluated design of the front's runs, with the run's name
+    (``unconstrained``; ``robust_end``, whose ``speed`` column is minus the GSN;
+    ``constrained``; ``refinement``) and the start's GSN limit (empty where none)
+    first, then optimise's history.csv columns; every row has every column."""
+    runs = (
+        ("unconstrained", front.unconstrained),
+        ("robust_end", front.robust),
+        ("constrained", front.constrained),
+        ("refinement", front.refinement),
+    )
+    rows = []
+    for name, result in runs:
+        limits = None if result is None else result.problem.max_gsn
+        for rec in [] if result is None else history_records(result):
+            limit = limits[rec["start"]] if isinstance(limits, tuple) else limits
+            rows.append({"run": name, "max_gsn": limit, **rec})
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    return [{k: r.get(k) for k in keys} for r in rows]
+
+
 def _stage(run: rundir.RunFolder, args, front) -> None:
     from inerjax import plots  # matplotlib only when figures are drawn
 
     run.json("config.json", common.run_config(args, summary=front_module.summary(front)))
     run.csv("pareto.csv", *rundir.records_table(front.records))
+    run.csv("history.csv", *rundir.records_table(history_rows(front)))
     run.write_with(
         "pareto.png",
         lambda p: plots.plot_pareto_front(front.records, p, front.robustness, front.references),
@@ -146,17 +171,17 @@ def _print_headline(front) -> bool:
 
 def _print(front, summary: dict[str, Any]) -> None:
     fast = "fast optimum" if _print_headline(front) else "fast optimum (not verified)"
+    distinct = f"{summary['distinct_front_designs']} distinct"
+    if summary["seeded_levels"]:
+        distinct += f", {summary['seeded_levels']} found from a seed start"
+    refined = summary["refined_levels"]
     print(
         f"pareto: {fast} {front.fast.speed:.5f} m/s, GSN {front.fast_gsn:.4f}; "
         f"{summary['found']} of {len(front.records)} levels found, "
         f"{summary['same_gait']} re-solve to the same gait from the paper's initial state, "
         f"{summary['passes_step_down']} pass the step-down test; "
-        f"front: {summary['front']} verified designs"
-        + (
-            f" ({summary['refined_levels']} levels from refining the verified span)"
-            if summary["refined_levels"]
-            else ""
-        )
+        f"front: {summary['front']} verified designs ({distinct})"
+        + (f" ({refined} levels from refining the verified span)" if refined else "")
     )
     end = front.references.get("robust_end")
     if end is not None:
@@ -187,15 +212,17 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(
             f"--step-down-max must be in [0.002, {top:g}] m, got {args.step_down_max:g}"
         )
-    estimate = budget.pareto_estimate(
-        args.points, args.starts, args.steps, args.step_down_max, args.seed_front is not None
-    )
+    estimate = budget.pareto_estimate(args.points, args.starts, args.steps, args.step_down_max)
     budget.check("pareto", estimate, args.force, quiet=True)
     problem = problem_options.design_problem(args)
     with problem_options.named_options():  # the start, as optimise refuses it
         problem.check_inside(problem.base_theta())
-    budget.check("pareto", estimate, args.force)
     seeds = _seeds(args.seed_front, problem)
+    if seeds:  # up to a level a seed, each with one more start
+        estimate = budget.pareto_estimate(
+            args.points, args.starts, args.steps, args.step_down_max, len(seeds)
+        )
+    budget.check("pareto", estimate, args.force)
     folder = common.run_folder(args, RUN_FILES)  # checked before computing
     # Every solve and check is kept in the run folder as it finishes: a rerun resumes.
     with checkpoint.kept_in(None if folder is None else folder.path) as store:
