@@ -104,7 +104,7 @@ def test_read_front_gives_the_records_back(tmp_path):
     assert back == OTHER
 
 
-@pytest.mark.parametrize("name", ["kb", "coupled"])
+@pytest.mark.parametrize("name", ["kb", "coupled", "coupled_seeded"])
 def test_stored_front_is_verified_and_agrees_with_its_summary(name):
     """The fronts stored in docs/robust (the README's and the notebook's): the summary
     in config.json counts what pareto.csv holds, the levels decrease, a refined level
@@ -184,3 +184,25 @@ def test_at_bounds_names_the_box_bounds_a_design_is_on():
     assert at_bounds(problem, [1611.06, 0.006]) == "B:upper"
     assert at_bounds(problem, [1400.0, 0.0]) == "K:lower B:lower"
     assert at_bounds(problem, [1500.0, 0.003]) == "none"
+
+
+def test_the_seeded_co_design_front_dominates_the_k_b_front():
+    """docs/robust/coupled_seeded (``inerjax pareto --vars K B KP1 KD1 KP2 KD2 --points 2
+    --seed-front docs/robust/kb/pareto.csv``): at every verified K, B front design's GSN
+    it has a verified design at most as sensitive and no slower (1e-4 m/s), one level at
+    each of their GSN values."""
+    import json
+    from pathlib import Path
+
+    robust = Path(__file__).resolve().parents[1] / "docs" / "robust"
+    kb = fronts.designs(fronts.read_front(robust / "kb" / "pareto.csv"), verified_only=True)
+    seeded = fronts.read_front(robust / "coupled_seeded" / "pareto.csv")
+    config = json.loads((robust / "coupled_seeded" / "config.json").read_text())
+    assert config["seed_front"].endswith("docs/robust/kb/pareto.csv")
+    assert config["summary"]["seeded_levels"] >= 1
+    levels = [r["max_gsn"] for r in seeded]
+    verified = fronts.designs(seeded, verified_only=True)
+    for d in kb:
+        assert any(np.isclose(d["gsn_step_down"], v, rtol=1e-9) for v in levels)
+        within = [r for r in verified if r["gsn_step_down"] <= d["gsn_step_down"] + 1e-9]
+        assert max(r["speed"] for r in within) >= d["speed"] - 1e-4

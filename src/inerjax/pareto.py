@@ -444,7 +444,8 @@ def pareto_front(
         r["level"] = i
     t = time.perf_counter()
     fronts.mark_non_dominated(records)
-    firsts = [r for r in constrained.history if r.start == points and r.iteration == 0]
+    # the robust end's first start: after one start a level at the fast optimum
+    firsts = [r for r in constrained.history if r.start == len(rows) and r.iteration == 0]
     robust_start = firsts[0] if robust_row is not None and firsts else None
     refs = references(problem, fast, robust_start, max_size, records)
     timing["checks"] += time.perf_counter() - t

@@ -147,17 +147,17 @@ def _stage(run: rundir.RunFolder, args, front) -> None:
     )
 
 
-def _print_headline(front) -> bool:
+def _print_headline(front) -> None:
     """The first line: the fastest verified front design (re-solved from the paper's
     initial state to the same gait, and surviving the first step down), or that there
-    is none. Whether the fast optimum is that design."""
+    is none."""
     verified = [r for r in front.records if is_verified(r)]
     if not verified:
         print(
             "pareto: no verified design: none re-solves to its gait from the paper's "
             "initial state and survives the first step down"
         )
-        return False
+        return
     r = max(verified, key=lambda r: r["speed"])
     values = ", ".join(f"{n} = {r[n]:g}" for n in front.problem.variables)
     tol = r["step_down_tolerance"]
@@ -166,11 +166,22 @@ def _print_headline(front) -> bool:
         f"{r['gsn_step_down']:.4f}, step-down tolerance "
         f"{'n/a' if tol is None else f'{tol:.3f} m'}, at {values}"
     )
-    return r["speed"] == front.fast.speed
+
+
+def _fast_label(front) -> str:
+    """The unconstrained run's best, and whether it is a verified front design."""
+    names = front.problem.variables
+    same = [
+        r for r in front.records if r["found"] and [r[n] for n in names] == list(front.fast.theta)
+    ]
+    if not same:
+        return "fast optimum (the unconstrained run's best; levels found faster designs)"
+    return "fast optimum" if any(is_verified(r) for r in same) else "fast optimum (not verified)"
 
 
 def _print(front, summary: dict[str, Any]) -> None:
-    fast = "fast optimum" if _print_headline(front) else "fast optimum (not verified)"
+    _print_headline(front)
+    fast = _fast_label(front)
     distinct = f"{summary['distinct_front_designs']} distinct"
     if summary["seeded_levels"]:
         distinct += f", {summary['seeded_levels']} found from a seed start"
