@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from inerjax import gait, hybrid, plots
+from inerjax import checkpoint, gait, hybrid, plots
 from inerjax import optimise as opt
 from inerjax.cli import main
 from inerjax.params import PARAM_FIELDS, Params
@@ -189,7 +189,8 @@ def test_optimise_draws_the_optimum_gait_and_the_paper_design(optimise_run):
     folder, printed, summary = optimise_run
     files = {p.name for p in folder.iterdir()}
     expected = {"config.json", "result.json", "history.csv", *opt.FIGURES, *opt.GAIT_FIGURES}
-    assert files == expected
+    assert files == expected | {"state"}  # state/: the kept calls a rerun resumes from
+    assert any((folder / checkpoint.CALLS_FOLDER).glob("solve-*.pkl"))
     for name in ("gait_trajectory.png", "gait_floquet.png", "gait_comparison.png"):
         assert _png(folder / name)[0] == "PNG", name
     fmt, size, frames, _ = _gif(folder / "gait_animation.gif")
