@@ -161,6 +161,13 @@ def test_a_best_that_is_not_reached_is_not_the_headline(capsys):
     assert lines[1].startswith("optimise: faster, not verified: K = ")
     assert f"speed {best.speed:.5f} m/s" in lines[1]
     assert any("same gait: False" in line for line in lines)
+    # In the gait table the faster design's row is not labelled the optimum.
+    gait_row = {"K": best.K, "B": best.B, "speed": best.speed, "step_length": 0.5}
+    gait_row.update(step_time=0.4, floquet_max=best.floquet_max, status="converged")
+    _print_optimise({**run.summary, "paper_design": gait_row, "optimum_gait": gait_row}, [], None)
+    rows = capsys.readouterr().out.splitlines()
+    assert any(r.startswith("  not verified ") for r in rows)
+    assert not any(r.startswith("  optimum ") for r in rows)
 
 
 def _state_arrays(state):

@@ -147,7 +147,9 @@ def _print_gaits(summary: dict[str, Any]) -> None:
         return
     rows = [("paper design", paper)]
     if summary.get("optimum_gait") is not None:
-        rows.append(("optimum", summary["optimum_gait"]))
+        vb = (summary.get("reevaluation") or {}).get("verified_best")
+        verified = vb is None or vb["same_as_best"]
+        rows.append(("optimum" if verified else "not verified", summary["optimum_gait"]))
     print(
         f"  {'gait':<14}{'K [N/m]':>9}  {'B [g]':>6}  {'speed [m/s]':>11}  "
         f"{'step length [m]':>15}  {'step time [s]':>13}  {'floquet_max':>11}"
