@@ -322,7 +322,7 @@ def test_a_front_killed_two_thirds_through_resumes_to_the_same_file(front_run, t
     assert f"({total - left} computed now)" in err
     assert (out / "pareto.csv").read_bytes() == (front_run[0] / "pareto.csv").read_bytes()
     assert main([*FRONT_ARGS, "--out", str(out)]) == 0
-    assert f"({0} computed now)" in capsys.readouterr().err
+    assert "(0 computed now)" in capsys.readouterr().err
     assert (out / "pareto.csv").read_bytes() == (front_run[0] / "pareto.csv").read_bytes()
 
 

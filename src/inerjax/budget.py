@@ -320,7 +320,7 @@ def pareto_estimate(
     refinement of the verified span can add up to ``2 points`` starts more, and starts
     that converge early take fewer calls: about, not a bound."""
     levels = points + seeds
-    n_starts = 2 * starts + 2 * levels + min(seeds, levels)
+    n_starts = 2 * starts + 2 * levels + seeds
     evaluations = float(n_starts) * (float(steps) + 1.0)
     sizes = step_down_sizes(max_size)
     checks = float(levels) + 3.0

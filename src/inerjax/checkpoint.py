@@ -145,9 +145,7 @@ class Store:
         """``(True, result)`` if ``path`` holds a result that can be read back."""
         try:
             return True, _Loader(io.BytesIO(path.read_bytes())).load()
-        except FileNotFoundError:
-            return False, None
-        except Exception:  # a torn or foreign file is computed again
+        except Exception:  # missing, torn or foreign: computed again
             return False, None
 
     def call(self, name: str, fn: Callable, args: tuple, kwargs: dict[str, Any]) -> Any:

@@ -28,6 +28,10 @@ from inerjax.design import (
 from inerjax.design_maps import GridResult
 from inerjax.params import UNITS
 
+#: |z_fresh - z*| below which a fresh solve from the paper's initial state found the
+#: optimiser's gait (the re-evaluation of an optimum, a front design's re-solve).
+SAME_GAIT_TOL = 1e-6
+
 #: The short names of OBJECTIVE_OUTPUTS in the gradient columns (``dspeed_dK``,
 #: ``dfloquet_dB``, ``dcompression_dKP1``, ...).
 GRADIENT_LABELS = ("speed", "floquet", "compression")

@@ -79,6 +79,7 @@ from inerjax.gradient_projection import (
     step,
 )
 from inerjax.optimisation_result import (
+    SAME_GAIT_TOL,
     Iterate,
     OptimisationResult,
     StartResult,
@@ -175,12 +176,10 @@ def reevaluate(problem: DesignProblem, probe: ProbeFn, *design_and_z) -> dict[st
         }
     fresh, warm = out["fresh"], out["warm"]
     same = fresh["z"] is not None and warm["z"] is not None
-    out["same_gait"] = bool(same and np.max(np.abs(np.subtract(fresh["z"], warm["z"]))) < 1e-6)
+    out["same_gait"] = bool(
+        same and np.max(np.abs(np.subtract(fresh["z"], warm["z"]))) < SAME_GAIT_TOL
+    )
     return out
-
-
-#: |z_fresh - z*| below which a fresh solve found the optimiser's gait.
-SAME_GAIT_TOL = 1e-6
 
 
 def _row_design(row: Iterate) -> dict[str, Any]:

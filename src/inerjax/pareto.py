@@ -87,7 +87,7 @@ from inerjax.design import (
 )
 from inerjax.fronts import Seed, in_front, is_verified
 from inerjax.gradient_projection import final_result, finished, init, optimise, step
-from inerjax.optimisation_result import Iterate, OptimisationResult, start_status
+from inerjax.optimisation_result import SAME_GAIT_TOL, Iterate, OptimisationResult, start_status
 from inerjax.params import PAPER_VALUES
 
 #: The robustness measures a front is drawn against.
@@ -99,8 +99,6 @@ FALLBACK_FRACTION = 0.6
 #: The front's optimiser settings: every trial solved from the paper's initial state.
 PARETO_SETTINGS = OptimiserSettings(reachable=True)
 
-#: |z_fresh - z*| below which the fresh re-solve found the same gait.
-SAME_GAIT_TOL = 1e-6
 
 #: A progress callback: one readable line.
 ProgressFn = Callable[[str], None]

@@ -147,9 +147,8 @@ def _print_gaits(summary: dict[str, Any]) -> None:
         return
     rows = [("paper design", paper)]
     if summary.get("optimum_gait") is not None:
-        vb = (summary.get("reevaluation") or {}).get("verified_best")
-        verified = vb is None or vb["same_as_best"]
-        rows.append(("optimum" if verified else "not verified", summary["optimum_gait"]))
+        label = "optimum" if _unverified_best(summary) is None else "not verified"
+        rows.append((label, summary["optimum_gait"]))
     print(
         f"  {'gait':<14}{'K [N/m]':>9}  {'B [g]':>6}  {'speed [m/s]':>11}  "
         f"{'step length [m]':>15}  {'step time [s]':>13}  {'floquet_max':>11}"
@@ -181,12 +180,19 @@ def _map_point(bf: dict[str, Any]) -> str:
     return ", ".join(f"{n} = {bf[n]:g}" for n in names)
 
 
-def _print_verified(summary: dict[str, Any]) -> bool:
-    """The headline where the optimiser's best is not verified (the paper's initial
-    state does not run into it): the best verified design, or that none was found.
-    Whether the best is verified (then nothing is printed)."""
+def _unverified_best(summary: dict[str, Any]) -> dict[str, Any] | None:
+    """result.json's ``verified_best`` where the optimiser's best is not verified (the
+    paper's initial state does not run into it), else None."""
     vb = (summary.get("reevaluation") or {}).get("verified_best")
-    if vb is None or vb["same_as_best"]:
+    return None if vb is None or vb["same_as_best"] else vb
+
+
+def _print_verified(summary: dict[str, Any]) -> bool:
+    """The headline where the optimiser's best is not verified: the best verified
+    design, or that none was found. Whether the best is verified (then nothing is
+    printed)."""
+    vb = _unverified_best(summary)
+    if vb is None:
         return True
     if vb["found"]:
         print(
