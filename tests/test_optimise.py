@@ -94,6 +94,34 @@ def test_smooth_problem_reaches_the_known_optimum(K_max):
     assert all(np.isfinite(r.speed) for r in result.history if r.accepted)
 
 
+def test_the_branch_map_does_not_depend_on_its_batch_size():
+    # The map solves its queue in order, batch_size nodes a call: every batch size
+    # solves the same nodes from the same guesses, once each (no node queued again
+    # while its own solve is in the batch), and gives the same map. The box has a
+    # region without "gait" (floquet_max >= 1) for the queue to go around.
+    problem = opt.DesignProblem(K_range=(1550.0, 1650.0), B_range=(0.0, 0.006))
+    at = np.array([1600.0, 0.001])
+    z = _smooth_probe(at[None], None, None).z[0]
+    maps, solved = {}, {}
+    for size in (1, 5, 8):
+        seen = []
+
+        def probe(theta, guess, fresh, seen=seen):
+            seen.extend(zip(map(tuple, theta), map(tuple, guess)))
+            return _smooth_probe(theta, guess, fresh)
+
+        maps[size] = opt.branch_map(problem, probe, at, z, 7, 7, batch_size=size)
+        solved[size] = seen
+    one = maps[1]
+    assert 0 < np.sum(one.feasible) < 49 and "no gait" in set(one.reason.ravel())
+    designs = [theta for theta, _ in solved[1]]
+    assert len(designs) == len(set(designs))  # here every node is solved once
+    for size in (5, 8):
+        assert solved[size] == solved[1], size
+        for field in ("status", "reason", "speed", "floquet_max", "z", "feasible"):
+            np.testing.assert_array_equal(getattr(maps[size], field), getattr(one, field))
+
+
 def _two_gait_probe(calls):
     """The smooth probe with a second gait, z[2] = 1 (the followed one has z[2] = 0),
     which a fresh solve (as find_gait's, from the paper's initial state) finds where

@@ -278,7 +278,9 @@ def branch_map(
     on an ``n_K x n_B`` grid over the ``axes`` (default :func:`map_axes`: K and B), the
     other variables at the seed's values, by continuation: the grid node nearest the seed is solved from
     ``seed_z``, then every node from a solved neighbour's fixed point, predicted along its
-    implicit tangent, wave by wave in batches of ``batch_size``. A node is on the branch
+    implicit tangent, in queue order, ``batch_size`` queued nodes a call (the map does
+    not depend on ``batch_size``: a node leaves the queue's pending set only when its
+    result is recorded, so every node sees what it would see one call a node). A node is on the branch
     when its gait converges, is stable and passes the optimiser's branch-jump tests;
     only such nodes are continued from, and a node that failed from one neighbour (but
     not as unstable) is tried again from each other neighbour that reaches the branch.
@@ -297,8 +299,8 @@ def branch_map(
     while queue:
         batch, queue = queue[:batch_size], queue[batch_size:]
         pr, same, why, det = _solve_batch(probe, test, plane, batch)
-        pending -= {node for node, *_ in batch}
         for m, (node, *_) in enumerate(batch):
+            pending.discard(node)
             jump = not same[m] and node != start
             if _record_node(nodes, node, pr, m, jump, why[m]):
                 queue += _continuations(problem, plane, nodes, node, pr, m, det[m], pending, tried)

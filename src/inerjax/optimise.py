@@ -38,7 +38,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from inerjax import checkpoint, gait, rundir
+from inerjax import batches, checkpoint, engine, gait, rundir
 from inerjax.active_set import StepPlan, plan_step
 from inerjax.design import (
     ACCEPTED,
@@ -320,7 +320,8 @@ def _references(problem, probe, result, settings, grid_points, map_points, repor
             best.z,
             map_points,
             map_points,
-            batch_size=batch,
+            # a chunk of the engine's batch for every thread (the map does not depend on it)
+            batch_size=engine.DEFAULT_BATCH * batches.THREADS,
             settings=settings,
         )
         timing["branch_map"] = time.perf_counter() - t
