@@ -53,8 +53,17 @@ def draw_fronts(out: Path) -> int:
     return 0
 
 
+def draw_robot(out: Path) -> int:
+    """The model's schematic with its coordinates (no computing)."""
+    from inerjax.plots.robot import plot_robot
+
+    plot_robot(out / "robot.png")
+    return 0
+
+
 #: run name -> (how to run it into a folder, {file in the run folder: name in docs/}).
 RUNS = {
+    "robot": (draw_robot, {"robot.png": "robot.png"}),
     "translational": (
         lambda out: cli.main(["translational", "--out", str(out)]),
         {"fig5.png": "fig5.png", "fig6.png": "fig6.png"},
@@ -108,6 +117,11 @@ RUNS = {
 }
 
 
+def _relative(path: Path) -> str:
+    path = path.resolve()
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
@@ -128,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     record_path = args.docs / "figures.json"
     record = json.loads(record_path.read_text()) if record_path.exists() else {}
     figures = dict(record.get("figures", {}))
+    source = rundir.run_record({})["source"]  # the code that draws (commit, or hash)
     for name in args.only:
         run, files = RUNS[name]
         out = args.runs / name
@@ -137,14 +152,18 @@ def main(argv: list[str] | None = None) -> int:
         if status:
             print(f"docs_figures: {name} failed (exit status {status})", file=sys.stderr)
             return status
-        for source, target in files.items():
-            shutil.copyfile(out / source, args.docs / target)
+        for source_file, target in files.items():
+            shutil.copyfile(out / source_file, args.docs / target)
             figures[target] = {
                 "run": name,
-                "file": source,
+                "file": source_file,
                 "seconds": round(time.perf_counter() - t0, 1),
+                "commit": source.get("commit"),
+                "dirty": source.get("dirty"),
             }
-    record = rundir.run_record(vars(args), figures=figures)
+    # No machine paths: the folders relative to the repository (or as given).
+    options = {k: _relative(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
+    record = rundir.run_record(options, figures=figures)
     rundir.write_json(record_path, record)
     print(f"wrote {args.docs}/: {' '.join(sorted(figures))} figures.json")
     return 0

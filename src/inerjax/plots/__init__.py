@@ -6,7 +6,8 @@ changes the user's matplotlib backend or opens a window. One module a subject, o
 like the paper: ``translational`` (Section IV), ``running`` (a step, the speed per step,
 the animation), ``gait`` (the periodic gait and its Floquet multipliers), ``sweep``
 (Section V's sweeps and the stability boundary), ``optimise`` and ``progress`` (design
-optimisation).
+optimisation), ``pareto`` (the speed-robustness fronts) and ``robot`` (the model's
+schematic).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from inerjax.plots.gait import plot_floquet, plot_gait_comparison, repeat_step
 from inerjax.plots.optimise import plot_optimisation_paths
 from inerjax.plots.pareto import plot_fronts, plot_pareto_front
 from inerjax.plots.progress import plot_optimisation_progress
+from inerjax.plots.robot import plot_robot
 from inerjax.plots.running import animate_steps, plot_speed, plot_step_trajectory
 from inerjax.plots.sweep import (
     PAPER_SWEEP_FIGURES,
@@ -43,6 +45,7 @@ __all__ = [
     "plot_optimisation_progress",
     "plot_paper_sweep_figure",
     "plot_pareto_front",
+    "plot_robot",
     "plot_speed",
     "plot_stability_boundary",
     "plot_step_trajectory",
