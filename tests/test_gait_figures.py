@@ -38,7 +38,7 @@ OPTIMISE_ARGS = [
     "1500",
     "--B0",
     "0.001",
-    "--steps",
+    "--iterations",
     "6",
     "--grid",
     "0",
@@ -95,7 +95,9 @@ def test_gait_writes_its_run_folder(gait_run, paper_gait):
     folder, printed = gait_run
     assert sorted(p.name for p in folder.iterdir()) == sorted(GAIT_FILES)
     config = json.loads((folder / "config.json").read_text())
-    assert config["command"] == "gait" and config["result"] == printed
+    assert list(printed)[0] == "schema_version" and printed["schema_version"] == 1
+    result = {k: v for k, v in printed.items() if k != "schema_version"}
+    assert config["command"] == "gait" and config["result"] == result
     assert config["params"] == {f: float(getattr(Params(), f)) for f in PARAM_FIELDS}
     assert config["jax_enable_x64"] is True and "source" in config
     # The numbers are find_gait's (the same engine program).

@@ -110,7 +110,7 @@ def test_optimise_checks_its_folder_before_computing(tmp_path, capsys, monkeypat
     monkeypatch.setattr(opt, "model_probe", lambda *a, **k: pytest.fail("computed"))
     blocker = tmp_path / "f"
     blocker.write_text("x\n")
-    argv = ["optimise", "--starts", "2", "--steps", "1", "--grid", "0", "--map", "0"]
+    argv = ["optimise", "--starts", "2", "--iterations", "1", "--grid", "0", "--map", "0"]
     assert main([*argv, "--out", str(blocker)]) == 2
     assert str(blocker) in _one_line(capsys.readouterr().err)
 
@@ -333,7 +333,7 @@ def test_sweep_temporary_files_are_unique_per_process(tmp_path):
         (["optimise", "--grid", "100000"], ["a 100,000 x 100,000 grid"]),
         (["optimise", "--map", "100000"], ["a 100,000 x 100,000 map"]),
         (
-            ["pareto", "--steps", "100000", "--points", "100000"],
+            ["pareto", "--iterations", "100000", "--points", "100000"],
             ["100,000 levels", "100,003 step-down checks", "more than the 24 h limit"],
         ),
         (["simulate", "--steps", "100000000"], ["100,000,000 steps", "more than the 24 h"]),
@@ -792,3 +792,31 @@ def test_library_entry_points_refuse_bad_arguments_naming_them():
     ):
         with pytest.raises(ValueError, match=r"params must be one design .* K of shape \(2,\)"):
             call()
+
+
+@pytest.mark.parametrize("command", ["optimise", "pareto"])
+def test_iterations_are_iterations_and_steps_is_their_deprecated_spelling(command, capsys):
+    from inerjax.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args([command]).steps == 40
+    assert parser.parse_args([command, "--iterations", "7"]).steps == 7
+    assert "deprecated" not in capsys.readouterr().err
+    assert parser.parse_args([command, "--steps", "5"]).steps == 5
+    assert f"inerjax {command}: --steps is deprecated, use --iterations" in capsys.readouterr().err
+    help_text = parser._subparsers._group_actions[0].choices[command].format_help()
+    assert "--iterations M" in help_text and "deprecated spelling of --iterations" in help_text
+
+
+def test_every_subcommand_s_help_ends_with_examples():
+    from inerjax.cli import SUBCOMMANDS, build_parser
+
+    choices = build_parser()._subparsers._group_actions[0].choices
+    for module in SUBCOMMANDS:
+        name = module.__name__.rsplit(".", 1)[1]
+        lines = choices[name].format_help().rstrip().split("\n")
+        start = lines.index("examples:")
+        assert start > 0 and all(
+            line.startswith(f"  inerjax {name}") for line in lines[start + 1 :]
+        )
+        assert len(lines) - start - 1 >= 1, name

@@ -302,6 +302,7 @@ def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
     }
     # the probe is not the engine's: no call is kept in the folder
     assert written.pop("calls") == {"from_run_folder": 0, "computed": 0}
+    assert list(written)[0] == "schema_version" and written.pop("schema_version") == 1
     assert written == json.loads(json.dumps(summary))
     assert written == json.loads(
         json.dumps({k: v for k, v in run.summary.items() if k not in ("timing_s", "calls")})
@@ -453,7 +454,7 @@ CLI_ARGS = [
     "--K-range", "1500", "1550",
     "--B-range", "0.001", "0.004",
     "--K0", "1500", "--B0", "0.001",
-    "--steps", "6", "--grid", "2", "--map", "3",
+    "--iterations", "6", "--grid", "2", "--map", "3",
 ]  # fmt: skip
 
 
@@ -635,7 +636,7 @@ def test_cli_with_other_starts_reuses_the_one_program(small_result, capsys):
     # small_result built the engine's programs in this process; another --starts must
     # not build them again (one program for every batch of starts).
     before = engine.builds()
-    args = ["--starts", "2", "--steps", "1", "--grid", "0", "--map", "0"]
+    args = ["--starts", "2", "--iterations", "1", "--grid", "0", "--map", "0"]
     assert main([*CLI_ARGS[:11], *args, "--no-write", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["found"]
     assert engine.builds() == before

@@ -48,7 +48,7 @@ def interior(problem):
 
 #: The front's command: two levels (the two ends), the constrained run's 2 x 2 starts one
 #: batch of the engine; the default box and SETTINGS (reachable trials, 12 steps).
-FRONT_ARGS = ["pareto", "--points", "2", "--starts", "2", "--steps", str(SETTINGS.steps)]
+FRONT_ARGS = ["pareto", "--points", "2", "--starts", "2", "--iterations", str(SETTINGS.steps)]
 FRONT_ARGS += ["--range", "K", *map(str, RANGES["K"]), "--step-down-max", str(MAX_SIZE)]
 
 

@@ -76,7 +76,7 @@ def test_the_gait_example_prints_what_the_readme_shows(capsys):
 def test_the_simulate_json_example_prints_what_the_readme_shows(capsys, tmp_path):
     assert main(["simulate", "--json", "--no-write"]) == 0
     printed = json.loads(capsys.readouterr().out)
-    for block in _blocks('{"status": "ok", "steps_completed": 150'):
+    for block in _blocks('{"schema_version": 1, "status": "ok", "steps_completed": 150'):
         assert printed == json.loads("\n".join(block))  # every digit: this run's numbers
 
 

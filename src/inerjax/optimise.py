@@ -340,7 +340,7 @@ def _stage_files(run: rundir.RunFolder, config: dict[str, Any], out: Optimisatio
     result, grid, branch = out.result, out.grid, out.branch
     record = optimisation_record(result.problem, result.starts, result.settings)
     run.json("config.json", rundir.run_record(config, **record))
-    run.json("result.json", out.summary)
+    run.json("result.json", rundir.versioned(out.summary))
     run.csv("history.csv", *rundir.records_table(history_records(result)))
     if grid is not None:
         run.csv("grid.csv", *rundir.records_table(grid_records(grid)))

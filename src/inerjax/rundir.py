@@ -137,6 +137,17 @@ def strict(obj: Any) -> Any:
     return obj
 
 
+#: The version of the shape of the JSON a command prints (``--json``) and of the results
+#: files (``result.json``, ``results.json``): their first key, ``schema_version``. It is
+#: raised when a key is removed, renamed or changes meaning.
+SCHEMA_VERSION = 1
+
+
+def versioned(obj: dict[str, Any]) -> dict[str, Any]:
+    """``obj`` with ``schema_version`` (:data:`SCHEMA_VERSION`) as its first key."""
+    return {"schema_version": SCHEMA_VERSION, **obj}
+
+
 def json_text(obj: Any, indent: int | None = None) -> str:
     """``obj`` as strict JSON (:func:`strict`: ``null`` for numbers that are not finite)."""
     return json.dumps(strict(obj), indent=indent, allow_nan=False)

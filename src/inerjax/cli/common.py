@@ -41,6 +41,59 @@ class ArgumentParser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """argparse's formatter, except that lines of the description or epilog indented by
+    two spaces (the examples) are kept as they are, not wrapped."""
+
+    def _fill_text(self, text, width, indent):
+        blocks, out = text.split("\n"), []
+        for line in blocks:
+            keep = line.startswith("  ")
+            out.append(indent + line if keep else super()._fill_text(line, width, indent))
+        return "\n".join(out)
+
+
+def examples(*commands: str) -> dict:
+    """The keyword arguments of ``subparsers.add_parser`` that end a subcommand's help
+    with its examples (each an ``inerjax ...`` line)."""
+    return {"epilog": "examples:\n" + "\n".join(f"  {c}" for c in commands),
+            "formatter_class": HelpFormatter}  # fmt: skip
+
+
+class _Deprecated(argparse.Action):
+    """An old spelling of an option: stores the value and says so on stderr."""
+
+    def __init__(self, *args, instead: str, **kwargs):
+        self.instead = instead
+        super().__init__(*args, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"{parser.prog}: {option_string} is deprecated, use {self.instead}", file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
+def add_iterations_option(parser, what: str) -> None:
+    """``--iterations M`` (default 40), the optimiser's trial steps per start of ``what``,
+    with ``--steps M`` as its deprecated spelling (``args.steps`` either way)."""
+    parser.add_argument(
+        "--iterations",
+        dest="steps",
+        type=positive_int,
+        default=40,
+        metavar="M",
+        help=f"largest number of optimiser iterations (trial steps) per start {what} (default: 40)",
+    )
+    parser.add_argument(
+        "--steps",
+        dest="steps",
+        type=positive_int,
+        action=_Deprecated,
+        instead="--iterations",
+        metavar="M",
+        help="deprecated spelling of --iterations (kept for one release)",
+    )
+
+
 def fail(message: str, status: int = EXIT_USAGE) -> int:
     print(f"inerjax: error: {message}", file=sys.stderr)
     return status

@@ -29,6 +29,11 @@ MAX_ANIMATION_STEPS = 50
 def add_parser(subparsers) -> None:
     parser = subparsers.add_parser(
         "gait",
+        **common.examples(
+            "inerjax gait --K 1500 --B 0",
+            "inerjax gait --K 1611.062 --B 0.006 --margin 0.99 --out runs/gait",
+            "inerjax gait --K 1500 --B 0 --robustness --json",
+        ),
         help="find the 1-periodic gait of one design, its stability and gradients",
         description=(
             "Solve P(z) = z for the Poincare map P (post-impact section) by Newton's method "
@@ -240,7 +245,7 @@ def run(args: argparse.Namespace) -> int:
         rec["robustness"] = robustness.report(params, np.asarray(g.z))
     # The result first, then the drawing: an interrupted or failed drawing loses nothing.
     if args.json:
-        print(rundir.json_text(rec), flush=True)
+        print(rundir.json_text(rundir.versioned(rec)), flush=True)
     else:
         _print_gait(rec, params)
         if "robustness" in rec:

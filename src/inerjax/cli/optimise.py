@@ -18,6 +18,11 @@ from inerjax.params import UNITS
 def add_parser(subparsers) -> None:
     parser = subparsers.add_parser(
         "optimise",
+        **common.examples(
+            "inerjax optimise --out runs/optimise",
+            "inerjax optimise --max-gsn 14 --out runs/robust",
+            "inerjax optimise --vars K B KP1 KD1 KP2 KD2 --reachable --out runs/co",
+        ),
         help="maximise the periodic gait's speed over (K, B) under stability and compression limits",
         description=(
             "Maximise the speed of the periodic gait over the spring constant K and the "
@@ -109,13 +114,7 @@ def add_parser(subparsers) -> None:
         metavar="N",
         help="starting designs optimised at once (default: 4)",
     )
-    parser.add_argument(
-        "--steps",
-        type=common.positive_int,
-        default=40,
-        metavar="M",
-        help="largest number of trial steps per start (default: 40)",
-    )
+    common.add_iterations_option(parser, "of the run")
     problem_options.add_reachable_option(parser, default=False)
     parser.add_argument(
         "--grid",
@@ -289,7 +288,7 @@ def run(args: argparse.Namespace) -> int:
         progress=_progress,
     )
     if args.json:
-        print(rundir.json_text(outcome.summary))
+        print(rundir.json_text(rundir.versioned(outcome.summary)))
     else:
         _print_optimise(outcome.summary, outcome.written if outcome.error is None else [], args.out)
     return common.finish(outcome.error)

@@ -21,6 +21,10 @@ RUN_FILES = ("config.json", "pareto.csv", "history.csv", "pareto.png")
 def add_parser(subparsers) -> None:
     parser = subparsers.add_parser(
         "pareto",
+        **common.examples(
+            "inerjax pareto --vars K B --points 10 --out runs/pareto",
+            "inerjax pareto --vars K B KP1 KD1 KP2 KD2 --points 2 --seed-front docs/robust/kb/pareto.csv --out runs/co",
+        ),
         help="the front of top speed against robustness (GSN of a step down)",
         description=(
             "The epsilon-constraint front of the gait's top speed against its robustness "
@@ -64,13 +68,7 @@ def add_parser(subparsers) -> None:
         metavar="N",
         help="starts of the unconstrained run (default: 4)",
     )
-    parser.add_argument(
-        "--steps",
-        type=common.positive_int,
-        default=40,
-        metavar="M",
-        help="largest number of trial steps per start of each run (default: 40)",
-    )
+    common.add_iterations_option(parser, "of each run")
     parser.add_argument(
         "--step-down-max",
         type=float,
@@ -253,7 +251,7 @@ def run(args: argparse.Namespace) -> int:
     summary = front_module.summary(front)
     written, error = common.save_run(folder, lambda run: _stage(run, args, front), RUN_FILES)
     if args.json:
-        print(rundir.json_text({"summary": summary, "records": front.records}))
+        print(rundir.json_text(rundir.versioned({"summary": summary, "records": front.records})))
     else:
         _print(front, summary)
         common.print_written(written if error is None else [], args.out)

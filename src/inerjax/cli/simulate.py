@@ -27,6 +27,10 @@ _PAPER_SPEED = 0.89
 def add_parser(subparsers) -> None:
     parser = subparsers.add_parser(
         "simulate",
+        **common.examples(
+            "inerjax simulate --steps 150 --out runs/simulate",
+            "inerjax simulate --K 1525 --steps 300 --json --no-write",
+        ),
         help="Sections II-III, V: run the robot for N steps from the paper's initial state",
         description=(
             "Iterate the step map (stance, lift-off at F_z = 0, flight, touch-down, "
@@ -189,7 +193,7 @@ def run(args: argparse.Namespace) -> int:
     expected = (*_SIMULATE_FILES, *(_SIMULATE_FIGURES if completed else ()))
     written, error = common.save_run(folder, stage, expected)
     if args.json:
-        print(rundir.json_text(summary))
+        print(rundir.json_text(rundir.versioned(summary)))
     else:
         _print_simulate_summary(summary, rows, params, written if error is None else [], args.out)
         if folder is not None and not completed:

@@ -20,6 +20,7 @@ _MAP_MIN_VALUES = 4
 def add_parser(subparsers) -> None:
     parser = subparsers.add_parser(
         "sweep",
+        **common.examples("inerjax sweep --K 1500 1525 1550 --B 0:0.004:41 --out runs/sweep"),
         help="Section V, Figs 7-15: gaits over a K x B grid, continuation, stability boundary",
         description=(
             "Find the periodic gaits of every design of the grid K x B (other Params "
@@ -270,7 +271,7 @@ def run(args: argparse.Namespace) -> int:
         error = error.also_written([*by_sweep, "state/"])
     written = [] if folder is None or error else [*by_sweep, *saved]
     if args.json:
-        print(rundir.json_text(summary))
+        print(rundir.json_text(rundir.versioned(summary)))
     else:
         _print_sweep(result, summary)
         common.print_written(written, out)

@@ -16,6 +16,11 @@ _TRANSLATIONAL_DEFAULTS = {"M1": 5.0, "K1": 1500.0, "B1": 0.0, "D1": 0.0}
 def add_parser(subparsers) -> None:
     parser = subparsers.add_parser(
         "translational",
+        **common.examples(
+            "inerjax translational",
+            "inerjax translational --json --no-write",
+            "inerjax translational --M1 5 --K1 1500 --B1 3 --D1 10 --out runs/custom",
+        ),
         help="Section IV: the vertically fixed spring-damper-inerter (Figs 5 and 6)",
         description=(
             "Evaluate eq (26)/(27) for the paper's four conditions (Normal, Mass, Spring, "
@@ -39,7 +44,7 @@ def add_parser(subparsers) -> None:
         default=4,
         help="Runge-Kutta steps per sampling interval (default: 4)",
     )
-    units = {"M1": "kg", "K1": "N/m", "B1": "N/(m/s^2)", "D1": "N/(m/s)"}
+    units = {"M1": "kg", "K1": "N/m", "B1": "kg, i.e. N/(m/s^2)", "D1": "N s/m"}
     for name, unit in units.items():
         parser.add_argument(
             f"--{name}",
@@ -96,12 +101,12 @@ def run(args: argparse.Namespace) -> int:
         run.write_with("fig5.png", lambda p: plots.plot_translational_conditions(analysis, p))
         run.write_with("fig6.png", lambda p: plots.plot_translational_sweep(analysis, p))
         run.json("config.json", common.run_config(args, command="translational"))
-        run.json("results.json", results)
+        run.json("results.json", rundir.versioned(results))
         run.csv("trajectories.csv", *tr.trajectory_table(analysis))
 
     written, error = common.save_run(folder, stage)
     if args.json:
-        print(rundir.json_text(results))
+        print(rundir.json_text(rundir.versioned(results)))
     else:
         _print_table(results)
         common.print_written(written if error is None else [], args.out)
