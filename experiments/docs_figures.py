@@ -32,6 +32,7 @@ import stability_boundary  # noqa: E402
 FRONTS = {
     "K, B": ROOT / "docs" / "robust" / "kb",
     "K, B + gains": ROOT / "docs" / "robust" / "coupled",
+    "K, B + gains, seeded": ROOT / "docs" / "robust" / "coupled_seeded",
 }
 
 
@@ -46,9 +47,10 @@ def draw_fronts(out: Path) -> int:
         label: json.loads((path / "config.json").read_text())["summary"]
         for label, path in FRONTS.items()
     }
-    for (label, recs), name in zip(records.items(), ("kb", "coupled")):
+    for (label, recs), name in zip(records.items(), ("kb", "coupled", "coupled_seeded")):
         refs = summaries[label]["references"]
-        plots.plot_pareto_front(recs, out / f"{name}_pareto.png", "gsn", refs)
+        title = f"{label}: {len([r for r in recs if fronts.in_front(r)])} verified designs"
+        plots.plot_pareto_front(recs, out / f"{name}_pareto.png", "gsn", refs, title=title)
     plots.plot_fronts(records, out / "fronts.png", summaries["K, B"]["references"])
     return 0
 
@@ -112,6 +114,7 @@ RUNS = {
             "fronts.png": "robust_fronts.png",
             "kb_pareto.png": "robust/kb/pareto.png",
             "coupled_pareto.png": "robust/coupled/pareto.png",
+            "coupled_seeded_pareto.png": "robust/coupled_seeded/pareto.png",
         },
     ),
 }

@@ -820,3 +820,32 @@ def test_every_subcommand_s_help_ends_with_examples():
             line.startswith(f"  inerjax {name}") for line in lines[start + 1 :]
         )
         assert len(lines) - start - 1 >= 1, name
+
+
+def test_progress_lines_say_how_long_is_left(capsys):
+    from inerjax.cli import common
+    from inerjax.cli import optimise as optimise_cli
+
+    assert [common.duration(s) for s in (42.4, 200, 7500)] == ["42 s", "3 min 20 s", "2 h 05 min"]
+    assert common.remaining(10.0, 2, 6) == "20 s" and common.remaining(5.0, 0, 3) == "unknown"
+    info = {"stage": "optimise", "message": "iteration 1/4: best", "elapsed": 10.0}
+    optimise_cli._progress({**info, "iteration": 1, "steps": 4})  # 2 of 5 evaluations in 10 s
+    optimise_cli._progress({"stage": "grid", "message": "solving the grid", "elapsed": 11.0})
+    assert capsys.readouterr().err.splitlines() == [
+        "optimise: iteration 1/4: best (at most about 15 s more)",
+        "optimise: solving the grid",
+    ]
+
+
+def test_csv_booleans_are_one_spelling_and_read_back_in_both():
+    import numpy as np
+
+    from inerjax import fronts, rundir
+
+    cells = [rundir.csv_cell(v) for v in (True, np.bool_(False), 0.1, 3, None, "x")]
+    assert cells == ["true", "false", "0.1", 3, None, "x"]
+    header, rows = rundir.records_table([{"ok": True, "v": 1.5}, {"ok": np.False_, "v": None}])
+    assert header == ["ok", "v"] and list(rows) == [["true", "1.5"], ["false", None]]
+    assert [fronts._value(t) for t in ("true", "false", "True", "False", "", "2")] == [
+        True, False, True, False, None, 2,
+    ]  # fmt: skip

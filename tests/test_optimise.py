@@ -544,7 +544,7 @@ def test_cli_writes_the_run_folder(cli_run):
     # The reported best is the fastest feasible accepted row of the history.
     assert summary["found"]
     with (cli_run / "history.csv").open() as f:
-        feasible = [r for r in csv.DictReader(f) if r["feasible"] == "True"]
+        feasible = [r for r in csv.DictReader(f) if r["feasible"] == "true"]
     assert feasible and summary["best"]["speed"] == max(float(r["speed"]) for r in feasible)
     assert summary["best"]["floquet_max"] <= 0.99
     assert set(summary["constraints"]) >= {"stability", "compression", "active"}

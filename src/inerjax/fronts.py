@@ -27,11 +27,12 @@ Record = dict[str, Any]
 
 
 def _value(text: str) -> Any:
-    """One CSV cell as records_table wrote it: "" is None, True/False bools, numbers."""
+    """One CSV cell as records_table wrote it: "" is None, true/false bools (True/False
+    in the files written before 2026-12-20), numbers."""
     if text == "":
         return None
-    if text in ("True", "False"):
-        return text == "True"
+    if text in ("true", "false", "True", "False"):
+        return text in ("true", "True")
     for kind in (int, float):
         try:
             return kind(text)

@@ -397,10 +397,20 @@ def run_record(options: dict[str, Any], **extra: Any) -> dict[str, Any]:
 
 def records_table(rows: Sequence[dict[str, Any]]):
     """A CSV table of records (the first one's keys as the header; floats by repr, so
-    every digit is kept): ``(header, rows)`` for :meth:`RunFolder.csv`; no header and no
-    rows for no records."""
+    every digit is kept; booleans as ``true``/``false``, as every CSV of inerjax writes
+    them): ``(header, rows)`` for :meth:`RunFolder.csv`; no header and no rows for no
+    records."""
     if not rows:
         return None, []
     header = list(rows[0])
-    fmt = lambda v: repr(v) if isinstance(v, float) else v
-    return header, ([fmt(row.get(k, "")) for k in header] for row in rows)
+    return header, ([csv_cell(row.get(k, "")) for k in header] for row in rows)
+
+
+def csv_cell(value: Any) -> Any:
+    """One value as a CSV cell: a float by ``repr`` (every digit), a boolean (Python's or
+    NumPy's) as ``true``/``false``, anything else as it is."""
+    import numpy as np
+
+    if isinstance(value, bool | np.bool_):
+        return "true" if value else "false"
+    return repr(value) if isinstance(value, float) else value

@@ -136,7 +136,15 @@ def add_parser(subparsers) -> None:
 
 
 def _progress(info: dict[str, Any]) -> None:
-    print(f"optimise: {info['message']}", file=sys.stderr, flush=True)
+    """A progress line on stderr; an iteration's ends with, at the pace so far (the
+    starts' evaluation and ``iteration`` iterations in ``elapsed``), the most time that
+    is left: every start running all its iterations (starts that converge or stall end
+    sooner)."""
+    line, k = info["message"], info.get("iteration")
+    if info["stage"] == "optimise" and k:
+        left = common.remaining(info["elapsed"], k + 1, info["steps"] + 1)
+        line += f" (at most about {left} more)"
+    print(f"optimise: {line}", file=sys.stderr, flush=True)
 
 
 def _print_gaits(summary: dict[str, Any]) -> None:

@@ -22,12 +22,14 @@ def plot_pareto_front(
     path: str | Path,
     robustness: str = "gsn",
     references: Mapping[str, Mapping[str, Any]] | None = None,
+    title: str | None = None,
 ) -> Path:
     """The front's designs (``records`` of :func:`inerjax.pareto.pareto_front`: the
     verified ones, for "step-down" the non-dominated among them, joined; the others
     drawn hollow, grey where not verified), speed against
     ``robustness``, with the ``references`` (``paper_design``, ``fast_optimum``: their
-    ``speed`` and robustness) marked."""
+    ``speed`` and robustness) marked, under ``title`` (default: the count of front
+    designs)."""
     key, label = AXES[robustness]
     fig = figure.new_figure((6.4, 4.4))
     ax = fig.add_subplot()
@@ -45,6 +47,7 @@ def plot_pareto_front(
         "robust_end": ("D", "C2", "robust end (least GSN)"),
     }
     mark_references(ax, key, references, marks, 11)
+    ax.set_title(title or f"the speed-robustness front: {len(on)} front designs", fontsize="medium")
     ax.set_xlabel(label)
     ax.set_ylabel("speed [m/s]")
     ax.grid(alpha=0.3)
@@ -61,44 +64,66 @@ def mark_references(ax, key: str, references, marks, size: float) -> None:
             ax.plot(ref[key], ref["speed"], marker, color=color, ms=size, label=text, zorder=3)
 
 
+def _staircase(records: Sequence[Mapping[str, Any]]) -> tuple[list[float], list[float]]:
+    """The front as what it answers: at each GSN, the fastest verified design at most
+    as sensitive (a step function of the GSN, through the designs that set it)."""
+    pts = sorted((r["gsn_step_down"], r["speed"]) for r in records if is_verified(r))
+    xs, ys, best = [], [], -float("inf")
+    for g, v in pts:
+        if v > best:
+            xs.append(g)
+            ys.append(v)
+            best = v
+    return xs, ys
+
+
 def plot_fronts(
     fronts: Mapping[str, Sequence[Mapping[str, Any]]],
     path: str | Path,
     references: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> Path:
     """Several fronts (label -> records of :func:`inerjax.pareto.pareto_front` or a
-    ``pareto.csv`` read back) side by side: speed against the GSN of a step down (left)
-    and against the step-down tolerance (right). A filled marker is a design that
-    re-solves to the same gait from the paper's initial state and passes the step-down
-    test, a hollow one a design that does not; ``references`` (``paper_design``,
-    ``fast_optimum``) are marked on both panels."""
-    fig = figure.new_figure((10.0, 4.2))
+    ``pareto.csv`` read back) side by side: speed against the GSN of a step down (left:
+    each front's staircase, the fastest verified design at most as sensitive as each
+    GSN) and against the step-down tolerance (right: the designs alone; a triangle is a
+    design that survived every size checked, so its tolerance is at least that). A filled
+    marker is a verified design (it re-solves to the same gait from the paper's initial
+    state and passes the first step down), a hollow one a design that is not;
+    ``references`` (``paper_design``, ``fast_optimum``) are marked on both panels."""
+    fig = figure.new_figure((11.0, 4.6))
     axes = fig.subplots(1, 2, sharey=True)
     for k, (label, records) in enumerate(fronts.items()):
         color = f"C{k}"
-        found = sorted((r for r in records if r["found"]), key=lambda r: r["gsn_step_down"])
-        for ax, (key, _) in zip(axes, AXES.values()):
-            ax.plot([r[key] for r in found], [r["speed"] for r in found], "-", color=color)
-            for verified in (True, False):
-                sel = [r for r in found if is_verified(r) == verified]
-                text = f"{label}: {'verified' if verified else 'not verified'}"
-                ax.plot(
-                    [r[key] for r in sel],
-                    [r["speed"] for r in sel],
-                    "o",
-                    color=color,
-                    mfc=color if verified else "white",
-                    label=text if sel else None,
-                )
+        found = [r for r in records if r["found"]]
+        xs, ys = _staircase(found)
+        axes[0].plot(xs, ys, "-", color=color, drawstyle="steps-post", lw=1.2)
+        for verified in (True, False):
+            sel = [r for r in found if is_verified(r) == verified]
+            style = dict(color=color, mfc=color if verified else "white", ls="none")
+            text = f"{label}: {'verified' if verified else 'not verified'}"
+            axes[0].plot([r["gsn_step_down"] for r in sel], [r["speed"] for r in sel], "o",
+                         label=text if sel else None, **style)  # fmt: skip
+            for censored, marker in ((False, "o"), (True, "^")):
+                part = [r for r in sel if (r.get("step_down_first_failure") is None) == censored]
+                x = [r["step_down_tolerance"] for r in part]
+                axes[1].plot(x, [r["speed"] for r in part], marker, **style)
+    axes[1].plot([], [], "^", color="0.3", mfc="white", ls="none",
+                 label="survived every step down checked (at least)")  # fmt: skip
     marks = {
         "paper_design": ("s", "C3", "paper design"),
         "fast_optimum": ("*", "k", "K, B optimum"),
     }
     for ax, (key, _) in zip(axes, AXES.values()):
         mark_references(ax, key, references, marks, 10)
-    for ax, (_, label) in zip(axes, AXES.values()):
+    titles = (
+        "speed against the GSN: the fastest design at most this sensitive",
+        "speed against the nonlinear step-down tolerance",
+    )
+    for ax, (_, label), title in zip(axes, AXES.values(), titles):
         ax.set_xlabel(label)
+        ax.set_title(title, fontsize="medium")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("speed [m/s]")
+    axes[0].legend(loc="lower right", fontsize="small")
     axes[1].legend(loc="best", fontsize="small")
     return figure.save(fig, path)
