@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from conftest import TraceCounter
-from inerjax import gait, hybrid, robustness
+from inerjax import batches, gait, hybrid, robustness
 from inerjax.params import Params, batch_params
 
 #: The paper's design and a stable one with an inerter (Floquet max 0.942 measured),
@@ -160,6 +160,20 @@ def test_closed_form_matches_the_linear_response_summed(paper_sensitivity):
             pytest.fail("the linear response did not converge")
         np.testing.assert_allclose(np.asarray(s.parts[j]) ** 2, total, rtol=1e-10)
         np.testing.assert_allclose(float(s.gsn[j]) ** 2, total.sum(), rtol=1e-10)
+
+
+@pytest.mark.slow  # nonlinear rollouts (the rollout program and 200-step runs)
+def test_rollouts_on_two_threads_are_one_thread_s_to_the_bit(gaits, monkeypatch):
+    # Two calls of the rollout program (9 disturbances: 8 + 1) on one thread and on two.
+    p, z, _, _ = gaits[0]
+    ws = np.stack([np.linspace(0.0, 0.08, 9), np.zeros(9)], 1)
+    runs = {}
+    for threads in (1, 2):
+        monkeypatch.setattr(batches, "THREADS", threads)
+        runs[threads] = robustness.rollouts(p, z, ws, steps=ROLLOUT_STEPS)
+    for field in robustness.Rollouts._fields:
+        np.testing.assert_array_equal(getattr(runs[1], field), getattr(runs[2], field))
+    assert np.asarray(runs[1].distance).shape == (9, ROLLOUT_STEPS + 1)
 
 
 @pytest.mark.slow  # nonlinear rollouts (the rollout program and 200-step runs)

@@ -10,11 +10,14 @@ concurrently, each on its own core).
 
 from __future__ import annotations
 
+import concurrent.futures
 import os
+from collections.abc import Callable, Iterable
+from typing import Any
 
 import numpy as np
 
-__all__ = ["THREADS", "chunks", "layout"]
+__all__ = ["THREADS", "chunks", "in_threads", "layout"]
 
 
 def _threads() -> int:
@@ -60,3 +63,15 @@ def layout(m: int, size: int, devices: int) -> tuple[np.ndarray, np.ndarray]:
             src[k * per_device : (k + 1) * per_device] = mine[-1]
             src[k * per_device : k * per_device + mine.size] = mine
     return src, slots
+
+
+def in_threads(fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
+    """``[fn(item) for item in items]``, on up to :data:`THREADS` host threads at once
+    (each ``fn`` a call of a compiled program that waits for its result: XLA runs calls
+    from different threads concurrently, one a core). The order is kept, and a result
+    does not depend on the thread it ran on."""
+    items = list(items)
+    if len(items) <= 1 or THREADS == 1:
+        return [fn(item) for item in items]
+    with concurrent.futures.ThreadPoolExecutor(min(THREADS, len(items))) as pool:
+        return list(pool.map(fn, items))

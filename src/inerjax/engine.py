@@ -392,12 +392,7 @@ def solve_vectors(
     def part(rows: np.ndarray) -> Solution:
         return _solve_chunk(progs, pm[rows], guess[rows], fresh[rows], opts, mode, one)
 
-    parts = batches.chunks(n, progs.size)
-    if len(parts) == 1:
-        parts = [part(parts[0])]
-    else:
-        with concurrent.futures.ThreadPoolExecutor(min(batches.THREADS, len(parts))) as pool:
-            parts = list(pool.map(part, parts))
+    parts = batches.in_threads(part, batches.chunks(n, progs.size))
     cat = lambda *a: np.concatenate(a)
     return Solution(
         Gait(*[cat(*[pt.gait[f] for pt in parts]) for f in range(len(Gait._fields))]),

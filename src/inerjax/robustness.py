@@ -52,7 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from inerjax import checkpoint, hybrid
+from inerjax import batches, checkpoint, hybrid
 from inerjax.fixed_point import check_names, evaluate, leaves_vector, with_leaves
 from inerjax.floquet import check_method, difference_points
 from inerjax.params import Params, Settings, require_float64, require_one_design
@@ -340,9 +340,8 @@ def _batched_rollouts(p, z_star, ws, steps, settings):
 
 _rollouts_jit = jax.jit(_batched_rollouts, static_argnames=("steps", "settings"))
 
-#: Disturbances a call of the compiled rollout program: any number of them runs as calls
-#: of it (the last padded with undisturbed rollouts, dropped), so that every grid length
-#: shares one program a ``(steps, settings)``.
+#: Disturbances a call of the compiled rollout program: any number runs as calls of it
+#: (the last padded with undisturbed rollouts, dropped): one program a (steps, settings).
 ROLLOUT_BATCH = 8
 
 
@@ -355,8 +354,8 @@ def rollouts(
     settings: Settings = Settings(),
 ) -> Rollouts:
     """Disturbed rollouts from ``z_star``, one per row ``[dh, dv]`` of ``ws`` (n, 2),
-    ``ROLLOUT_BATCH`` of them a call of one ``vmap``; compiled once per ``(steps,
-    settings)``."""
+    ``ROLLOUT_BATCH`` of them a call of one ``vmap`` (on ``batches.THREADS`` threads);
+    compiled once per ``(steps, settings)``."""
     require_float64()
     ws = jnp.asarray(ws, jnp.result_type(float))
     if ws.ndim != 2 or ws.shape[1] != 2 or ws.shape[0] == 0:
@@ -364,10 +363,12 @@ def rollouts(
     n, size = ws.shape[0], ROLLOUT_BATCH
     ws = jnp.concatenate([ws, jnp.zeros((-n % size, 2), ws.dtype)])
     z = _one_design(params, z_star)
-    parts = [
-        _rollouts_jit(params, z, ws[i : i + size], steps=steps, settings=settings)
-        for i in range(0, ws.shape[0], size)
-    ]
+
+    def call(i: int) -> Rollouts:  # one batch, waited for (its thread runs it)
+        out = _rollouts_jit(params, z, ws[i : i + size], steps=steps, settings=settings)
+        return jax.block_until_ready(out)
+
+    parts = batches.in_threads(call, range(0, ws.shape[0], size))
     return jax.tree.map(lambda *a: jnp.concatenate(a)[:n], *parts)
 
 
