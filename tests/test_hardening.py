@@ -826,8 +826,8 @@ def test_progress_lines_say_how_long_is_left(capsys):
     from inerjax.cli import common
     from inerjax.cli import optimise as optimise_cli
 
-    assert [common.duration(s) for s in (42.4, 200, 7500)] == ["42 s", "3 min 20 s", "2 h 05 min"]
     assert common.remaining(10.0, 2, 6) == "20 s" and common.remaining(5.0, 0, 3) == "unknown"
+    assert common.remaining(100.0, 1, 3) == "3 min"
     info = {"stage": "optimise", "message": "iteration 1/4: best", "elapsed": 10.0}
     optimise_cli._progress({**info, "iteration": 1, "steps": 4})  # 2 of 5 evaluations in 10 s
     optimise_cli._progress({"stage": "grid", "message": "solving the grid", "elapsed": 11.0})

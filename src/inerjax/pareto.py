@@ -74,7 +74,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from inerjax import fronts, gait, robustness
+from inerjax import budget, fronts, gait, robustness
 from inerjax.active_set import at_bounds
 from inerjax.design import (
     DesignProblem,
@@ -229,11 +229,13 @@ def run_levels(
     guesses = np.concatenate(
         [np.tile(e.z, (n, 1)) for e in ends] + [np.reshape([s.z for _, s in seeded], (-1, 6))]
     )
-    state = init(constrained, starts, settings, guesses=guesses)
+    state, t0 = init(constrained, starts, settings, guesses=guesses), time.perf_counter()
     while not finished(state):
         state = step(state)
-        running = int(np.sum(state.status == "running"))
-        say(f"constrained run: iteration {state.iteration - 1}, {running} running")
+        k, running = state.iteration - 1, int(np.sum(state.status == "running"))
+        pace = (time.perf_counter() - t0) / max(k, 1)  # the most left: every start runs on
+        left = budget.format_duration(pace * (settings.steps - k))
+        say(f"constrained run: iteration {k}, {running} running, at most about {left} more")
     return final_result(state)
 
 

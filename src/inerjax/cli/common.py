@@ -11,7 +11,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from inerjax import checkpoint, rundir
+from inerjax import budget, checkpoint, rundir
 from inerjax.params import DESCRIPTIONS, PAPER_VALUES, PARAM_FIELDS, UNITS, Params
 
 EXIT_USAGE = 2
@@ -94,19 +94,9 @@ def add_iterations_option(parser, what: str) -> None:
     )
 
 
-def duration(seconds: float) -> str:
-    """A duration for people: "42 s", "3 min 20 s", "2 h 05 min"."""
-    s = int(round(seconds))
-    if s < 60:
-        return f"{s} s"
-    if s < 3600:
-        return f"{s // 60} min {s % 60:02d} s"
-    return f"{s // 3600} h {s % 3600 // 60:02d} min"
-
-
 def remaining(elapsed: float, done: int, total: int) -> str:
     """The time left at the pace so far, ``done`` of ``total`` units in ``elapsed`` s."""
-    return duration(elapsed / done * (total - done)) if done > 0 else "unknown"
+    return budget.format_duration(elapsed / done * (total - done)) if done > 0 else "unknown"
 
 
 def fail(message: str, status: int = EXIT_USAGE) -> int:
