@@ -29,10 +29,11 @@ def pages() -> dict[str, str]:
     (commands,) = (a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     out = {}
     index = ["# The command line", "", "```text", parser.format_help().rstrip(), "```", ""]
+    helps = {a.dest: a.help for a in commands._choices_actions}  # the one-line summaries
     for module in SUBCOMMANDS:
         name = module.__name__.rsplit(".", 1)[1]
         sub = commands.choices[name]
-        index.append(f"- [`inerjax {name}`]({name}.md): {sub.description.splitlines()[0]}")
+        index.append(f"- [`inerjax {name}`]({name}.md): {helps[name]}")
         out[f"{name}.md"] = "\n".join(
             [f"# inerjax {name}", "", "```text", sub.format_help().rstrip(), "```", ""]
         )

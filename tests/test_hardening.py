@@ -849,3 +849,14 @@ def test_csv_booleans_are_one_spelling_and_read_back_in_both():
     assert [fronts._value(t) for t in ("true", "false", "True", "False", "", "2")] == [
         True, False, True, False, None, 2,
     ]  # fmt: skip
+
+
+def test_pareto_s_measure_and_its_deprecated_spelling(capsys):
+    from inerjax.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(["pareto"]).robustness == "gsn"
+    assert parser.parse_args(["pareto", "--measure", "step-down"]).robustness == "step-down"
+    assert "deprecated" not in capsys.readouterr().err
+    assert parser.parse_args(["pareto", "--robustness", "step-down"]).robustness == "step-down"
+    assert "--robustness is deprecated, use --measure" in capsys.readouterr().err

@@ -72,6 +72,14 @@ class _Deprecated(argparse.Action):
         setattr(namespace, self.dest, values)
 
 
+def add_deprecated(parser, old: str, instead: str, **kwargs) -> None:
+    """``old``, kept for one release as a deprecated spelling of the option ``instead``
+    (the same ``dest``): it works and says so on stderr."""
+    parser.add_argument(old, action=_Deprecated, instead=instead,
+                        help=f"deprecated spelling of {instead} (kept for one release)",
+                        **kwargs)  # fmt: skip
+
+
 def add_iterations_option(parser, what: str) -> None:
     """``--iterations M`` (default 40), the optimiser's trial steps per start of ``what``,
     with ``--steps M`` as its deprecated spelling (``args.steps`` either way)."""
@@ -83,15 +91,7 @@ def add_iterations_option(parser, what: str) -> None:
         metavar="M",
         help=f"largest number of optimiser iterations (trial steps) per start {what} (default: 40)",
     )
-    parser.add_argument(
-        "--steps",
-        dest="steps",
-        type=positive_int,
-        action=_Deprecated,
-        instead="--iterations",
-        metavar="M",
-        help="deprecated spelling of --iterations (kept for one release)",
-    )
+    add_deprecated(parser, "--steps", "--iterations", dest="steps", type=positive_int, metavar="M")
 
 
 def remaining(elapsed: float, done: int, total: int) -> str:

@@ -23,7 +23,7 @@ def add_parser(subparsers) -> None:
             "inerjax optimise --max-gsn 14 --out runs/robust",
             "inerjax optimise --vars K B KP1 KD1 KP2 KD2 --reachable --out runs/co",
         ),
-        help="maximise the periodic gait's speed over (K, B) under stability and compression limits",
+        help="maximise the periodic gait's speed over K, B (or any Params leaves) under the robot's limits",
         description=(
             "Maximise the speed of the periodic gait over the spring constant K and the "
             "inertance B, within --K-range x --B-range, subject to a stable gait with margin "

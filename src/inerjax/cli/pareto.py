@@ -40,7 +40,7 @@ def add_parser(subparsers) -> None:
             "finds the same gait and the gait survives the first step. Where fewer than "
             "--points designs are verified, --points limits over the verified span (from "
             "the fast end down to the least verified limit) are solved too, in one more "
-            "batched run. --robustness step-down reports the verified designs not "
+            "batched run. --measure step-down reports the verified designs not "
             "dominated in (speed, step-down tolerance); the optimiser still constrains "
             "the GSN, its smooth surrogate. Writes config.json, pareto.csv (one row a "
             "level), history.csv (every design each run evaluated, with why a trial was "
@@ -53,11 +53,14 @@ def add_parser(subparsers) -> None:
     common.add_force_option(parser)
     problem_options.add_design_options(parser)
     parser.add_argument(
-        "--robustness",
+        "--measure",
+        dest="robustness",
         choices=front_module.ROBUSTNESS_MEASURES,
         default="gsn",
-        help="what the front is drawn against (default: gsn)",
+        help="the robustness measure the front is drawn against (default: gsn)",
     )
+    common.add_deprecated(parser, "--robustness", "--measure", dest="robustness",
+                          choices=front_module.ROBUSTNESS_MEASURES)  # fmt: skip
     parser.add_argument(
         "--points", type=common.positive_int, default=10, help="levels (default: 10)"
     )
