@@ -105,9 +105,11 @@ def plot_speed(
     )
     top.set_ylabel("speed [m/s]")
     top.grid(True, alpha=0.3)
-    top.legend(loc="best", fontsize="small")
+    top.legend(loc="upper right", fontsize="small")
     if title:
         top.set_title(title)
+    if v.size > 20:  # the approach after the first steps' transient, zoomed in
+        _zoom_speed(top, k, v, reference)
     if v.size > 1:
         change = np.abs(np.diff(v))
         bottom.semilogy(
@@ -125,6 +127,25 @@ def plot_speed(
     bottom.xaxis.set_major_locator(MaxNLocator(integer=True))  # steps are whole numbers
     fig.align_ylabels((top, bottom))
     return figure.save(fig, path)
+
+
+def _zoom_speed(top, k, v, reference) -> None:
+    """An inset of the speed from step 10 on, where the early transient (which sets
+    the main panel's range) would hide the approach to the periodic gait."""
+    first = 10
+    ins = top.inset_axes((0.36, 0.3, 0.6, 0.4))
+    ins.plot(k[first - 1 :], v[first - 1 :], marker="o", markersize=1.5, linewidth=0.8)
+    values = list(v[first - 1 :])
+    if reference is not None:
+        ins.axhline(reference, color="C3", linestyle="--", linewidth=0.8)
+        values.append(reference)
+    ins.axhline(v[-1], color="0.4", linestyle=":", linewidth=0.8)
+    low, high = min(values), max(values)
+    pad = 0.05 * (high - low) if high > low else 0.01
+    ins.set_ylim(low - pad, high + pad)
+    ins.set_title(f"from step {first}", fontsize="x-small")
+    ins.tick_params(labelsize="x-small")
+    ins.grid(True, alpha=0.3)
 
 
 def _to_world(x, z, slope: float):
