@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.lines import Line2D
+from matplotlib.patches import Rectangle
 from matplotlib.ticker import MaxNLocator
 
 from inerjax.plots import figure
@@ -143,10 +144,18 @@ def _draw_best(top, best) -> list:
 
 def _make_room(top, n_starts: int) -> float:
     """Lowers the speed panel's foot for the strip of rejected trials under the lowest
-    iterate; the strip's height (axes fraction)."""
+    iterate, shaded and labelled, with no speed ticks in it (a trial's height there is
+    its start, not a speed); the strip's height (axes fraction)."""
     room = _strip_height(n_starts)
     lo, hi = top.get_ylim()
     top.set_ylim(lo - (hi - lo) * room / (1.0 - room), hi)
+    ticks = [t for t in top.get_yticks() if lo <= t <= hi]
+    top.set_yticks(ticks)
+    top.set_ylim(lo - (hi - lo) * room / (1.0 - room), hi)
+    strip = Rectangle((0.0, 0.0), 1.0, room, transform=top.transAxes, color="0.93", zorder=0)
+    top.add_patch(strip)
+    top.text(0.005, room - 0.004, "rejected trials (a row a start)", transform=top.transAxes,
+             fontsize="xx-small", color="0.35", va="top")  # fmt: skip
     return room
 
 
