@@ -89,10 +89,14 @@ def check(readme: str, results: dict) -> list[tuple[str, bool]]:
     return out
 
 
+def page_paths() -> list[Path]:
+    """README.md and every Markdown page of docs/."""
+    return [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+
+
 def pages() -> str:
     """README.md and every Markdown page of docs/, one text."""
-    paths = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
-    return "\n".join(path.read_text() for path in paths)
+    return "\n".join(path.read_text() for path in page_paths())
 
 
 def main() -> int:

@@ -93,15 +93,19 @@ NOTEBOOKS = {
 }
 
 
-def load_runner():
-    """``experiments/run_notebooks.py`` as a module: it executes and compares notebooks."""
+def load_module(name: str, path: Path):
+    """The script at ``path`` (a benchmark or an experiment) as the module ``name``."""
     import importlib.util
 
-    path = ROOT / "experiments" / "run_notebooks.py"
-    spec = importlib.util.spec_from_file_location("inerjax_run_notebooks", path)
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def load_runner():
+    """``experiments/run_notebooks.py`` as a module: it executes and compares notebooks."""
+    return load_module("inerjax_run_notebooks", ROOT / "experiments" / "run_notebooks.py")
 
 
 def assert_notebook_is_fresh(name: str, workdir: Path, seeded: dict | None = None) -> None:

@@ -5,7 +5,6 @@ in a temporary folder that sees the repository's ``docs/`` (the stored fronts).
 A block whose first line is ``# not run by the tests: <why>`` is left out, with its reason
 on the page."""
 
-import importlib.util
 import os
 import re
 import subprocess
@@ -14,19 +13,13 @@ from pathlib import Path
 
 import pytest
 
-from conftest import assert_figure
+from conftest import assert_figure, load_module
 from inerjax import plots
 
 ROOT = Path(__file__).resolve().parent.parent
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+#: README.md and the docs pages (benchmarks/readme_claims.py's list).
+PAGES = load_module("readme_claims", ROOT / "benchmarks" / "readme_claims.py").page_paths()
 NOT_RUN = "# not run by the tests:"
-
-
-def _load(name: str, path: Path):
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def python_blocks(page: Path) -> list[str]:
@@ -35,7 +28,7 @@ def python_blocks(page: Path) -> list[str]:
 
 
 def test_the_command_line_pages_are_the_parsers():
-    docs_cli = _load("docs_cli", ROOT / "experiments" / "docs_cli.py")
+    docs_cli = load_module("docs_cli", ROOT / "experiments" / "docs_cli.py")
     pages = docs_cli.pages()
     assert set(pages) == {"index.md"} | {
         f"{c}.md" for c in ("translational", "simulate", "gait", "sweep", "optimise", "pareto")

@@ -14,8 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import ROOT, TraceCounter, load_module, run_batch
 from conftest import STEP_BATCH as BATCH
-from conftest import TraceCounter, run_batch
 from inerjax import control, hybrid, model
 from inerjax.integrate import integrate
 from inerjax.params import PARAM_FIELDS, Params, Settings, batch_params
@@ -237,14 +237,7 @@ def _scipy_reference():
     """benchmarks/scipy_reference.py: the model written again in NumPy/SciPy, without
     inerjax (solve_ivp DOP853 with event functions), loaded from its file under its
     own module name."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parent.parent / "benchmarks" / "scipy_reference.py"
-    spec = importlib.util.spec_from_file_location("inerjax_scipy_reference", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_module("inerjax_scipy_reference", ROOT / "benchmarks" / "scipy_reference.py")
 
 
 def test_step_matches_independent_scipy_reference(batched_step, burned_in):

@@ -3,31 +3,24 @@ measured figure is the one in benchmarks/results.json (``benchmarks/readme_claim
 the example outputs of ``inerjax gait`` and ``inerjax simulate`` are what the commands
 print now, and every local link and image exists."""
 
-import importlib.util
 import json
 import re
 from pathlib import Path
 
+from conftest import load_module, load_runner
 from inerjax.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _load(name: str, path: Path):
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def _claims():
-    return _load("readme_claims", ROOT / "benchmarks" / "readme_claims.py")
+    return load_module("readme_claims", ROOT / "benchmarks" / "readme_claims.py")
 
 
 #: The notebooks' comparison of printed outputs: numbers to 1e-9 relative, counts of
 #: evaluations and a residual below the solver's tolerance masked (path and round-off,
 #: which differ between CPUs' XLA builds).
-_runner = _load("inerjax_run_notebooks", ROOT / "experiments" / "run_notebooks.py")
+_runner = load_runner()
 
 
 def _same_output(printed: list[str], shown: list[str]) -> list[str]:
@@ -91,11 +84,7 @@ def test_the_simulate_example_prints_what_the_readme_shows(capsys, tmp_path):
 # -- links -----------------------------------------------------------------------------
 
 #: The pages a visitor reads: every local link in them must exist.
-PAGES = (
-    "README.md",
-    "CHANGELOG.md",
-    *(str(p.relative_to(ROOT)) for p in sorted((ROOT / "docs").rglob("*.md"))),
-)
+PAGES = ("CHANGELOG.md", *(str(p.relative_to(ROOT)) for p in _claims().page_paths()))
 
 
 def _slug(heading: str) -> str:
