@@ -94,6 +94,12 @@ def add_iterations_option(parser, what: str) -> None:
     add_deprecated(parser, "--steps", "--iterations", dest="steps", type=positive_int, metavar="M")
 
 
+def print_json(obj: dict) -> None:
+    """``--json``'s output: ``obj`` as one strict JSON line, ``schema_version`` first
+    (:func:`inerjax.rundir.versioned`), flushed (a drawing may follow)."""
+    print(rundir.json_text(rundir.versioned(obj)), flush=True)
+
+
 def remaining(elapsed: float, done: int, total: int) -> str:
     """The time left at the pace so far, ``done`` of ``total`` units in ``elapsed`` s."""
     return budget.format_duration(elapsed / done * (total - done)) if done > 0 else "unknown"

@@ -245,7 +245,7 @@ def run(args: argparse.Namespace) -> int:
         rec["robustness"] = robustness.report(params, np.asarray(g.z))
     # The result first, then the drawing: an interrupted or failed drawing loses nothing.
     if args.json:
-        print(rundir.json_text(rundir.versioned(rec)), flush=True)
+        common.print_json(rec)
     else:
         _print_gait(rec, params)
         if "robustness" in rec:

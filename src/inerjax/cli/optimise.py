@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from inerjax import budget, rundir
+from inerjax import budget
 from inerjax import optimise as opt
 from inerjax.cli import common
 from inerjax.cli import problem as problem_options
@@ -296,7 +296,7 @@ def run(args: argparse.Namespace) -> int:
         progress=_progress,
     )
     if args.json:
-        print(rundir.json_text(rundir.versioned(outcome.summary)))
+        common.print_json(outcome.summary)
     else:
         _print_optimise(outcome.summary, outcome.written if outcome.error is None else [], args.out)
     return common.finish(outcome.error)

@@ -254,7 +254,7 @@ def run(args: argparse.Namespace) -> int:
     summary = front_module.summary(front)
     written, error = common.save_run(folder, lambda run: _stage(run, args, front), RUN_FILES)
     if args.json:
-        print(rundir.json_text(rundir.versioned({"summary": summary, "records": front.records})))
+        common.print_json({"summary": summary, "records": front.records})
     else:
         _print(front, summary)
         common.print_written(written if error is None else [], args.out)

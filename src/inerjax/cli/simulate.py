@@ -193,7 +193,7 @@ def run(args: argparse.Namespace) -> int:
     expected = (*_SIMULATE_FILES, *(_SIMULATE_FIGURES if completed else ()))
     written, error = common.save_run(folder, stage, expected)
     if args.json:
-        print(rundir.json_text(rundir.versioned(summary)))
+        common.print_json(summary)
     else:
         _print_simulate_summary(summary, rows, params, written if error is None else [], args.out)
         if folder is not None and not completed:

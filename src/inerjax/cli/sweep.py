@@ -271,7 +271,7 @@ def run(args: argparse.Namespace) -> int:
         error = error.also_written([*by_sweep, "state/"])
     written = [] if folder is None or error else [*by_sweep, *saved]
     if args.json:
-        print(rundir.json_text(rundir.versioned(summary)))
+        common.print_json(summary)
     else:
         _print_sweep(result, summary)
         common.print_written(written, out)

@@ -106,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
 
     written, error = common.save_run(folder, stage)
     if args.json:
-        print(rundir.json_text(rundir.versioned(results)))
+        common.print_json(results)
     else:
         _print_table(results)
         common.print_written(written if error is None else [], args.out)
