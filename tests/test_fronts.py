@@ -1,6 +1,8 @@
 """Two fronts compared at their designs (``inerjax.fronts``), and ``pareto.csv`` read
 back with its types."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -206,3 +208,24 @@ def test_the_seeded_co_design_front_dominates_the_k_b_front():
         assert any(np.isclose(d["gsn_step_down"], v, rtol=1e-9) for v in levels)
         within = [r for r in verified if r["gsn_step_down"] <= d["gsn_step_down"] + 1e-9]
         assert max(r["speed"] for r in within) >= d["speed"] - 1e-4
+
+
+def test_the_fronts_figure_draws_each_front_as_its_staircase(tmp_path):
+    from conftest import assert_figure
+    from inerjax.plots import pareto as pareto_plots
+
+    robust = Path(__file__).resolve().parents[1] / "docs" / "robust"
+    stored = {name: fronts.read_front(robust / name / "pareto.csv") for name in ("kb", "coupled")}
+    for records in stored.values():
+        xs, ys = pareto_plots._staircase(records)
+        # Each step is a verified design that is faster than every one at most as
+        # sensitive before it: the fastest verified design at most that sensitive.
+        assert xs == sorted(xs) and all(b > a for a, b in zip(ys, ys[1:]))
+        for g, v in zip(xs, ys):
+            assert fronts.fastest_within(records, g, verified_only=True)["speed"] == v
+    # The K, B front rises at every design (10 steps); the first co-design front has a
+    # gap where no design is faster (fewer steps than designs).
+    assert len(pareto_plots._staircase(stored["kb"])[0]) == 10
+    assert len(pareto_plots._staircase(stored["coupled"])[0]) < 10
+    path = pareto_plots.plot_fronts(stored, tmp_path / "fronts.png")
+    assert_figure(path)

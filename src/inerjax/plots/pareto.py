@@ -7,7 +7,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from inerjax.fronts import in_front, is_verified
+from inerjax.fronts import fastest_within, in_front, is_verified
 from inerjax.plots import figure
 
 #: What the x axis shows for each robustness measure: the record's key and the label.
@@ -67,13 +67,12 @@ def mark_references(ax, key: str, references, marks, size: float) -> None:
 def _staircase(records: Sequence[Mapping[str, Any]]) -> tuple[list[float], list[float]]:
     """The front as what it answers: at each GSN, the fastest verified design at most
     as sensitive (a step function of the GSN, through the designs that set it)."""
-    pts = sorted((r["gsn_step_down"], r["speed"]) for r in records if is_verified(r))
-    xs, ys, best = [], [], -float("inf")
-    for g, v in pts:
-        if v > best:
+    xs, ys = [], []
+    for g in sorted(r["gsn_step_down"] for r in records if is_verified(r)):
+        v = fastest_within(records, g, verified_only=True)["speed"]
+        if not ys or v > ys[-1]:
             xs.append(g)
             ys.append(v)
-            best = v
     return xs, ys
 
 
