@@ -1,10 +1,12 @@
 """The docs site's pages hold: the command-line pages are the parser's (fresh), and the
 Python examples of the README and of every docs page run as they stand, each page's
-blocks in order as one script in a fresh process (sharing the tests' compilation cache),
-in a temporary folder that sees the repository's ``docs/`` (the stored fronts).
+blocks in order as one script (all pages in one fresh process, sharing the tests'
+compilation cache), each in a temporary folder that sees the repository's ``docs/`` (the
+stored fronts).
 A block whose first line is ``# not run by the tests: <why>`` is left out, with its reason
 on the page."""
 
+import json
 import os
 import re
 import subprocess
@@ -49,19 +51,59 @@ def test_every_page_with_python_has_runnable_examples():
                 assert len(block.split("\n", 1)[0]) > len(NOT_RUN) + 5, f"{page}: say why"
 
 
-@pytest.mark.slow  # a process (and the engine's load) a page
-@pytest.mark.parametrize(
-    "page", [p for p in PAGES if python_blocks(p)], ids=lambda p: str(p.relative_to(ROOT))
-)
-def test_the_python_examples_run(page, tmp_path):
-    script = "\n\n".join(b for b in python_blocks(page) if not b.startswith(NOT_RUN))
-    (tmp_path / "example.py").write_text(script)
-    (tmp_path / "docs").symlink_to(ROOT / "docs")  # the stored fronts the examples read
+#: Runs each page's script in its own folder (which sees the repository's ``docs/``) and
+#: namespace, with float64 switched off first, so that a page works only if it switches
+#: it on itself, as a reader's fresh process would need; writes {page: error or ""}.
+RUNNER = """
+import json, os, sys, traceback
+import jax
+
+results = {}
+for page, folder in json.loads(sys.argv[1]).items():
+    jax.config.update("jax_enable_x64", False)
+    os.chdir(folder)
+    try:
+        code = compile(open("example.py").read(), page, "exec")
+        exec(code, {"__name__": "__main__"})
+        results[page] = ""
+    except BaseException:
+        results[page] = traceback.format_exc()[-3000:]
+print(json.dumps(results))
+"""
+
+
+def _pages_with_examples():
+    return [p for p in PAGES if python_blocks(p)]
+
+
+@pytest.fixture(scope="module")
+def examples_run(tmp_path_factory):
+    """Every page's examples (its blocks in order, one script a page), run in one fresh
+    process: the engine is loaded once for all pages instead of once a page."""
+    folders = {}
+    for page in _pages_with_examples():
+        name = str(page.relative_to(ROOT))
+        folder = tmp_path_factory.mktemp(name.replace("/", "_").replace(".", "_"))
+        script = "\n\n".join(b for b in python_blocks(page) if not b.startswith(NOT_RUN))
+        (folder / "example.py").write_text(script)
+        (folder / "docs").symlink_to(ROOT / "docs")  # the stored fronts the examples read
+        folders[name] = str(folder)
     env = {**os.environ, "MPLBACKEND": "Agg"}
     run = subprocess.run(
-        [sys.executable, "example.py"], cwd=tmp_path, env=env, capture_output=True, text=True
+        [sys.executable, "-c", RUNNER, json.dumps(folders)],
+        env=env,
+        capture_output=True,
+        text=True,
     )
     assert run.returncode == 0, run.stderr[-3000:]
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow  # the pages' examples compute gaits, a sweep, sensitivities
+@pytest.mark.parametrize("page", _pages_with_examples(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_the_python_examples_run(page, examples_run):
+    error = examples_run[str(page.relative_to(ROOT))]
+    assert error == "", error
 
 
 def test_the_robot_is_drawn(tmp_path):
