@@ -16,7 +16,7 @@ Measures on this machine, and prints as a table (also written to
   machine; ``--settle-load L`` waits (up to 5 minutes) for the 1-minute load average
   to fall to ``L`` before each process;
 - ``batch``: ``--designs`` designs (a K x B grid over the stable region) solved to
-  periodic gaits (max |P(z) - z| <= 1e-10) by the gait engine, ``inerjax.engine.solve``,
+  periodic gaits (max |P(z) - z| <= 1e-10) by the gait engine, ``inerjax.gait.solve``,
   the one program every entry point uses, ``--chunk`` designs a call (the engine's
   ``batch``, padded): ms a design, warm (compile excluded; best and median of
   ``--repeat`` runs) for (c) the gait and its Floquet multipliers alone (``names=()``,
@@ -34,7 +34,7 @@ Measures on this machine, and prints as a table (also written to
   floquet_max and d speed/d(K, B) (the reference has no d floquet_max), and the ratio
   of the times;
 - ``map``: where the time goes: integration steps per phase, map evaluations per design,
-  one batched step map (``inerjax.hybrid.step_map``) against ``jax.jacfwd`` of it in z;
+  one batched step map (``inerjax.robot.step_map``) against ``jax.jacfwd`` of it in z;
 - the engine program's memory (XLA's buffer assignment) and the process's peak RSS.
 
 ``gpu``: on a GPU (``jax.devices()[0].platform == "gpu"``) the engine also solves
@@ -82,10 +82,12 @@ jax.config.update("jax_enable_x64", True)
 # the engine then traces with plain jax.jit and XLA compiles for real.
 jax.config.update("jax_compilation_cache_dir", None)
 
-from inerjax import engine, hybrid  # noqa: E402
-from inerjax.params import Params, Settings, batch_params  # noqa: E402
+from inerjax import robot as hybrid  # noqa: E402
+from inerjax.gait import _engine as engine  # noqa: E402
+from inerjax.robot._params import Params, Settings, batch_params  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import inerjax.gait  # noqa: E402
 import scipy_reference as ref  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -131,7 +133,7 @@ def anchor(batch: int) -> tuple[np.ndarray, np.ndarray, dict]:
     t0 = time.perf_counter()
     sol = engine.solve(Params(), names=NAMES, floquet=False, batch=batch)
     first = time.perf_counter() - t0
-    if sol.gait.status[0] != engine.CONVERGED:
+    if sol.gait.status[0] != inerjax.gait.CONVERGED:
         raise SystemExit(f"the paper design did not converge: {sol.gait.status[0]}")
     return sol.gait.z[0], sol.dz[0], {"first_call_s": first}
 
@@ -212,7 +214,7 @@ def bench_batch(n: int, repeat: int, chunk: int, batch_table: bool) -> dict:
             table[str(b)] = {**t, "timings": _timings(NAMES, b)}
 
     g = sol_a.gait
-    ok = g.status == engine.CONVERGED
+    ok = g.status == inerjax.gait.CONVERGED
     progs_a = engine.programs(NAMES, Settings(), chunk)
     diff = lambda x, y: float(np.nanmax(np.abs(x - y))) if x.size else float("nan")
     return {
@@ -279,7 +281,7 @@ def bench_gpu(n: int, z0=None, dz0=None) -> dict:
     t_a["timings"] = _timings(NAMES, batch)
     sol_b, t_b = _timed_solve(p, guesses, 1, names=NAMES, floquet=True, **kw)
     t_b["timings"] = _timings(NAMES, batch)
-    ok = sol_a.gait.status == engine.CONVERGED
+    ok = sol_a.gait.status == inerjax.gait.CONVERGED
     return {
         **start,
         "designs": n,

@@ -28,8 +28,10 @@ import jax.numpy as jnp
 
 jax.config.update("jax_enable_x64", True)
 
-from inerjax import engine, hybrid  # noqa: E402
-from inerjax.params import Params, Settings  # noqa: E402
+from inerjax import robot as hybrid  # noqa: E402
+from inerjax.gait import _engine as engine  # noqa: E402
+from inerjax.gait import _fixed_point as fixed_point  # noqa: E402
+from inerjax.robot._params import Params, Settings  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -81,7 +83,7 @@ def main() -> None:
         profile("step map", lambda z, p: hybrid.step_map(z, p, settings), z0, p),
         profile(
             "Newton evaluation (map + 6 + 2 tangents)",
-            lambda z, p: engine.evaluate(z, p, names, settings)[:5],
+            lambda z, p: fixed_point.evaluate(z, p, names, settings)[:5],
             z0,
             p,
         ),

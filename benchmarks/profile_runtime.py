@@ -3,7 +3,7 @@ engine's chunks on one host thread and on one a core (``INERJAX_THREADS``).
 
     python benchmarks/profile_runtime.py [--threads 1 2] [--out benchmarks/runtime.json]
 
-Every engine call is recorded (``inerjax.engine._solve_chunk``: the designs of the
+Every engine call is recorded (``inerjax.gait._solve_chunk``: the designs of the
 chunk, which of them started fresh, each member's Newton iterations and map
 evaluations, the Floquet mode, the wall time) while these run, each warm (compiled
 first):
@@ -62,8 +62,10 @@ def unit_costs(batch: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from inerjax import engine, hybrid
-    from inerjax.params import Settings, batch_params
+    from inerjax import robot as hybrid
+    from inerjax.gait import _engine as engine
+    from inerjax.gait import _fixed_point as fixed_point
+    from inerjax.robot._params import Settings, batch_params
 
     settings = Settings()
     K = jnp.linspace(1500.0, 1560.0, batch)
@@ -71,7 +73,7 @@ def unit_costs(batch: int) -> dict:
     z = jnp.tile(jnp.asarray(engine.solve(batch_params(K=K[:1])).gait.z), (batch, 1))
     step = jax.jit(jax.vmap(lambda z, p: hybrid.step_map(z, p, settings)[0]))
     evaluate = jax.jit(
-        jax.vmap(lambda z, p: engine.evaluate(z, p, engine.DEFAULT_NAMES, settings)[:3])
+        jax.vmap(lambda z, p: fixed_point.evaluate(z, p, engine.DEFAULT_NAMES, settings)[:3])
     )
     map_s, eval_s = _timed(step, z, p), _timed(evaluate, z, p)
     return {"batch": batch, "map_call_s": map_s, "evaluation_call_s": eval_s, "r": eval_s / map_s}
@@ -81,7 +83,7 @@ def record_chunks(log: list, stage: list):
     """Wrap the engine's chunk solve: every call appends what it did to ``log``."""
     import numpy as np
 
-    from inerjax import engine
+    from inerjax.gait import _engine as engine
 
     original = engine._solve_chunk
 
@@ -111,7 +113,7 @@ def work(call: dict, r: float, warmup: int) -> tuple[list[float], float, int]:
     """Each design's map-equivalents and what the chunk paid (each device: its batch
     times its slowest member), and the Newton evaluations of the chunk's Floquet
     differences."""
-    from inerjax import batches
+    from inerjax.gait import _batches as batches
 
     per = []
     for f, it, ev in zip(call["fresh"], call["iterations"], call["evaluations"]):
@@ -132,7 +134,7 @@ def entry_points(stage: list) -> None:
     """Run every entry point once warm (the first run compiles; the log is cleared)."""
 
     from inerjax import Params, design, gait, sweep
-    from inerjax import optimise as opt
+    from inerjax import design as opt
 
     def set_stage(name):
         stage[0] = name
@@ -162,8 +164,8 @@ def child(threads: int) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from inerjax import engine
-    from inerjax.gait import NewtonOptions
+    from inerjax.gait import _engine as engine
+    from inerjax.gait._gait import NewtonOptions
 
     warmup = NewtonOptions().warmup_steps
     units = {b: unit_costs(b) for b in (engine.DEFAULT_BATCH, 64)}

@@ -67,7 +67,7 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-#: The paper's values (Tables I-II, Section V), as in ``inerjax.params.PAPER_VALUES``.
+#: The paper's values (Tables I-II, Section V), as in ``inerjax.robot.PAPER_VALUES``.
 PAPER_VALUES = {
     "m1": 0.05,  # foot mass [kg]
     "m2": 5.0,  # body mass [kg]

@@ -3,7 +3,7 @@
     python benchmarks/step_map.py [--designs 64 256] [--repeat 3]
 
 Prints one line per batch size: per-design time of the step map, of the map with its
-forward-mode Jacobian in z (``jax.jacfwd`` of :func:`inerjax.hybrid.step_map`, the value
+forward-mode Jacobian in z (``jax.jacfwd`` of :func:`inerjax.robot.step_map`, the value
 as aux: about what each Newton evaluation of the engine costs, which adds the K and B
 columns), and the compile times.
 """
@@ -19,8 +19,8 @@ import jax.numpy as jnp
 
 jax.config.update("jax_enable_x64", True)
 
-from inerjax import hybrid  # noqa: E402
-from inerjax.params import Settings, batch_params  # noqa: E402
+from inerjax import robot as hybrid  # noqa: E402
+from inerjax.robot._params import Settings, batch_params  # noqa: E402
 
 
 def _timed(fn, *args, repeat):

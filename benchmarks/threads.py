@@ -5,7 +5,7 @@
 64 designs (K 1500-1560 N/m, B 0-1.5 g) from the paper design's gait predicted along its
 implicit tangent, with the derivatives in K and B and d floquet_max (the default
 ``engine.solve``): wall and CPU milliseconds a call (after a first, compiling call) and
-per design. The engine's chunks run on ``inerjax.batches.THREADS`` threads.
+per design. The engine's chunks run on ``inerjax.gait.THREADS`` threads.
 """
 
 from __future__ import annotations
@@ -19,8 +19,10 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from inerjax import Params, batches, engine  # noqa: E402
-from inerjax.params import batch_params  # noqa: E402
+from inerjax import Params  # noqa: E402
+from inerjax import gait as batches  # noqa: E402
+from inerjax import gait as engine  # noqa: E402
+from inerjax.robot._params import batch_params  # noqa: E402
 
 
 def main(n: int = 64, repeat: int = 2) -> None:

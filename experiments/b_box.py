@@ -23,9 +23,11 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from inerjax import engine, gait, rundir, sweep  # noqa: E402
-from inerjax.design import DesignProblem, feasible  # noqa: E402
-from inerjax.params import batch_params  # noqa: E402
+from inerjax import gait, sweep  # noqa: E402
+from inerjax import gait as engine  # noqa: E402
+from inerjax.design._problem import DesignProblem, feasible  # noqa: E402
+from inerjax.robot._params import batch_params  # noqa: E402
+from inerjax.runs import _rundir as rundir  # noqa: E402
 
 #: The default optimum's K (README): its B = 6 g is the upper bound of the default box.
 OPTIMUM_K = 1611.0617596519082

@@ -19,7 +19,8 @@ import sys
 import time
 from pathlib import Path
 
-from inerjax import cli, rundir
+from inerjax import cli
+from inerjax import runs as rundir
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "experiments"))
@@ -39,7 +40,8 @@ FRONTS = {
 def draw_fronts(out: Path) -> int:
     """The stored fronts redrawn from their pareto.csv and config.json (no computing):
     each one's own figure and both together."""
-    from inerjax import fronts, plots
+    from inerjax import design as fronts
+    from inerjax import plots
 
     out.mkdir(parents=True, exist_ok=True)
     records = {label: fronts.read_front(path / "pareto.csv") for label, path in FRONTS.items()}

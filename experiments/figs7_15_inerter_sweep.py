@@ -16,7 +16,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from inerjax import cli, plots, rundir, sweep
+from inerjax import cli, plots, sweep
+from inerjax.runs import _rundir as rundir
 
 PAPER_K = ("1500", "1525", "1550")
 

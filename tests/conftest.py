@@ -59,7 +59,7 @@ STEP_BATCH = 16
 def batched_step():
     """The step map vmapped over ``(z, Params)`` and jitted: call it through
     :func:`run_batch`, which pads every call to ``STEP_BATCH`` members."""
-    from inerjax import hybrid
+    from inerjax import robot as hybrid
 
     return jax.jit(jax.vmap(hybrid.step_map))
 

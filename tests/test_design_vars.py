@@ -14,13 +14,14 @@ import math
 import numpy as np
 import pytest
 
+import inerjax.design
 from inerjax import gait
-from inerjax import optimise as opt
-from inerjax.active_set import PLAN_CONSTRAINTS, plan_constraints
-from inerjax.design import DEFAULT_RANGES
-from inerjax.design_maps import grid_records, map_axes
-from inerjax.optimisation_result import gradient_columns, history_units
-from inerjax.params import PAPER_VALUES, UNITS, Params, batch_params
+from inerjax.design import _optimise as opt
+from inerjax.design._active_set import PLAN_CONSTRAINTS, plan_constraints
+from inerjax.design._maps import grid_records, map_axes
+from inerjax.design._problem import DEFAULT_RANGES
+from inerjax.design._result import gradient_columns, history_units
+from inerjax.robot._params import PAPER_VALUES, UNITS, Params, batch_params
 
 NAMES = ("K", "B", "KP1", "KD1", "KP2", "KD2")
 GAINS = NAMES[2:]
@@ -59,7 +60,9 @@ def _smooth_probe(theta, guess, fresh):
         dz[:, j, j] = scale
     status = np.full(n, gait.CONVERGED)
     extra = {"step_length": np.full(n, 0.5), "step_time": np.full(n, 0.4)}
-    return opt.Probe(status, [gait.status_name(s) for s in status], values, jac, z, dz, extra)
+    return inerjax.design.Probe(
+        status, [gait.status_name(s) for s in status], values, jac, z, dz, extra
+    )
 
 
 def test_the_default_problem_is_the_explicit_K_B_problem():
@@ -72,15 +75,15 @@ def test_the_default_problem_is_the_explicit_K_B_problem():
         assert pb.K_range == (1400.0, 1800.0) and pb.B_range == (0.0, 0.006)
         assert pb.units == ("N/m", "kg")
     # The same starts: the base design (K = 1500, B = 0) and Halton points in bases 2, 3.
-    old_call = opt.default_starts(default, 6, 1500.0, 0.0)
-    halton = opt.halton(5, (2, 3))
+    old_call = inerjax.design.default_starts(default, 6, 1500.0, 0.0)
+    halton = inerjax.design.halton(5, (2, 3))
     expected = np.concatenate([[[1500.0, 0.0]], [1400.0, 0.0] + halton * [400.0, 0.006]])
     np.testing.assert_array_equal(old_call, expected)
     for starts in (
-        opt.default_starts(explicit, 6),
-        opt.default_starts(legacy, 6, start=None),
-        opt.default_starts(explicit, 6, start={"K": 1500.0, "B": 0.0}),
-        opt.default_starts(explicit, 6, start=[1500.0, 0.0]),
+        inerjax.design.default_starts(explicit, 6),
+        inerjax.design.default_starts(legacy, 6, start=None),
+        inerjax.design.default_starts(explicit, 6, start={"K": 1500.0, "B": 0.0}),
+        inerjax.design.default_starts(explicit, 6, start=[1500.0, 0.0]),
     ):
         np.testing.assert_array_equal(starts, old_call)
     # The same steps, digit for digit.
@@ -110,9 +113,9 @@ def _three_variable_optimum():
 def test_three_variables_reach_the_known_optimum_on_a_bound_and_the_margin():
     problem = opt.DesignProblem(variables=("K", "B", "KP1"), ranges={"KP1": (0.8, 1.2)})
     assert problem.ranges["K"] == (1400.0, 1800.0)  # the defaults for the others
-    starts = opt.default_starts(problem, 4)
+    starts = inerjax.design.default_starts(problem, 4)
     assert starts.shape == (4, 3) and tuple(starts[0]) == (1500.0, 0.0, 1.0)
-    np.testing.assert_array_equal(starts[1:], problem.from_box(opt.halton(3, (2, 3, 5))))
+    np.testing.assert_array_equal(starts[1:], problem.from_box(inerjax.design.halton(3, (2, 3, 5))))
     result = opt.optimise(problem, starts, opt.OptimiserSettings(steps=80), probe=_smooth_probe)
     K, B, P, speed = _three_variable_optimum()
     best = result.best
@@ -122,7 +125,7 @@ def test_three_variables_reach_the_known_optimum_on_a_bound_and_the_margin():
     assert plan.multipliers.shape == (8,) and plan.multipliers[0] > 0  # the margin
     assert plan.multipliers[plan_constraints(problem.variables).index("KP1 max")] > 0
     assert np.linalg.norm(plan.projected_gradient) < 1e-2
-    assert opt.active_constraints(problem, best, plan) == ["stability", "KP1 max"]
+    assert inerjax.design.active_constraints(problem, best, plan) == ["stability", "KP1 max"]
     record = opt.history_records(result)[0]
     assert list(record)[4:7] == ["K", "B", "KP1"]
     assert [c for c in record if c.startswith("d")] == gradient_columns(problem.variables)
@@ -201,23 +204,23 @@ def test_bad_problems_are_refused_naming_the_variable(kwargs, message):
 def test_starts_outside_the_box_are_refused_naming_the_variable():
     problem = opt.DesignProblem(variables=NAMES)
     with pytest.raises(ValueError, match=r"the start: KP1 = 5 N m/rad is outside its range"):
-        opt.default_starts(problem, 4, start={"KP1": 5.0})
+        inerjax.design.default_starts(problem, 4, start={"KP1": 5.0})
     with pytest.raises(ValueError, match="the start gives slope, which is not a variable"):
-        opt.default_starts(problem, 4, start={"slope": 0.0})
+        inerjax.design.default_starts(problem, 4, start={"slope": 0.0})
     with pytest.raises(ValueError, match="a start has 6 values"):
-        opt.default_starts(problem, 4, start=[1500.0, 0.0])
+        inerjax.design.default_starts(problem, 4, start=[1500.0, 0.0])
     with pytest.raises(ValueError, match="the start: K = 1300 N/m is outside"):
-        opt.default_starts(problem, 4, 1300.0, 0.0)
+        inerjax.design.default_starts(problem, 4, 1300.0, 0.0)
     # The base design is the default start: outside a box that excludes it, refused.
     narrow = opt.DesignProblem(variables=("B",), ranges={"B": (0.001, 0.004)})
     with pytest.raises(ValueError, match=r"the start: B = 0 kg is outside its range \[0.001"):
-        opt.default_starts(narrow, 2)
-    starts = opt.default_starts(problem, 3)
+        inerjax.design.default_starts(narrow, 2)
+    starts = inerjax.design.default_starts(problem, 3)
     starts[2, 4] = -30.0  # KP2 below its range
     with pytest.raises(ValueError, match="start 2: KP2 = -30 N m/rad is outside"):
-        opt.init(problem, starts, probe=_smooth_probe)
+        inerjax.design.init(problem, starts, probe=_smooth_probe)
     with pytest.raises(ValueError, match=r"starts must have shape \(n, 6\)"):
-        opt.init(problem, starts[:, :2], probe=_smooth_probe)
+        inerjax.design.init(problem, starts[:, :2], probe=_smooth_probe)
 
 
 def test_default_ranges_keep_the_papers_signs_and_contain_its_design():
@@ -225,7 +228,7 @@ def test_default_ranges_keep_the_papers_signs_and_contain_its_design():
         assert lo < PAPER_VALUES[name] <= hi or (name == "B" and lo == PAPER_VALUES[name])
         if name.startswith("K") and name != "K":
             assert np.sign(lo) == np.sign(hi) == np.sign(PAPER_VALUES[name])
-    start = opt.default_starts(opt.DesignProblem(variables=tuple(DEFAULT_RANGES)), 1)[0]
+    start = inerjax.design.default_starts(opt.DesignProblem(variables=tuple(DEFAULT_RANGES)), 1)[0]
     assert list(start) == [PAPER_VALUES[n] for n in DEFAULT_RANGES]
 
 
@@ -250,7 +253,7 @@ def small_problem():
 
 @pytest.fixture(scope="module")
 def small_result(small_problem):
-    starts = opt.default_starts(small_problem, 4)
+    starts = inerjax.design.default_starts(small_problem, 4)
     probe = opt.model_probe(small_problem)
     return opt.optimise(small_problem, starts, opt.OptimiserSettings(steps=STEPS), probe=probe)
 

@@ -1,4 +1,4 @@
-"""The on-disk cache of traced programs (inerjax.exported): a program is traced once,
+"""The on-disk cache of traced programs (inerjax.gait): a program is traced once,
 read back in later calls, and traced again when its file is damaged."""
 
 import jax
@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from inerjax import exported
+from inerjax.gait import _exported as exported
 
 
 def _program(x, y):

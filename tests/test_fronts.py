@@ -1,4 +1,4 @@
-"""Two fronts compared at their designs (``inerjax.fronts``), and ``pareto.csv`` read
+"""Two fronts compared at their designs (``inerjax.design``), and ``pareto.csv`` read
 back with its types."""
 
 from pathlib import Path
@@ -6,7 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from inerjax import fronts, rundir
+from inerjax import runs as rundir
+from inerjax.design import _fronts as fronts
 
 
 def _front(*designs, unverified=()):
@@ -78,7 +79,7 @@ def test_verified_only_reads_only_verified_designs():
 
 
 def test_refinement_spans_the_verified_levels():
-    from inerjax import pareto
+    from inerjax.design import _pareto as pareto
 
     levels = pareto.gsn_levels(16.0, 4.0, 5)  # 16, 13, 10, 7, 4
 
@@ -142,8 +143,8 @@ def test_a_front_seeds_each_level_with_its_fastest_design_within_the_limit():
     # fastest first, K and B from the file and the gains at the paper's values.
     from pathlib import Path
 
-    from inerjax.design import DesignProblem
-    from inerjax.params import PARAM_FIELDS
+    from inerjax.design._problem import DesignProblem
+    from inerjax.robot._params import PARAM_FIELDS
 
     stored = Path(__file__).resolve().parents[1] / "docs" / "robust" / "kb" / "pareto.csv"
     records = fronts.read_front(stored)
@@ -179,8 +180,8 @@ def test_a_front_seeds_each_level_with_its_fastest_design_within_the_limit():
 
 
 def test_at_bounds_names_the_box_bounds_a_design_is_on():
-    from inerjax.active_set import at_bounds
-    from inerjax.design import DesignProblem
+    from inerjax.design._active_set import at_bounds
+    from inerjax.design._problem import DesignProblem
 
     problem = DesignProblem()  # K 1400-1800 N/m, B 0-6 g
     assert at_bounds(problem, [1611.06, 0.006]) == "B:upper"

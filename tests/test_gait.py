@@ -14,9 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import inerjax.gait
 from conftest import run_batch
-from inerjax import batches, engine, gait, hybrid
-from inerjax.params import Params, batch_params
+from inerjax import robot as hybrid
+from inerjax.gait import _batches as batches
+from inerjax.gait import _engine as engine
+from inerjax.gait import _gait as gait
+from inerjax.robot._params import Params, batch_params
 
 # Designs on the paper's branch, B > 0 among them (B at gram scale, see issue 4).
 DESIGNS_K = np.array([1500.0, 1520.0, 1560.0])
@@ -152,7 +156,7 @@ def test_design_without_gait_reports_status_without_spoiling_neighbours(solved, 
     B = np.asarray([DESIGNS_B[0], 0.0, DESIGNS_B[1]])
     g, gr = gait.gait_gradients(batch_params(K=K, B=B))
     status = np.asarray(g.status)
-    assert gait.status_name(status[1], np.asarray(g.step_status)[1]) == EXPECTED_K100
+    assert inerjax.gait.status_name(status[1], np.asarray(g.step_status)[1]) == EXPECTED_K100
     assert np.isnan(float(g.speed[1]))
     assert not bool(g.stable[1])
     for i, j in ((0, 0), (2, 1)):
@@ -175,9 +179,9 @@ def test_invalid_parameters_in_a_batch_have_their_own_status(solved):
     status = np.asarray(sol.gait.status)
     assert status[0] == gait.CONVERGED
     assert float(sol.gait.speed[0]) == pytest.approx(float(solved.speed[0]), rel=1e-12)
-    assert list(status[1:]) == [gait.INVALID, gait.INVALID]
+    assert list(status[1:]) == [inerjax.gait.INVALID, inerjax.gait.INVALID]
     assert np.all(np.isnan(sol.gait.speed[1:])) and np.all(np.isnan(sol.dz[1:]))
-    assert gait.status_name(gait.INVALID) == "invalid parameter"
+    assert inerjax.gait.status_name(inerjax.gait.INVALID) == "invalid parameter"
 
 
 def test_new_values_reuse_the_one_program(solved, grads):

@@ -17,11 +17,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from inerjax import checkpoint, gait, hybrid, plots
-from inerjax import optimise as opt
+import inerjax.design
+from inerjax import gait, plots
+from inerjax import robot as hybrid
+from inerjax import runs as checkpoint
 from inerjax.cli import main
-from inerjax.params import PARAM_FIELDS, Params
-from inerjax.simulate import step_trajectory
+from inerjax.design import _optimise as opt
+from inerjax.robot._params import PARAM_FIELDS, Params
+from inerjax.robot._simulate import step_trajectory
 
 GAIT_FILES = ["config.json", "trajectory.png", "animation.gif", "floquet.png"]
 # The small box of tests/test_optimise.py (its optimum on the stability margin), a few
@@ -215,7 +218,7 @@ def test_optimise_draws_the_optimum_gait_and_the_paper_design(optimise_run):
 def test_optimise_result_has_the_paper_design_gait(optimise_run, paper_gait):
     _, _, summary = optimise_run
     paper, g = summary["paper_design"], paper_gait
-    assert (paper["K"], paper["B"]) == opt.PAPER_DESIGN == (1500.0, 0.0)
+    assert (paper["K"], paper["B"]) == inerjax.design.PAPER_DESIGN == (1500.0, 0.0)
     assert paper["status"] == "converged" and paper["stable"]
     for name in ("speed", "step_length", "step_time", "floquet_max"):
         assert paper[name] == pytest.approx(float(getattr(g, name)), rel=1e-12), name

@@ -18,14 +18,22 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from inerjax import Params, budget, pareto, rundir, sweep, sweep_files, sweep_lines, xla_cache
+import inerjax.design
+from inerjax import Params, design, robot
 from inerjax import gait as gait_mod
-from inerjax import optimise as opt
-from inerjax import translational as tr
+from inerjax import robot as tr
+from inerjax import sweep as sweep_pkg
 from inerjax.cli import main
+from inerjax.design import _optimise as opt
+from inerjax.gait import _xla_cache as xla_cache
+from inerjax.runs import _budget as budget
+from inerjax.runs import _rundir as rundir
+from inerjax.sweep import _files as sweep_files
+from inerjax.sweep import _lines as sweep_lines
+from inerjax.sweep import _sweep as sweep
 
-# The module: ``inerjax.simulate`` is also the name of the function it re-exports.
-simulate = importlib.import_module("inerjax.simulate")
+# The module: ``inerjax.robot`` is also the name of the function it re-exports.
+simulate = importlib.import_module("inerjax.robot._simulate")
 
 TRANSLATIONAL_FILES = ["fig5.png", "fig6.png", "config.json", "results.json", "trajectories.csv"]
 
@@ -59,12 +67,14 @@ def _bowl_probe(theta, guess, fresh):
     dz = np.zeros((n, 6, 2))
     dz[:, 0, 0], dz[:, 1, 1] = 1e-3, 100.0
     status = np.full(n, gait_mod.CONVERGED)
-    return opt.Probe(status, [gait_mod.status_name(s) for s in status], values, jac, z, dz, {})
+    return inerjax.design.Probe(
+        status, [gait_mod.status_name(s) for s in status], values, jac, z, dz, {}
+    )
 
 
 def test_one_start_is_the_given_start_and_optimises():
     problem = opt.DesignProblem(K_range=(1400.0, 1800.0), B_range=(0.0, 0.006))
-    starts = opt.default_starts(problem, 1, 1500.0, 0.001)
+    starts = inerjax.design.default_starts(problem, 1, 1500.0, 0.001)
     assert starts.shape == (1, 2) and tuple(starts[0]) == (1500.0, 0.001)
     result = opt.optimise(problem, starts, opt.OptimiserSettings(steps=60), probe=_bowl_probe)
     assert result.best.K == pytest.approx(1600.0, abs=0.5)
@@ -79,7 +89,7 @@ def test_a_folder_that_cannot_be_created_is_refused_before_computing(tmp_path, c
         raise AssertionError("computed before the folder was checked")
 
     monkeypatch.setattr(tr, "analyse_translational", no_computing)
-    monkeypatch.setattr(simulate, "simulate", no_computing)
+    monkeypatch.setattr(robot, "simulate", no_computing)
     blocker = tmp_path / "f"
     blocker.write_text("x\n")
     for argv in (
@@ -97,7 +107,7 @@ def test_a_folder_that_cannot_be_created_is_refused_before_computing(tmp_path, c
 
 def test_a_folder_where_a_file_should_be_is_refused_before_computing(tmp_path, capsys, monkeypatch):
     # The issue's reproduction: mkdir -p D/steps.csv; inerjax simulate --steps 2 --out D
-    monkeypatch.setattr(simulate, "simulate", lambda *a, **k: pytest.fail("computed"))
+    monkeypatch.setattr(robot, "simulate", lambda *a, **k: pytest.fail("computed"))
     folder = tmp_path / "D"
     (folder / "steps.csv").mkdir(parents=True)
     assert main(["simulate", "--steps", "2", "--out", str(folder)]) == 2
@@ -116,7 +126,7 @@ def test_optimise_checks_its_folder_before_computing(tmp_path, capsys, monkeypat
 
 
 def test_sweep_checks_its_folder_before_computing(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(sweep, "run_sweep", lambda *a, **k: pytest.fail("computed"))
+    monkeypatch.setattr(sweep_pkg, "run_sweep", lambda *a, **k: pytest.fail("computed"))
     folder = tmp_path / "S"
     (folder / "boundary.csv").mkdir(parents=True)
     assert main(["sweep", "--K", "1500", "--B", "0", "--out", str(folder)]) == 2
@@ -148,7 +158,7 @@ def _fake_sweep(block: Path | None = None):
 
 def test_sweep_writes_its_config_and_figures_through_the_run_folder(tmp_path, capsys, monkeypatch):
     out = tmp_path / "S"
-    monkeypatch.setattr(sweep, "run_sweep", _fake_sweep())
+    monkeypatch.setattr(sweep_pkg, "run_sweep", _fake_sweep())
     argv = ["sweep", "--K", "1500", "1510", "--B", "0", "0.001", "--out", str(out)]
     assert main(argv) == 0
     captured = capsys.readouterr()
@@ -163,7 +173,7 @@ def test_sweep_writes_its_config_and_figures_through_the_run_folder(tmp_path, ca
 
     # The folder changes under the run: the summary is printed, the error says what.
     out = tmp_path / "S2"
-    monkeypatch.setattr(sweep, "run_sweep", _fake_sweep(block=out / "step_time.png"))
+    monkeypatch.setattr(sweep_pkg, "run_sweep", _fake_sweep(block=out / "step_time.png"))
     assert main([*argv[:-1], str(out), "--json"]) == 1
     captured = capsys.readouterr()
     assert json.loads(captured.out)["designs"] == 4
@@ -201,7 +211,7 @@ def test_translational_prints_its_result_when_writing_fails(tmp_path, capsys, mo
 
 def test_simulate_prints_its_summary_when_writing_fails(tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
-    _block_after_computing(monkeypatch, simulate, "simulate", out / "speed.png")
+    _block_after_computing(monkeypatch, robot, "simulate", out / "speed.png")
     assert main(["simulate", "--steps", "2", "--out", str(out)]) == 1
     captured = capsys.readouterr()
     assert captured.out.startswith("simulate: 2 of 2 steps completed, status: ok")
@@ -350,11 +360,12 @@ def test_jobs_that_cannot_finish_are_refused_at_once(
     # else is built.
     if "--max-dK" not in argv:
         monkeypatch.setattr(sweep, "parse_grid", no_building)
-    monkeypatch.setattr(sweep, "run_sweep", no_building)
-    monkeypatch.setattr(opt, "default_starts", no_building)
-    monkeypatch.setattr(simulate, "simulate", no_building)
+        monkeypatch.setattr(sweep_pkg, "parse_grid", no_building)
+    monkeypatch.setattr(sweep_pkg, "run_sweep", no_building)
+    monkeypatch.setattr(design, "default_starts", no_building)
+    monkeypatch.setattr(robot, "simulate", no_building)
     monkeypatch.setattr(tr, "analyse_translational", no_building)
-    monkeypatch.setattr(pareto, "pareto_front", no_building)
+    monkeypatch.setattr(design, "pareto_front", no_building)
     out = tmp_path / "run"
     assert main([*argv, "--out", str(out)]) == 2
     captured = capsys.readouterr()
@@ -371,7 +382,7 @@ def test_force_runs_a_job_over_the_limits_and_says_so(tmp_path, capsys, monkeypa
     def ran(*args, **kwargs):
         raise Ran
 
-    monkeypatch.setattr(simulate, "simulate", ran)
+    monkeypatch.setattr(robot, "simulate", ran)
     with pytest.raises(Ran):
         main(["simulate", "--steps", "100000000", "--force", "--no-write"])
     line = _one_line(capsys.readouterr().err)
@@ -424,8 +435,8 @@ def test_unbounded_work_is_refused_naming_the_option(argv, message, tmp_path, ca
         raise AssertionError("solved before the arguments were checked")
 
     monkeypatch.setattr(gait_mod, "gait_gradients", no_solving)
-    monkeypatch.setattr(opt, "run_optimisation", no_solving)
-    monkeypatch.setattr(pareto, "pareto_front", no_solving)
+    monkeypatch.setattr(design, "run_optimisation", no_solving)
+    monkeypatch.setattr(design, "pareto_front", no_solving)
     out = tmp_path / "run"
     assert main([*argv, "--out", str(out)]) == 2
     assert _one_line(capsys.readouterr().err).startswith(f"inerjax: error: {message}")
@@ -464,7 +475,7 @@ def test_progress_reports_a_long_rollout_without_changing_it():
 def test_without_float64_the_library_refuses_clearly():
     code = (
         "import jax, inerjax\n"
-        "from inerjax import sweep, translational as tr\n"
+        "from inerjax import robot as tr, sweep\n"
         "assert not jax.config.jax_enable_x64\n"
         "calls = [lambda: inerjax.simulate(inerjax.Params(), steps=2),\n"
         "         lambda: tr.closed_form(tr.PAPER_CONDITIONS['Normal'], 0.1),\n"
@@ -511,7 +522,7 @@ import json, warnings
 import jax
 from inerjax import cli
 jax.config.update("jax_enable_x64", True)
-from inerjax import xla_cache; xla_cache.enable()
+from inerjax.gait import _xla_cache as xla_cache; xla_cache.enable_cache()
 import jax.numpy as jnp
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")
@@ -593,7 +604,7 @@ def test_the_cache_repair_removes_only_what_fails_to_deserialise(tmp_path):
 
 
 def test_the_build_line_says_what_happened(tmp_path):
-    from inerjax import engine
+    from inerjax.gait import _engine as engine
 
     assert engine._built(2, 2) == "loaded from the compilation cache"
     folder = jax.config.jax_compilation_cache_dir
@@ -674,7 +685,7 @@ def test_ctrl_c_removes_the_empty_folder_it_created_and_keeps_finished_files(
     tmp_path, capsys, monkeypatch
 ):
 
-    monkeypatch.setattr(pareto, "pareto_front", _interrupt)
+    monkeypatch.setattr(design, "pareto_front", _interrupt)
     out = tmp_path / "front"
     assert main(["pareto", "--out", str(out)]) == 130
     estimate, last = capsys.readouterr().err.strip().splitlines()
@@ -749,7 +760,7 @@ def test_a_folder_that_holds_another_kind_of_run_is_refused(tmp_path, capsys):
 def test_tolerance_refuses_a_grid_or_a_rollout_it_cannot_judge(kwargs, message):
     """Refused before anything is rolled out: no recovery can be seen in 0 steps, and a
     grid to NaN or infinity has no sizes."""
-    from inerjax import robustness
+    from inerjax.gait import _robustness as robustness
 
     with pytest.raises(ValueError, match=message):
         robustness.tolerance(Params(), np.zeros(6), "step_down", **kwargs)
@@ -757,7 +768,9 @@ def test_tolerance_refuses_a_grid_or_a_rollout_it_cannot_judge(kwargs, message):
 
 def test_library_entry_points_refuse_bad_arguments_naming_them():
     """Before any solve or optimiser run: the argument at fault is named."""
-    from inerjax import design, engine, pareto
+    from inerjax import design
+    from inerjax import design as pareto
+    from inerjax.gait import _engine as engine
 
     problem = design.DesignProblem()
     for kwargs, message in (
@@ -781,7 +794,7 @@ def test_library_entry_points_refuse_bad_arguments_naming_them():
         Params(K=np.full(2, 1500.0), B=np.zeros(3))
     assert Params(K=np.full(2, 1500.0), B=np.zeros(1)).K.shape == (2,)
     # The robustness functions take one design and say so.
-    from inerjax import robustness
+    from inerjax.gait import _robustness as robustness
 
     batch = Params(K=np.array([1500.0, 1510.0]))
     for call in (
@@ -840,7 +853,8 @@ def test_progress_lines_say_how_long_is_left(capsys):
 def test_csv_booleans_are_one_spelling_and_read_back_in_both():
     import numpy as np
 
-    from inerjax import fronts, rundir
+    from inerjax.design import _fronts as fronts
+    from inerjax.runs import _rundir as rundir
 
     cells = [rundir.csv_cell(v) for v in (True, np.bool_(False), 0.1, 3, None, "x")]
     assert cells == ["true", "false", "0.1", 3, None, "x"]

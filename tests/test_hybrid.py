@@ -16,9 +16,11 @@ import pytest
 
 from conftest import ROOT, TraceCounter, load_module, run_batch
 from conftest import STEP_BATCH as BATCH
-from inerjax import control, hybrid, model
-from inerjax.integrate import integrate
-from inerjax.params import PARAM_FIELDS, Params, Settings, batch_params
+from inerjax.robot import _control as control
+from inerjax.robot import _hybrid as hybrid
+from inerjax.robot import _model as model
+from inerjax.robot._integrate import integrate
+from inerjax.robot._params import PARAM_FIELDS, Params, Settings, batch_params
 
 #: The design at which derivatives are checked: the paper's with a small inerter, so
 #: that central differences in B stay at B > 0.

@@ -10,9 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from inerjax import hybrid, model
-from inerjax.integrate import integrate
-from inerjax.params import PARAM_FIELDS, Params, Settings, batch_params
+from inerjax.robot import _hybrid as hybrid
+from inerjax.robot import _model as model
+from inerjax.robot._integrate import integrate
+from inerjax.robot._params import PARAM_FIELDS, Params, Settings, batch_params
 
 RNG_SEED = 20240603
 N_STATES = 8

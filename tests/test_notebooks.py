@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from conftest import NOTEBOOKS, assert_notebook_is_fresh, load_runner
-from inerjax import optimise as opt
+from inerjax import design as opt
 from inerjax.plots.optimise import branch_surface, step_events
 
 runner = load_runner()

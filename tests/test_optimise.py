@@ -5,7 +5,7 @@ initial state and a coarse grid) and the command line (the notebook: test_notebo
 
 Compilation dominates: every real-model evaluation in this module (and in the CLI run,
 through the persistent cache) goes through the gait engine's one compiled program
-(:mod:`inerjax.engine`), shared with the other modules.
+(:mod:`inerjax.gait`), shared with the other modules.
 """
 
 import contextlib
@@ -20,10 +20,14 @@ import sys
 import numpy as np
 import pytest
 
+import inerjax.design
+import inerjax.gait
 from conftest import assert_figure
-from inerjax import checkpoint, engine, gait
-from inerjax import optimise as opt
 from inerjax.cli import main
+from inerjax.design import _optimise as opt
+from inerjax.gait import _engine as engine
+from inerjax.gait import _gait as gait
+from inerjax.runs import _checkpoint as checkpoint
 
 BATCH = 4  # the CLI's default --starts: one batch size, one compiled program
 
@@ -55,8 +59,10 @@ def _smooth_probe(theta, guess, fresh):
     dz[:, 0, 0], dz[:, 1, 1] = 1e-3, 100.0
     none = floquet >= 1.0
     values[none], jac[none], z[none] = np.nan, np.nan, np.nan
-    status = np.where(none, gait.NO_GAIT, gait.CONVERGED)
-    return opt.Probe(status, [gait.status_name(s) for s in status], values, jac, z, dz, {})
+    status = np.where(none, inerjax.gait.NO_GAIT, gait.CONVERGED)
+    return inerjax.design.Probe(
+        status, [inerjax.gait.status_name(s) for s in status], values, jac, z, dz, {}
+    )
 
 
 def _smooth_optimum(K_max):
@@ -70,7 +76,7 @@ def _smooth_optimum(K_max):
 @pytest.mark.parametrize("K_max", [1800.0, 1620.0], ids=["on-margin", "on-margin-and-bound"])
 def test_smooth_problem_reaches_the_known_optimum(K_max):
     problem = opt.DesignProblem(K_range=(1400.0, K_max), B_range=(0.0, 0.006))
-    starts = opt.default_starts(problem, 4, 1500.0, 0.0)
+    starts = inerjax.design.default_starts(problem, 4, 1500.0, 0.0)
     starts = np.concatenate([starts, [[1450.0, 0.006]]])  # no "gait" there
     result = opt.optimise(problem, starts, opt.OptimiserSettings(steps=80), probe=_smooth_probe)
     K, B, speed = _smooth_optimum(K_max)
@@ -85,7 +91,7 @@ def test_smooth_problem_reaches_the_known_optimum(K_max):
     assert result.best_plan.multipliers[0] > 0  # the margin is active
     if K_max < 1800.0:
         assert best.K == K_max
-        assert "K max" in opt.active_constraints(problem, best, result.best_plan)
+        assert "K max" in inerjax.design.active_constraints(problem, best, result.best_plan)
     # The start without a gait was reported and continued from another start.
     rows = [r for r in result.history if r.start == 4]
     assert rows[0].reason == "no gait" and not rows[0].accepted
@@ -156,7 +162,7 @@ def test_reachable_trials_are_solved_fresh_and_keep_the_followed_gait():
     speed = _smooth_optimum(1800.0)[2]
     assert runs[False].best.speed == pytest.approx(speed, abs=1e-6) and runs[False].best.K > 1620
     reach = runs[True]
-    jumps = [r for r in reach.history if r.reason.startswith(opt.BRANCH_JUMP)]
+    jumps = [r for r in reach.history if r.reason.startswith(inerjax.design.BRANCH_JUMP)]
     assert jumps and all(r.K > 1620.0 for r in jumps)
     assert all(r.K <= 1620.0 and r.z[2] == 0.0 for r in reach.history if r.accepted)
     assert reach.best.K > 1619.9 and reach.per_start[0].status == "stalled"
@@ -207,7 +213,9 @@ def _state_arrays(state):
 def test_stepping_by_hand_is_the_driver():
     # init/step are pure: the state in, a new state out; the driver only loops them.
     problem = opt.DesignProblem(K_range=(1400.0, 1620.0), B_range=(0.0, 0.006))
-    starts = np.concatenate([opt.default_starts(problem, 4, 1500.0, 0.0), [[1450.0, 0.006]]])
+    starts = np.concatenate(
+        [inerjax.design.default_starts(problem, 4, 1500.0, 0.0), [[1450.0, 0.006]]]
+    )
     settings = opt.OptimiserSettings(steps=80)
     called = []
     driven = opt.optimise(
@@ -217,22 +225,22 @@ def test_stepping_by_hand_is_the_driver():
         probe=_smooth_probe,
         callback=lambda k, rows, best: called.append((k, rows, best)),
     )
-    state = opt.init(problem, starts, settings, _smooth_probe)
+    state = inerjax.design.init(problem, starts, settings, _smooth_probe)
     assert state.iteration == 0 and state.history == () and state.best is None
     assert list(state.status) == ["running"] * 5 and np.all(state.trials.fresh)
     stepped = []
-    while not opt.finished(state):
+    while not inerjax.design.finished(state):
         before = _state_arrays(state)
-        new = opt.step(state)
+        new = inerjax.design.step(state)
         # nothing of the old state changed, and the same state steps to the same state
         for a, b in zip(before, _state_arrays(state)):
             assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype != object)
-        assert repr(opt.step(state).rows) == repr(new.rows)
+        assert repr(inerjax.design.step(state).rows) == repr(new.rows)
         assert new.iteration == state.iteration + 1
         assert new.history == state.history + new.rows
         state = new
         stepped.append((state.iteration - 1, list(state.rows), state.best))
-    by_hand = opt.final_result(state)
+    by_hand = inerjax.design.final_result(state)
     # repr: every float to the last digit (and NaN equal to NaN)
     assert repr(stepped) == repr(called)
     assert repr(by_hand.history) == repr(driven.history)
@@ -261,7 +269,7 @@ def _with_gait_extras(pr):
 
 def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
     problem = opt.DesignProblem(K_range=(1400.0, 1620.0), B_range=(0.0, 0.006))
-    starts = opt.default_starts(problem, 3, 1600.0, 0.001)  # a "gait" at the first
+    starts = inerjax.design.default_starts(problem, 3, 1600.0, 0.001)  # a "gait" at the first
     settings = opt.OptimiserSettings(steps=40)
     probe = _smooth_probe_with_gaits
     seen = []
@@ -344,8 +352,8 @@ def test_problem_validation_and_starts():
         opt.DesignProblem(margin=1.5)
     problem = opt.DesignProblem()
     with pytest.raises(ValueError, match="outside"):
-        opt.default_starts(problem, 4, 1300.0, 0.0)
-    starts = opt.default_starts(problem, 6, 1500.0, 0.0)
+        inerjax.design.default_starts(problem, 4, 1300.0, 0.0)
+    starts = inerjax.design.default_starts(problem, 6, 1500.0, 0.0)
     assert starts.shape == (6, 2) and np.all(problem.contains(starts))
     assert tuple(starts[0]) == (1500.0, 0.0) and len(np.unique(starts, axis=0)) == 6
 
@@ -365,7 +373,7 @@ def probe(small_problem):
 
 @pytest.fixture(scope="module")
 def small_result(small_problem, probe):
-    starts = opt.default_starts(small_problem, BATCH, *SMALL_START)
+    starts = inerjax.design.default_starts(small_problem, BATCH, *SMALL_START)
     return opt.optimise(small_problem, starts, opt.OptimiserSettings(steps=30), probe=probe)
 
 
@@ -391,7 +399,7 @@ def test_real_model_optimum_is_on_the_bound_and_the_margin(small_problem, probe,
     B_star = _margin_root(small_problem, probe, best.K, 0.5 * sum(SMALL["B_range"]))
     assert best.B == pytest.approx(B_star, abs=1e-8)
     assert 0 <= small_problem.margin - best.floquet_max < 1e-4
-    assert opt.active_constraints(small_problem, best, plan) == ["stability", "K max"]
+    assert inerjax.design.active_constraints(small_problem, best, plan) == ["stability", "K max"]
     # KKT: positive multipliers for the margin and the bound, and the projected gradient
     # (zero on the free variable B, the bound's multiplier absorbing K) vanishes.
     assert plan.multipliers[0] > 0 and plan.multipliers[3] > 0

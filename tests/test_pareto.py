@@ -1,5 +1,5 @@
 """The robustness constraint (``DesignProblem(max_gsn=...)``), the min_step_down filter
-and the speed-robustness front (``inerjax.pareto``, ``inerjax pareto``).
+and the speed-robustness front (``inerjax.design``, ``inerjax pareto``).
 
 The default (K, B) box shared by the module's fixtures (a smaller box such as K in
 1550..1700 N/m finds only unstable gaits from the paper's initial state at its Halton
@@ -19,10 +19,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from inerjax import checkpoint, design, fronts, gait, pareto, robustness
-from inerjax.active_set import plan_step
+import inerjax.design
+from inerjax import gait
+from inerjax import gait as robustness
+from inerjax import runs as checkpoint
 from inerjax.cli import main
-from inerjax.gradient_projection import final_result, finished, init, step
+from inerjax.design import _fronts as fronts
+from inerjax.design import _pareto as pareto
+from inerjax.design import _problem as design
+from inerjax.design._active_set import plan_step
+from inerjax.design._gradient_projection import final_result, finished, init, step
 
 RANGES = {"K": (1400.0, 1800.0), "B": (0.0, 0.006)}
 #: The stored co-design front (a seed front that varies the gains).
@@ -65,7 +71,7 @@ def front_run(tmp_path_factory):
 
     pareto_front = pareto.pareto_front
     with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(io.StringIO()) as printed:
-        mp.setattr(pareto, "pareto_front", capture)
+        mp.setattr(inerjax.design, "pareto_front", capture)
         assert main([*FRONT_ARGS, "--out", str(out)]) == 0
     (front,) = computed
     return out, printed.getvalue(), front

@@ -24,8 +24,11 @@ import numpy as np
 import pytest
 
 from conftest import TraceCounter
-from inerjax import batches, gait, hybrid, robustness
-from inerjax.params import Params, batch_params
+from inerjax import gait
+from inerjax import robot as hybrid
+from inerjax.gait import _batches as batches
+from inerjax.gait import _robustness as robustness
+from inerjax.robot._params import Params, batch_params
 
 #: The paper's design and a stable one with an inerter (Floquet max 0.942 measured),
 #: where central differences in B stay at B > 0; the gradients are checked there.

@@ -28,10 +28,10 @@ from inerjax import (
     step_trajectory,
 )
 from inerjax.cli import main
-from inerjax.hybrid import OK, SCUFF, STATUS_NAMES
-from inerjax.model import hip_position
-from inerjax.params import Settings
-from inerjax.simulate import SCAN_STEPS
+from inerjax.robot._hybrid import OK, SCUFF, STATUS_NAMES
+from inerjax.robot._model import hip_position
+from inerjax.robot._params import Settings
+from inerjax.robot._simulate import SCAN_STEPS
 
 STEPS = 20
 #: With K = 800 N/m the robot scuffs (the foot dips more than Settings.scuff_depth below

@@ -4,7 +4,7 @@ ends a branch, resume after a kill, refused folders and grids, a grid where ever
 design fails and sharding over two devices (the notebook: test_notebooks.py).
 
 Compilation dominates: every solve goes through the gait engine's one compiled program
-(:mod:`inerjax.engine`, shared with the other modules through the persistent cache),
+(:mod:`inerjax.gait`, shared with the other modules through the persistent cache),
 and each sweep runs once per module (module-scoped fixtures). The two-device check
 runs in a subprocess (its own compilation) and is marked slow.
 """
@@ -19,9 +19,11 @@ import numpy as np
 import pytest
 
 from conftest import MAIN_K, assert_figure, assert_notebook_is_fresh
-from inerjax import cli, engine, gait, sweep
+from inerjax import cli, gait
+from inerjax import gait as engine
 from inerjax.cli import sweep as sweep_cli
-from inerjax.params import Params
+from inerjax.robot._params import Params
+from inerjax.sweep import _sweep as sweep
 
 # The main sweep (conftest.main_sweep, shared with the sweep notebook's test).
 # A small sweep for resuming and sharding: three K lines near the anchor, four B.

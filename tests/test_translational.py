@@ -300,7 +300,7 @@ def test_import_has_no_side_effects():
     backend), nor initialises a JAX backend (so that a user can still start
     jax.distributed, as inerjax sweep --distributed does, after importing it)."""
     code = (
-        "import sys, jax, inerjax, inerjax.plots, inerjax.cli, inerjax.optimise\n"
+        "import sys, jax, inerjax, inerjax.plots, inerjax.cli, inerjax.design\n"
         "from jax._src import xla_bridge\n"
         "assert not jax.config.jax_enable_x64\n"
         "assert 'matplotlib.pyplot' not in sys.modules\n"

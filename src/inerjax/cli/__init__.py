@@ -16,8 +16,9 @@ from collections.abc import Sequence
 
 import jax
 
-from inerjax import rundir, xla_cache
+from inerjax import runs
 from inerjax.cli import common, gait, optimise, pareto, simulate, sweep, translational
+from inerjax.gait import enable_cache
 
 SUBCOMMANDS = (translational, simulate, gait, sweep, optimise, pareto)
 
@@ -27,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="inerjax",
         description="Differentiable simulation of a running robot with a spring-inerter leg.",
     )
-    version = rundir.package_version()
+    version = runs.package_version()
     parser.add_argument("--version", action="version", version=f"inerjax {version}")
     subparsers = parser.add_subparsers(title="commands", dest="command", required=True)
     for command in SUBCOMMANDS:
@@ -50,7 +51,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     status (0 success, 2 bad argument or parameters, 1 other failure). float64 is turned
     on here, at the entry point."""
     jax.config.update("jax_enable_x64", True)
-    xla_cache.enable()
+    enable_cache()
     parser = build_parser()
     try:
         args = _parse(parser, argv)

@@ -11,8 +11,8 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from inerjax import budget, checkpoint, rundir
-from inerjax.params import DESCRIPTIONS, PAPER_VALUES, PARAM_FIELDS, UNITS, Params
+from inerjax import runs
+from inerjax.robot import DESCRIPTIONS, PAPER_VALUES, PARAM_FIELDS, UNITS, Params
 
 EXIT_USAGE = 2
 """Exit status for a bad argument or invalid parameters (as argparse uses)."""
@@ -96,13 +96,13 @@ def add_iterations_option(parser, what: str) -> None:
 
 def print_json(obj: dict) -> None:
     """``--json``'s output: ``obj`` as one strict JSON line, ``schema_version`` first
-    (:func:`inerjax.rundir.versioned`), flushed (a drawing may follow)."""
-    print(rundir.json_text(rundir.versioned(obj)), flush=True)
+    (:func:`inerjax.runs.versioned`), flushed (a drawing may follow)."""
+    print(runs.json_text(runs.versioned(obj)), flush=True)
 
 
 def remaining(elapsed: float, done: int, total: int) -> str:
     """The time left at the pace so far, ``done`` of ``total`` units in ``elapsed`` s."""
-    return budget.format_duration(elapsed / done * (total - done)) if done > 0 else "unknown"
+    return runs.format_duration(elapsed / done * (total - done)) if done > 0 else "unknown"
 
 
 def fail(message: str, status: int = EXIT_USAGE) -> int:
@@ -119,7 +119,7 @@ def guarded(handler: Callable[[argparse.Namespace], int], args: argparse.Namespa
     run folder that cannot be used becomes one stderr line and exit status 2, a failure
     to write status 1, Ctrl-C one line and status 130 (a run folder this run created and
     left empty is removed; a file is only ever renamed into place whole, so what a run
-    finished stays; where it kept its calls, :mod:`inerjax.checkpoint`, the line says
+    finished stays; where it kept its calls, :mod:`inerjax.runs`, the line says
     that a rerun resumes)."""
     out = getattr(args, "out", None)
     existed = out is None or Path(out).exists()
@@ -129,13 +129,13 @@ def guarded(handler: Callable[[argparse.Namespace], int], args: argparse.Namespa
         if not existed:
             with contextlib.suppress(OSError):
                 Path(out).rmdir()  # only if empty
-        kept = out is not None and (Path(out) / checkpoint.CALLS_FOLDER).is_dir()
+        kept = out is not None and (Path(out) / runs.CALLS_FOLDER).is_dir()
         resume = f"; what finished is kept in {out}: rerun the same command to resume"
         print("inerjax: interrupted" + (resume if kept else ""), file=sys.stderr)
         return EXIT_INTERRUPTED
-    except (ValueError, rundir.RunFolderError) as err:
+    except (ValueError, runs.RunFolderError) as err:
         return fail(str(err))
-    except rundir.WriteError as err:
+    except runs.WriteError as err:
         return fail(str(err), EXIT_FAILURE)
     except OSError as err:
         where = f": {err.filename}" if err.filename else ""
@@ -145,7 +145,7 @@ def guarded(handler: Callable[[argparse.Namespace], int], args: argparse.Namespa
 def run_config(args: argparse.Namespace, **extra) -> dict:
     """What ``config.json`` records for any subcommand: the parsed arguments and the
     run's provenance (versions, the package's commit or source hash; ``rundir``)."""
-    return rundir.run_record(vars(args), **extra)
+    return runs.run_record(vars(args), **extra)
 
 
 def add_output_options(parser: argparse.ArgumentParser, default_out: str) -> None:
@@ -173,25 +173,25 @@ def add_force_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def run_folder(args: argparse.Namespace, names: Sequence[str]) -> rundir.RunFolder | None:
+def run_folder(args: argparse.Namespace, names: Sequence[str]) -> runs.RunFolder | None:
     """The run folder (``--out``), created and checked before any computation (a folder
     that cannot be written, or that holds another kind of run, is an error, exit status
     2); None with ``--no-write``."""
-    return None if args.no_write else rundir.RunFolder(args.out, names, kind=args.command)
+    return None if args.no_write else runs.RunFolder(args.out, names, kind=args.command)
 
 
-def save_run(folder: rundir.RunFolder | None, stage, expected=None):
+def save_run(folder: runs.RunFolder | None, stage, expected=None):
     """Write the run's files (``stage(folder)`` stages them); return the names written
     and the error, if any (then some or none were written: the error says which)."""
     if folder is None:
         return [], None
     try:
         return folder.save(stage, expected), None
-    except rundir.WriteError as err:
+    except runs.WriteError as err:
         return err.written, err
 
 
-def finish(error: rundir.WriteError | None) -> int:
+def finish(error: runs.WriteError | None) -> int:
     """The exit status after the result has been printed: 1 (and the error's one line)
     if the run folder could not be written."""
     return 0 if error is None else fail(str(error), EXIT_FAILURE)

@@ -11,10 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from inerjax import gait as gait_mod
-from inerjax import hybrid, robustness, rundir
+from inerjax import gait, robot, runs
 from inerjax.cli import common
-from inerjax.params import PARAM_FIELDS, UNITS, Settings
+from inerjax.robot import PARAM_FIELDS, UNITS, Settings
 
 #: What ``--out DIR`` writes: config.json and, where the gait exists, the figures.
 _GAIT_FILES = ("config.json",)
@@ -87,17 +86,17 @@ def add_parser(subparsers) -> None:
 
 
 def gait_record(g, grads) -> dict[str, Any]:
-    ok = int(g.status) == gait_mod.CONVERGED
+    ok = int(g.status) == gait.CONVERGED
     value = lambda x: float(x) if ok else None
     floquet = np.asarray(g.floquet)
     return {
-        "status": gait_mod.status_name(g.status, g.step_status),
+        "status": gait.status_name(g.status, g.step_status),
         "converged": ok,
         "z": [float(x) for x in np.asarray(g.z)] if ok else None,
         "residual": float(g.residual),
         "iterations": int(g.iterations),
         "evaluations": int(g.evaluations),
-        **{f: value(getattr(g, f)) for f in gait_mod.GAIT_OUTPUTS},
+        **{f: value(getattr(g, f)) for f in gait.GAIT_OUTPUTS},
         "floquet": [[float(x.real), float(x.imag)] for x in floquet] if ok else None,
         "floquet_max": value(g.floquet_max),
         "stable": bool(g.stable),
@@ -164,12 +163,12 @@ def _closure(traj, z, params) -> float:
     """max |z_end - z*|: the trajectory's end (touch-down, then the impact map, eqs
     14-16) against the fixed point it started from; the drawn step closes the gait."""
     q, qd = traj.q[-1], traj.qdot[-1]
-    qd_plus, _ = hybrid.impact_map(q, qd, params)
+    qd_plus, _ = robot.impact_map(q, qd, params)
     end = np.concatenate([np.asarray(q)[:3], np.asarray(qd_plus)[:3]])
     return float(np.max(np.abs(end - np.asarray(z))))
 
 
-def _stage_figures(run: rundir.RunFolder, args, g, traj, params) -> None:
+def _stage_figures(run: runs.RunFolder, args, g, traj, params) -> None:
     from inerjax import plots  # matplotlib only when figures are drawn
 
     design = f"K = {float(params.K):g} N/m, B = {float(params.B):g} kg"
@@ -201,19 +200,19 @@ def _save_gait(folder, args, rec, g, params):
     """Write the run folder (figures where the gait exists); the names and the error."""
     traj = shown = None
     if rec["converged"]:
-        from inerjax.simulate import step_trajectory
+        from inerjax.robot import step_trajectory
 
         traj = step_trajectory(g.z, params)
         shown = {"samples_per_phase": 200, "closure": _closure(traj, g.z, params)}
 
-    def stage(run: rundir.RunFolder) -> None:
+    def stage(run: runs.RunFolder) -> None:
         config = common.run_config(
             args,
             command="gait",
             params={f: float(getattr(params, f)) for f in PARAM_FIELDS},
             param_units=dict(UNITS),
             settings=dataclasses.asdict(Settings()),
-            newton=gait_mod.NewtonOptions()._asdict(),
+            newton=gait.NewtonOptions()._asdict(),
             trajectory=shown,
             result=rec,
         )
@@ -236,13 +235,13 @@ def run(args: argparse.Namespace) -> int:
     params = common.params_from_args(args)
     # Checked (created, writable) before computing: a bad folder is exit status 2.
     names = (*_GAIT_FILES, *_GAIT_FIGURES)
-    folder = None if args.out is None else rundir.RunFolder(args.out, names, kind="gait")
+    folder = None if args.out is None else runs.RunFolder(args.out, names, kind="gait")
     # The gait engine's shared program (traced program on disk, compiled one in the
     # XLA cache: a rerun skips both; sweep and optimise read the same ones).
-    g, grads = gait_mod.gait_gradients(params)
+    g, grads = gait.gait_gradients(params)
     rec = gait_record(g, grads)
     if args.robustness and rec["converged"]:
-        rec["robustness"] = robustness.report(params, np.asarray(g.z))
+        rec["robustness"] = gait.report(params, np.asarray(g.z))
     # The result first, then the drawing: an interrupted or failed drawing loses nothing.
     if args.json:
         common.print_json(rec)

@@ -8,11 +8,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from inerjax import budget
-from inerjax import optimise as opt
+from inerjax import design, runs
 from inerjax.cli import common
 from inerjax.cli import problem as problem_options
-from inerjax.params import UNITS
+from inerjax.robot import UNITS
 
 
 def add_parser(subparsers) -> None:
@@ -276,19 +275,19 @@ def run(args: argparse.Namespace) -> int:
         min_step_down=args.min_step_down,
     )
     # Refused before the starts are built; the estimate printed once they are valid.
-    estimate = budget.optimise_estimate(
+    estimate = runs.optimise_estimate(
         args.starts, args.steps, args.grid, args.map, args.reachable, args.min_step_down
     )
-    budget.check("optimise", estimate, args.force, quiet=True)
+    runs.check("optimise", estimate, args.force, quiet=True)
     with problem_options.named_options():
-        starts = opt.default_starts(problem, args.starts, args.K0, args.B0)
-    budget.check("optimise", estimate, args.force)
+        starts = design.default_starts(problem, args.starts, args.K0, args.B0)
+    runs.check("optimise", estimate, args.force)
     # checked before computing
-    folder = common.run_folder(args, (*opt.RUN_FILES, *opt.GAIT_FIGURES))
-    outcome = opt.run_optimisation(
+    folder = common.run_folder(args, (*design.RUN_FILES, *design.GAIT_FIGURES))
+    outcome = design.run_optimisation(
         problem,
         starts,
-        opt.OptimiserSettings(steps=args.steps, reachable=args.reachable),
+        design.OptimiserSettings(steps=args.steps, reachable=args.reachable),
         grid_points=args.grid,
         map_points=args.map,
         out=folder,

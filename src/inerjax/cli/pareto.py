@@ -6,14 +6,12 @@ import argparse
 import sys
 from typing import Any
 
-from inerjax import budget, checkpoint, fronts, robustness, rundir
-from inerjax import pareto as front_module
+from inerjax import design, gait
+from inerjax import runs as runs_pkg
 from inerjax.cli import common
 from inerjax.cli import problem as problem_options
-from inerjax.design import OptimiserSettings
-from inerjax.fronts import is_verified
-from inerjax.optimisation_result import history_records
-from inerjax.params import PARAM_FIELDS
+from inerjax.design import OptimiserSettings, history_records, is_verified
+from inerjax.robot import PARAM_FIELDS
 
 RUN_FILES = ("config.json", "pareto.csv", "history.csv", "pareto.png")
 
@@ -55,12 +53,12 @@ def add_parser(subparsers) -> None:
     parser.add_argument(
         "--measure",
         dest="robustness",
-        choices=front_module.ROBUSTNESS_MEASURES,
+        choices=design.ROBUSTNESS_MEASURES,
         default="gsn",
         help="the robustness measure the front is drawn against (default: gsn)",
     )
     common.add_deprecated(parser, "--robustness", "--measure", dest="robustness",
-                          choices=front_module.ROBUSTNESS_MEASURES)  # fmt: skip
+                          choices=design.ROBUSTNESS_MEASURES)  # fmt: skip
     parser.add_argument(
         "--points", type=common.positive_int, default=10, help="levels (default: 10)"
     )
@@ -98,12 +96,12 @@ def _seeds(path: str | None, problem) -> list:
     if path is None:
         return []
     try:
-        records = fronts.read_front(path)
+        records = design.read_front(path)
     except (OSError, KeyError, ValueError) as err:
         raise ValueError(f"--seed-front {path} cannot be read as a pareto.csv: {err}") from None
     base = {f: float(getattr(problem.base, f)) for f in PARAM_FIELDS}
     try:
-        seeds = fronts.front_seeds(records, problem.variables, base)
+        seeds = design.front_seeds(records, problem.variables, base)
         for i, seed in enumerate(seeds):
             problem.check_inside(seed.theta, f"--seed-front design {i}")
     except (ValueError, KeyError) as err:
@@ -136,12 +134,12 @@ def history_rows(front) -> list[dict[str, Any]]:
     return [{k: r.get(k) for k in keys} for r in rows]
 
 
-def _stage(run: rundir.RunFolder, args, front) -> None:
+def _stage(run: runs_pkg.RunFolder, args, front) -> None:
     from inerjax import plots  # matplotlib only when figures are drawn
 
-    run.json("config.json", common.run_config(args, summary=front_module.summary(front)))
-    run.csv("pareto.csv", *rundir.records_table(front.records))
-    run.csv("history.csv", *rundir.records_table(history_rows(front)))
+    run.json("config.json", common.run_config(args, summary=design.summary(front)))
+    run.csv("pareto.csv", *runs_pkg.records_table(front.records))
+    run.csv("history.csv", *runs_pkg.records_table(history_rows(front)))
     run.write_with(
         "pareto.png",
         lambda p: plots.plot_pareto_front(front.records, p, front.robustness, front.references),
@@ -219,26 +217,26 @@ def _print(front, summary: dict[str, Any]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    top = robustness.MAX_STEP_DOWN
+    top = gait.MAX_STEP_DOWN
     if not 0.002 <= args.step_down_max <= top:
         raise ValueError(
             f"--step-down-max must be in [0.002, {top:g}] m, got {args.step_down_max:g}"
         )
-    estimate = budget.pareto_estimate(args.points, args.starts, args.steps, args.step_down_max)
-    budget.check("pareto", estimate, args.force, quiet=True)
+    estimate = runs_pkg.pareto_estimate(args.points, args.starts, args.steps, args.step_down_max)
+    runs_pkg.check("pareto", estimate, args.force, quiet=True)
     problem = problem_options.design_problem(args)
     with problem_options.named_options():  # the start, as optimise refuses it
         problem.check_inside(problem.base_theta())
     seeds = _seeds(args.seed_front, problem)
     if seeds:  # up to a level a seed, each with one more start
-        estimate = budget.pareto_estimate(
+        estimate = runs_pkg.pareto_estimate(
             args.points, args.starts, args.steps, args.step_down_max, len(seeds)
         )
-    budget.check("pareto", estimate, args.force)
+    runs_pkg.check("pareto", estimate, args.force)
     folder = common.run_folder(args, RUN_FILES)  # checked before computing
     # Every solve and check is kept in the run folder as it finishes: a rerun resumes.
-    with checkpoint.kept_in(None if folder is None else folder.path) as store:
-        front = front_module.pareto_front(
+    with runs_pkg.kept_in(None if folder is None else folder.path) as store:
+        front = design.pareto_front(
             problem,
             points=args.points,
             robustness=args.robustness,
@@ -248,10 +246,10 @@ def run(args: argparse.Namespace) -> int:
             progress=_progress,
             seeds=seeds,
         )
-    resumed = checkpoint.resumed_text(store)
+    resumed = runs_pkg.resumed_text(store)
     if resumed is not None:
         _progress(resumed)
-    summary = front_module.summary(front)
+    summary = design.summary(front)
     written, error = common.save_run(folder, lambda run: _stage(run, args, front), RUN_FILES)
     if args.json:
         common.print_json({"summary": summary, "records": front.records})

@@ -10,7 +10,7 @@ import re
 
 from inerjax.cli import common
 from inerjax.design import DEFAULT_RANGES, VARIABLES, DesignProblem
-from inerjax.params import UNITS
+from inerjax.robot import UNITS
 
 
 def add_design_options(parser: argparse.ArgumentParser) -> None:

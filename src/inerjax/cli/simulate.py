@@ -5,18 +5,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib
 import sys
 import time
 from typing import Any
 
-from inerjax import budget, rundir
+from inerjax import robot, runs
 from inerjax.cli import common
-from inerjax.hybrid import OK
-from inerjax.params import PARAM_FIELDS, UNITS, Params, Settings
-
-# The module (``inerjax.simulate`` is also the name of the function the package re-exports).
-sim = importlib.import_module("inerjax.simulate")
+from inerjax.robot import OK, PARAM_FIELDS, UNITS, Params, Settings
 
 _LAST_STEP_FIELDS = ("speed", "step_length", "step_time", "stance_time", "flight_time")
 
@@ -75,7 +70,7 @@ _SIMULATE_FILES = ("config.json", "steps.csv")
 _SIMULATE_FIGURES = ("trajectory.png", "speed.png", "animation.gif")
 
 
-def _simulate_figures(run: rundir.RunFolder, traj, params, rows, completed: int, n: int):
+def _simulate_figures(run: runs.RunFolder, traj, params, rows, completed: int, n: int):
     """Stage trajectory.png, speed.png and animation.gif: ``traj``, the time histories of
     the last completed steps, and the speed of every completed step."""
     from inerjax import plots  # matplotlib only when figures are drawn
@@ -148,17 +143,17 @@ def run(args: argparse.Namespace) -> int:
     params = common.params_from_args(args)
     settings = Settings()
     n = args.steps
-    budget.check("simulate", budget.simulate_estimate(n), args.force)
+    runs.check("simulate", runs.simulate_estimate(n), args.force)
     folder = common.run_folder(args, (*_SIMULATE_FILES, *_SIMULATE_FIGURES))
     # A long run goes in chunks, with a progress line after each on stderr.
-    progress = _simulate_progress(time.perf_counter()) if n > sim.PROGRESS_CHUNK else None
-    rollout = sim.simulate(params, steps=n, settings=settings, progress=progress)
+    progress = _simulate_progress(time.perf_counter()) if n > robot.PROGRESS_CHUNK else None
+    rollout = robot.simulate(params, steps=n, settings=settings, progress=progress)
     completed = int(rollout.completed)
     status = int(rollout.status)
     failed = status != OK
-    rows = sim.step_rows(rollout.info, completed + 1 if failed else completed)
+    rows = robot.step_rows(rollout.info, completed + 1 if failed else completed)
     summary = {
-        "status": sim.STEP_STATUS_NAMES[status],
+        "status": robot.STEP_STATUS_NAMES[status],
         "steps_completed": completed,
         "steps_requested": n,
         "failed_at_step": completed + 1 if failed else None,
@@ -171,9 +166,9 @@ def run(args: argparse.Namespace) -> int:
     traj = None
     if folder is not None and completed:
         shown = min(args.last, completed)
-        traj = sim.rollout_trajectory(rollout, params, first=completed - shown, count=shown)
+        traj = robot.rollout_trajectory(rollout, params, first=completed - shown, count=shown)
 
-    def stage(run: rundir.RunFolder) -> None:
+    def stage(run: runs.RunFolder) -> None:
         config = common.run_config(
             args,
             command="simulate",
@@ -182,11 +177,11 @@ def run(args: argparse.Namespace) -> int:
             settings=dataclasses.asdict(settings),
             initial_state=[float(v) for v in rollout.states[0]],
             dtype=str(rollout.states.dtype),
-            steps_csv_units={"step": "1-based", "status": "name", **sim.STEP_COLUMNS},
+            steps_csv_units={"step": "1-based", "status": "name", **robot.STEP_COLUMNS},
             result=summary,
         )
         run.json("config.json", config)
-        run.csv("steps.csv", *sim.steps_table(rows))
+        run.csv("steps.csv", *robot.steps_table(rows))
         if traj is not None:
             _simulate_figures(run, traj, params, rows, completed, n)
 

@@ -10,9 +10,9 @@ from typing import Any
 
 import jax
 
-from inerjax import budget, rundir, sweep
+from inerjax import runs, sweep
 from inerjax.cli import common
-from inerjax.params import PAPER_VALUES, PARAM_FIELDS
+from inerjax.robot import PAPER_VALUES, PARAM_FIELDS
 
 _MAP_MIN_VALUES = 4
 
@@ -158,7 +158,7 @@ def _sweep_figure_names(result) -> list[str]:
     return names
 
 
-def _sweep_figures(run: rundir.RunFolder, result) -> None:
+def _sweep_figures(run: runs.RunFolder, result) -> None:
     from inerjax import plots  # matplotlib only when figures are drawn
 
     for quantity in ("speed", "step_length", "step_time"):
@@ -198,8 +198,8 @@ def _spec(args: argparse.Namespace) -> sweep.SweepSpec:
     """The sweep's spec from the options, refused (``budget``) if the job is too large."""
     # The grid's size from the tokens, before building it: an absurd grid is refused
     # before its arrays exist; then the continuation's step rule on the built grid.
-    sizes = (budget.grid_count(args.K), budget.grid_count(args.B))
-    budget.check("sweep", budget.sweep_estimate(*sizes, chunk=args.chunk), args.force, quiet=True)
+    sizes = (runs.grid_count(args.K), runs.grid_count(args.B))
+    runs.check("sweep", runs.sweep_estimate(*sizes, chunk=args.chunk), args.force, quiet=True)
     K = sweep.parse_grid(args.K, "K")
     B = sweep.parse_grid(args.B, "B")
     params = tuple(
@@ -217,10 +217,10 @@ def _spec(args: argparse.Namespace) -> sweep.SweepSpec:
         resolution=args.resolution,
         chunk=args.chunk,
     )
-    estimate = budget.sweep_estimate(
+    estimate = runs.sweep_estimate(
         spec.K, spec.B, spec.anchor_K, spec.max_dK, spec.step_B, spec.chunk
     )
-    budget.check("sweep", estimate, args.force)
+    runs.check("sweep", estimate, args.force)
     return spec
 
 
@@ -234,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
     spec = _spec(args)
     out: Path | None = None if args.no_write else args.out
     writer = out is not None and jax.process_index() == 0
-    folder = rundir.RunFolder(out, _SWEEP_FILES, kind="sweep") if writer else None
+    folder = runs.RunFolder(out, _SWEEP_FILES, kind="sweep") if writer else None
     devices = jax.devices()
     config = common.run_config(
         args,
@@ -260,7 +260,7 @@ def run(args: argparse.Namespace) -> int:
     summary = sweep.summary(result)
     figures = [] if args.no_figures else _sweep_figure_names(result)
 
-    def stage(run: rundir.RunFolder) -> None:
+    def stage(run: runs.RunFolder) -> None:
         # run_sweep wrote config.json, the state, sweep.csv and boundary.csv.
         if not args.no_figures:
             _sweep_figures(run, result)

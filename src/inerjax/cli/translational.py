@@ -6,8 +6,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from inerjax import budget, rundir
-from inerjax import translational as tr
+from inerjax import robot, runs
 from inerjax.cli import common
 
 _TRANSLATIONAL_DEFAULTS = {"M1": 5.0, "K1": 1500.0, "B1": 0.0, "D1": 0.0}
@@ -79,30 +78,30 @@ _TRANSLATIONAL_FILES = ("fig5.png", "fig6.png", "config.json", "results.json", "
 
 
 def run(args: argparse.Namespace) -> int:
-    conditions = dict(tr.PAPER_CONDITIONS)
+    conditions = dict(robot.PAPER_CONDITIONS)
     custom = {k: getattr(args, k) for k in _TRANSLATIONAL_DEFAULTS}
     if any(v is not None for v in custom.values()):
         values = {k: (_TRANSLATIONAL_DEFAULTS[k] if v is None else v) for k, v in custom.items()}
-        conditions["custom"] = tr.translational_params(**values)
-    samples = tr.time_samples(args.t_end, args.dt, args.substeps)
-    budget.check("translational", budget.translational_estimate(samples), args.force)
+        conditions["custom"] = robot.translational_params(**values)
+    samples = robot.time_samples(args.t_end, args.dt, args.substeps)
+    runs.check("translational", runs.translational_estimate(samples), args.force)
     folder = common.run_folder(args, _TRANSLATIONAL_FILES)
-    analysis = tr.analyse_translational(
+    analysis = robot.analyse_translational(
         t_end=args.t_end, dt=args.dt, conditions=conditions, substeps=args.substeps
     )
     results = {
-        "conditions": [tr.condition_record(r) for r in analysis.conditions],
-        "sweep": [tr.condition_record(r) for r in analysis.sweep],
+        "conditions": [robot.condition_record(r) for r in analysis.conditions],
+        "sweep": [robot.condition_record(r) for r in analysis.sweep],
     }
 
-    def stage(run: rundir.RunFolder) -> None:
+    def stage(run: runs.RunFolder) -> None:
         from inerjax import plots  # matplotlib only when figures are drawn
 
         run.write_with("fig5.png", lambda p: plots.plot_translational_conditions(analysis, p))
         run.write_with("fig6.png", lambda p: plots.plot_translational_sweep(analysis, p))
         run.json("config.json", common.run_config(args, command="translational"))
-        run.json("results.json", rundir.versioned(results))
-        run.csv("trajectories.csv", *tr.trajectory_table(analysis))
+        run.json("results.json", runs.versioned(results))
+        run.csv("trajectories.csv", *robot.trajectory_table(analysis))
 
     written, error = common.save_run(folder, stage)
     if args.json:

@@ -18,9 +18,9 @@ _STANCE_SHADE = {"alpha": 0.10, "linewidth": 0}
 
 
 def repeat_step(traj, steps: int, step_time: float, step_length: float):
-    """One step of a periodic gait (a :class:`inerjax.simulate.StepTrajectory` of the
+    """One step of a periodic gait (a :class:`inerjax.robot.StepTrajectory` of the
     step from the fixed point z*) as ``steps`` identical steps, stacked as
-    :func:`inerjax.simulate.rollout_trajectory` stacks them: step ``k`` (0-based) is
+    :func:`inerjax.robot.rollout_trajectory` stacks them: step ``k`` (0-based) is
     shifted by ``k * step_time`` [s] in time and by ``k * step_length`` [m] in the foot
     position x1. Exact for a periodic gait, whose step from z* ends at z* (NumPy
     arrays; for figures)."""
@@ -223,7 +223,7 @@ def plot_gait_comparison(
     title: str | None = None,
 ) -> Path:
     """Periodic gaits side by side: ``gaits`` maps a label (e.g. "paper design") to
-    ``(trajectory, floquet)``, the :class:`inerjax.simulate.StepTrajectory` of one step
+    ``(trajectory, floquet)``, the :class:`inerjax.robot.StepTrajectory` of one step
     from the gait's fixed point and its Floquet multipliers. Left: leg angle, leg
     length, body angle, ground force and hip height over one step of each gait,
     against the time since touch-down, overlaid (``l0``: the rest length, drawn on the

@@ -110,7 +110,7 @@ def _refine(x: np.ndarray, values: np.ndarray, n: int, axis: int):
 
 
 def branch_surface(branch, refine: int | None = None) -> BranchSurface:
-    """``branch`` (a continuation :class:`inerjax.design_maps.GridResult`, at least 2 x 2)
+    """``branch`` (a continuation :class:`inerjax.design.GridResult`, at least 2 x 2)
     on a grid ``refine`` times finer (default: about 160 points an axis), bilinear
     between the map's nodes. The nodes off the branch next to it are first given
     estimates (:func:`_fill_nodes`): interpolated across a node that lies between two
@@ -382,8 +382,8 @@ def plot_optimisation_paths(
 ) -> Path:
     """The optimisation paths over a speed map of ``(K, B)``.
 
-    ``result`` is an :class:`inerjax.optimise.OptimisationResult`. ``branch``
-    (optional) is a continuation :class:`~inerjax.optimise.GridResult`, drawn as the
+    ``result`` is an :class:`inerjax.design.OptimisationResult`. ``branch``
+    (optional) is a continuation :class:`~inerjax.design.GridResult`, drawn as the
     speed of the stable branch interpolated between its nodes
     (:func:`branch_surface`), grey where the branch has no stable gait, with the
     stability boundary ``floquet_max = 1`` and the margin ``floquet_max = margin`` as

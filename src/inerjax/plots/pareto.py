@@ -7,7 +7,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from inerjax.fronts import fastest_within, in_front, is_verified
+from inerjax.design import fastest_within, in_front, is_verified
 from inerjax.plots import figure
 
 #: What the x axis shows for each robustness measure: the record's key and the label.
@@ -24,7 +24,7 @@ def plot_pareto_front(
     references: Mapping[str, Mapping[str, Any]] | None = None,
     title: str | None = None,
 ) -> Path:
-    """The front's designs (``records`` of :func:`inerjax.pareto.pareto_front`: the
+    """The front's designs (``records`` of :func:`inerjax.design.pareto_front`: the
     verified ones, for "step-down" the non-dominated among them, joined; the others
     drawn hollow, grey where not verified), speed against
     ``robustness``, with the ``references`` (``paper_design``, ``fast_optimum``: their
@@ -81,7 +81,7 @@ def plot_fronts(
     path: str | Path,
     references: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> Path:
-    """Several fronts (label -> records of :func:`inerjax.pareto.pareto_front` or a
+    """Several fronts (label -> records of :func:`inerjax.design.pareto_front` or a
     ``pareto.csv`` read back) side by side: speed against the GSN of a step down (left:
     each front's staircase, the fastest verified design at most as sensitive as each
     GSN) and against the step-down tolerance (right: the designs alone; a triangle is a

@@ -1,4 +1,4 @@
-"""The robot drawn with its coordinates: the model of :mod:`inerjax.model` as a schematic
+"""The robot drawn with its coordinates: the model of :mod:`inerjax.robot` as a schematic
 (the docs' model page)."""
 
 from __future__ import annotations

@@ -41,7 +41,7 @@ def plot_step_trajectory(
     traj, params, path: str | Path, title: str | None = None, xlabel: str | None = None
 ) -> Path:
     """Leg angle, leg length, body angle, normal ground force and hip height against time
-    for the steps of ``traj`` (a :class:`inerjax.simulate.StepTrajectory`, one step or
+    for the steps of ``traj`` (a :class:`inerjax.robot.StepTrajectory`, one step or
     stacked over steps), stance intervals shaded; ``xlabel`` names the time axis
     (default: the time since the start of the run). Writes a PNG at ``path``."""
     d = _flatten_steps(traj)
@@ -296,7 +296,7 @@ def animate_steps(
     title: str | None = None,
 ) -> Path:
     """An animated GIF (800 x 440 px) of the robot over the steps of ``traj`` (a stacked
-    :class:`inerjax.simulate.StepTrajectory`): the ground along the slope (ticks every
+    :class:`inerjax.robot.StepTrajectory`): the ground along the slope (ticks every
     0.2 m), a 0.2 m scale bar, the hip's path, the foot, the leg, the hip and the
     flywheel body (a disc of radius sqrt(2 I / m2) with a spoke at the body angle th2).
     The camera is fixed when the run fits in 4 m of ground (it follows the hip

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from inerjax.plots import figure
-from inerjax.translational import ConditionResult, TranslationalAnalysis
+from inerjax.robot import ConditionResult, TranslationalAnalysis
 
 
 def _condition_label(r: ConditionResult, with_params: bool) -> str:

@@ -1,0 +1,520 @@
+"""The front of top speed against robustness: epsilon-constraint problems in one batch.
+
+:func:`pareto_front` traces the trade-off between the gait's speed and its gait
+sensitivity norm of a step down (``gsn_step_down`` [m/m], smaller is more robust;
+:mod:`inerjax.gait`):
+
+1. **The fast end.** The problem without a robustness limit (``max_gsn=None``) is
+   optimised from ``starts`` designs (:func:`inerjax.design.default_starts`: the base
+   design, clipped into the box, and Halton points); its optimum's GSN is ``g_fast``.
+2. **The robust end.** The same problem with the objective turned round: minimise
+   ``gsn_step_down`` under the same box, stability and compression limits, from the
+   same starts (:func:`gsn_objective`: the optimiser maximises ``-gsn``). Its best
+   design's GSN is ``g_low``, the other end of the payoff table; ``lower`` overrides
+   it. If it is not below ``g_fast``, ``g_low = 0.6 g_fast`` (a level below the most
+   robust design of the box leaves its problem without a feasible design: reported,
+   not hidden).
+3. **The levels and one batched run.** ``points`` limits ``eps_i`` evenly spaced from
+   ``g_fast`` down to ``g_low``. The ``points`` problems ``max gsn_step_down <=
+   eps_i`` are solved as ``2 points`` starts of ONE optimiser run
+   (``DesignProblem(max_gsn=...)``, one limit a start), warm from their fixed points:
+   starts ``0 .. points-1`` at the fast optimum (the first is on its constraint, the
+   others are pulled into theirs by the restoration step) and starts ``points ..
+   2 points - 1`` at the robust end (feasible for every level: they climb in speed
+   under their limits). The front is approached from both of its ends. ``seeds``
+   (another front's designs, e.g. the K, B front's with the paper's gains for a
+   co-design front: ``inerjax pareto --seed-front``) add one start a level, the
+   fastest seed within its limit, so the level's design is never slower than it.
+4. **The front designs.** Level ``i``'s design is the fastest accepted iterate of the
+   whole run (any start) that is feasible for level ``i``'s problem (floquet_max and
+   compression within their limits, ``gsn_step_down <= eps_i``): by construction the
+   speed does not increase as the limit tightens. ``source_start`` says which start
+   found it (``source_end``: "fast" or "robust"; "verified" in step 6's run).
+5. **The checks.** Each level's design is re-solved from the paper's initial state
+   (:func:`inerjax.gait.find_gait`, a fresh solve: ``same_gait`` where ``|z_fresh -
+   z*| < 1e-6``) and its step-down tolerance measured at ``z*`` by nonlinear rollouts
+   (:func:`inerjax.gait.tolerance`, 2 mm grid up to ``max_size``). A design is
+   **verified** (:func:`inerjax.design.is_verified`) where the re-solve finds the same
+   gait and the gait survives the first step (``min_step_down``): a design whose gait
+   exists but is not the one a robot started in the paper's initial state runs (or
+   that the re-solve does not find at all) is kept in the records with its status, and
+   is not a front design (:attr:`ParetoFront.front`).
+6. **The verified span, refined once.** Where fewer than ``points`` designs are
+   verified, ``points`` limits evenly spaced from ``g_fast`` down to the least GSN
+   limit whose design is verified (the span a robot started in the paper's initial
+   state reaches) are solved too, less those already solved, as one more batched run
+   from the fast optimum and from that verified design (``refined`` in the records,
+   ``source_end`` "verified"). The records of both runs are one list, by decreasing
+   limit. If the refined designs are not all verified either, that is reported
+   (``verified`` in the summary), not hidden.
+
+**Reachable designs.** Every run takes ``settings``; the default,
+:data:`PARETO_SETTINGS` (``inerjax pareto``'s ``--reachable``, on by default), solves
+each trial design as step 5's re-solve does, from the paper's initial state, and keeps
+it only where that gait is the one the optimiser follows (a fresh solve that lands on
+another gait is a branch jump, rejected): every iterate, so every level's design, is a
+gait a robot started in the paper's state runs into. Without it
+(``OptimiserSettings(reachable=False)``, ``--no-reachable``) trials are warm-started
+from the iterate's gait, which can follow a branch to designs whose gait the paper's
+initial state never reaches (the co-design front of 2026-12-16: none verified).
+
+``robustness="step-down"`` solves the same GSN-constrained problems (the GSN is the
+smooth surrogate the optimiser can differentiate; the tolerance is a rollout test with
+no gradient) and then reports the designs not dominated in (speed, step-down
+tolerance): ``non_dominated`` in the records, and :attr:`ParetoFront.front`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from inerjax import gait
+from inerjax import runs as runs_pkg
+from inerjax.robot import PAPER_VALUES
+
+from ._active_set import at_bounds
+from ._fronts import Seed, in_front, is_verified, mark_non_dominated, seed_starts, seeded_levels
+from ._gradient_projection import final_result, finished, init, optimise, step
+from ._problem import (
+    DesignProblem,
+    OptimiserSettings,
+    ProbeFn,
+    default_starts,
+    design_params,
+    gsn_columns,
+    model_probe,
+)
+from ._result import SAME_GAIT_TOL, Iterate, OptimisationResult, start_status
+
+#: The robustness measures a front is drawn against.
+ROBUSTNESS_MEASURES = ("gsn", "step-down")
+
+#: ``g_low`` when no design cheaper to find is more robust than the fast optimum.
+FALLBACK_FRACTION = 0.6
+
+#: The front's optimiser settings: every trial solved from the paper's initial state.
+PARETO_SETTINGS = OptimiserSettings(reachable=True)
+
+
+#: A progress callback: one readable line.
+ProgressFn = Callable[[str], None]
+
+
+class ParetoFront(NamedTuple):
+    """What :func:`pareto_front` computed."""
+
+    problem: DesignProblem  # the problem without a robustness limit
+    robustness: str  # "gsn" or "step-down"
+    levels: np.ndarray  # max_gsn of each problem [m/m], decreasing (both runs)
+    lower_bound: dict[str, Any]  # g_low and where it came from
+    fast: Iterate  # the unconstrained optimum
+    fast_gsn: float
+    unconstrained: OptimisationResult
+    constrained: OptimisationResult  # the batched run, one start a level
+    records: list[dict[str, Any]]  # one a level (pareto.csv), by decreasing limit
+    references: dict[str, dict[str, Any]]  # "paper_design", "fast_optimum"
+    timing: dict[str, float]
+    robust: OptimisationResult | None = None  # the robust end's run (min GSN)
+    refinement: OptimisationResult | None = None  # the verified span's run, if any
+
+    @property
+    def front(self) -> list[dict[str, Any]]:
+        """The front's records: the verified designs, for "step-down" the
+        non-dominated among them (:func:`inerjax.design.in_front`)."""
+        return [r for r in self.records if in_front(r, self.robustness)]
+
+
+def check_measure(robustness_measure: str) -> str:
+    if robustness_measure not in ROBUSTNESS_MEASURES:
+        raise ValueError(
+            f"robustness must be one of {ROBUSTNESS_MEASURES}, got {robustness_measure!r}"
+        )
+    return robustness_measure
+
+
+def check_front_arguments(points, starts, max_size, lower) -> None:
+    """The front's arguments, checked before its runs (each error names the argument)."""
+    for name, value in (("points", points), ("starts", starts)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    if not (isinstance(max_size, (int, float)) and math.isfinite(max_size) and max_size > 0):
+        raise ValueError(f"max_size must be a finite step-down size > 0 [m], got {max_size!r}")
+    if lower is not None and not (math.isfinite(lower) and lower > 0):
+        raise ValueError(f"lower must be a finite GSN limit > 0, got {lower!r}")
+
+
+def gsn_levels(g_fast: float, g_low: float, points: int) -> np.ndarray:
+    """``points`` limits from ``g_fast`` down to ``g_low`` (evenly spaced)."""
+    if points < 1:
+        raise ValueError(f"points must be >= 1, got {points}")
+    return np.linspace(g_fast, g_low, points) if points > 1 else np.array([g_fast])
+
+
+def row_gsn(problem: DesignProblem, rows: list[Iterate]) -> np.ndarray:
+    """The GSN of a step down of history rows (the probe's compiled program)."""
+    theta = np.array([r.theta for r in rows])
+    status = np.full(len(rows), gait.CONVERGED)
+    return gsn_columns(problem, theta, status, np.array([r.z for r in rows]))[0]
+
+
+def gsn_objective(problem: DesignProblem, probe: ProbeFn | None = None) -> ProbeFn:
+    """``probe`` (default: the running model's) with its objective column, the speed,
+    replaced by ``-gsn_step_down`` and its implicit gradient (:func:`gsn_columns`): the
+    optimiser, which maximises that column, then minimises the GSN under the problem's
+    own constraints. The true speed is kept in ``extra["speed"]``; the rows of such a
+    run hold ``-gsn`` as their ``speed``."""
+    base = model_probe(problem) if probe is None else probe
+
+    def probe_gsn(theta, guess, fresh):
+        out = base(theta, guess, fresh)
+        gsn, dgsn = gsn_columns(problem, theta, out.status, out.z)
+        values = np.array(out.values, float)
+        jac = np.array(out.jac, float)
+        extra = {**out.extra, "speed": values[:, 0].copy()}
+        values[:, 0], jac[:, 0, :] = -gsn, -dgsn
+        return out._replace(values=values, jac=jac, extra=extra)
+
+    return probe_gsn
+
+
+def run_robust_end(problem, starts: int, settings, say) -> OptimisationResult:
+    """The robust end: minimise the GSN of a step down under the problem's constraints
+    from the starts of the unconstrained run (rows' ``speed`` is ``-gsn``)."""
+    say(f"robust end: minimise the GSN from {starts} starts, {settings.steps} steps")
+    return optimise(problem, front_starts(problem, starts), settings, gsn_objective(problem))
+
+
+def front_starts(problem: DesignProblem, n: int) -> np.ndarray:
+    """The starts of both ends' runs: the base design clipped into the box, then Halton
+    points (:func:`inerjax.design.default_starts`)."""
+    first = np.clip(problem.base_theta(), problem.lower, problem.upper)
+    return default_starts(problem, n, start=first)
+
+
+def lower_bound(robust: OptimisationResult | None, g_fast: float, lower=None) -> dict[str, Any]:
+    """``g_low`` and where it came from (see the module docstring)."""
+    if lower is not None:
+        return {"g_low": float(lower), "source": "given"}
+    best = None if robust is None else robust.best
+    if best is not None and -best.speed < g_fast:
+        source = "the robust end: min GSN under the same constraints"
+        return {"g_low": float(-best.speed), "source": source, "design": list(best.theta)}
+    source = f"{FALLBACK_FRACTION} x g_fast (no feasible design more robust found)"
+    return {"g_low": FALLBACK_FRACTION * g_fast, "source": source}
+
+
+def run_levels(
+    problem, levels, ends: list[Iterate], settings, say, seeds: Sequence[Seed] = ()
+) -> OptimisationResult:
+    """The problems ``gsn_step_down <= levels[i]`` as the starts of one run, warm from
+    the fixed points of ``ends``: ``len(levels)`` starts at each (the fast optimum, then
+    the robust end when there is one), then one start a level at its seed
+    (:func:`seed_starts`). A seed feasible for its level is a feasible accepted
+    iterate of the run (its first evaluation), so the level's design is at least as
+    fast (:func:`level_design`): a front seeded with another front never falls below
+    it where its seeds verify."""
+    n = len(levels)
+    seeded = seed_starts(levels, seeds)
+    limits = tuple(float(v) for v in levels) * len(ends)
+    limits += tuple(float(levels[i]) for i, _ in seeded)
+    constrained = dataclasses.replace(problem, max_gsn=limits)
+    starts = np.concatenate(
+        [np.tile(np.asarray(e.theta), (n, 1)) for e in ends]
+        + [np.reshape([s.theta for _, s in seeded], (-1, len(problem.variables)))]
+    )
+    guesses = np.concatenate(
+        [np.tile(e.z, (n, 1)) for e in ends] + [np.reshape([s.z for _, s in seeded], (-1, 6))]
+    )
+    state, t0 = init(constrained, starts, settings, guesses=guesses), time.perf_counter()
+    while not finished(state):
+        state = step(state)
+        k, running = state.iteration - 1, int(np.sum(state.status == "running"))
+        pace = (time.perf_counter() - t0) / max(k, 1)  # the most left: every start runs on
+        left = runs_pkg.format_duration(pace * (settings.steps - k))
+        say(f"constrained run: iteration {k}, {running} running, at most about {left} more")
+    return final_result(state)
+
+
+def level_design(problem: DesignProblem, history: list[Iterate], limit: float):
+    """The fastest accepted row feasible for the limit ``gsn_step_down <= limit``."""
+    best = None
+    for r in history:
+        ok = r.accepted and r.floquet_max <= problem.margin
+        ok = ok and r.max_compression <= problem.max_compression and r.gsn_step_down <= limit
+        if ok and (best is None or r.speed > best.speed):
+            best = r
+    return best
+
+
+def check_design(problem: DesignProblem, theta, z, max_size: float) -> dict[str, Any]:
+    """The fresh re-solve of ``theta`` from the paper's initial state and the step-down
+    tolerance at ``z``."""
+    p = design_params(problem, theta)
+    g = gait.find_gait(p, settings=problem.settings, options=problem.newton)
+    ok = int(g.status) == gait.CONVERGED
+    z_fresh = np.asarray(g.z, float)
+    distance = float(np.max(np.abs(z_fresh - np.asarray(z)))) if ok else None
+    tol = gait.tolerance(p, np.asarray(z), "step_down", max_size=max_size)
+    return {
+        "resolve_status": gait.status_name(int(g.status), int(g.step_status)),
+        "resolve_speed": float(g.speed) if ok else None,
+        "resolve_distance": distance,
+        "same_gait": bool(distance is not None and distance < SAME_GAIT_TOL),
+        "step_down_status": tol.reason,
+        "step_down_tolerance": tol.tolerance,
+        "step_down_first_failure": tol.first_failure,
+        "step_down_failure": tol.failure_reason,
+    }
+
+
+def level_records(problem, levels, run: OptimisationResult, ends, checks, refined, say):
+    """Each level's design in ``run`` (:func:`level_design`), checked
+    (:func:`design_record`, ``checks = (max_size, min_step)``): the records and the
+    rows they came from. ``ends`` names the run's ends in the order of its starts."""
+    records, rows = [], []
+    for limit in levels:
+        row = level_design(problem, run.history, limit)
+        end = None if row is None else ends[row.start // len(levels)]
+        records.append(design_record(problem, limit, row, end, refined, *checks))
+        rows.append(row)
+        say(f"max_gsn {limit:.4f}: " + level_text(records[-1]))
+    return records, rows
+
+
+def refinement_levels(levels: np.ndarray, records: list[dict[str, Any]], points: int):
+    """The limits of the verified span's run (module docstring, step 6): ``points``
+    limits from ``levels[0]`` (``g_fast``) down to the least limit whose design is
+    verified, less the ``levels`` already solved; empty where ``points`` designs are
+    verified or none below ``g_fast`` is."""
+    verified = [r["max_gsn"] for r in records if is_verified(r)]
+    if len(verified) >= points or not verified or min(verified) >= levels[0]:
+        return np.array([])
+    span = gsn_levels(float(levels[0]), min(verified), points)
+    return np.array([v for v in span if not np.any(np.isclose(v, levels, rtol=1e-9, atol=0.0))])
+
+
+def refine(problem, fast: Iterate, records, rows, points: int, settings, checks, say):
+    """Step 6 of the module docstring: the records of both runs by decreasing limit, and
+    the verified span's run (None where :func:`refinement_levels` is empty)."""
+    levels = np.array([r["max_gsn"] for r in records])
+    refined = refinement_levels(levels, records, points)
+    if not refined.size:
+        return records, None
+    k = min((i for i, r in enumerate(records) if is_verified(r)), key=lambda i: levels[i])
+    say(f"{sum(map(is_verified, records))} of {points} designs verified: refining the span")
+    say(f"  {levels[0]:.4f} .. {levels[k]:.4f} with {refined.size} more levels")
+    run = run_levels(problem, refined, [fast, rows[k]], settings, say)
+    more, _ = level_records(problem, refined, run, ("fast", "verified"), checks, True, say)
+    return sorted(records + more, key=lambda r: -r["max_gsn"]), run
+
+
+def design_record(problem, limit, row: Iterate | None, end, refined, max_size, min_step):
+    """One row of pareto.csv (every key present, None where no design was found;
+    ``level`` is numbered once the runs' records are merged)."""
+    out: dict[str, Any] = {"level": None, "max_gsn": float(limit), "refined": bool(refined)}
+    out["found"] = row is not None
+    out["source_start"] = None if row is None else row.start
+    out["source_end"] = end
+    out["source_iteration"] = None if row is None else row.iteration
+    out.update({n: None if row is None else row.value(n) for n in problem.variables})
+    keys = ("speed", "floquet_max", "max_compression", "gsn_step_down")
+    out.update({k: None if row is None else getattr(row, k) for k in keys})
+    out["stability_slack"] = None if row is None else problem.margin - row.floquet_max
+    out["gsn_slack"] = None if row is None else float(limit) - row.gsn_step_down
+    out["at_bounds"] = None if row is None else at_bounds(problem, row.theta)
+    checks = check_design(problem, row.theta, row.z, max_size) if row is not None else {}
+    out.update({k: checks.get(k) for k in CHECK_KEYS})
+    tol = checks.get("step_down_tolerance")
+    out["passes_step_down"] = bool(tol is not None and tol >= min_step - 1e-12)
+    out["non_dominated"] = False
+    out.update({f"z{i}": None if row is None else row.z[i] for i in range(6)})
+    return out
+
+
+#: The keys of :func:`check_design` in a record.
+CHECK_KEYS = (
+    "resolve_status",
+    "resolve_speed",
+    "resolve_distance",
+    "same_gait",
+    "step_down_status",
+    "step_down_tolerance",
+    "step_down_first_failure",
+    "step_down_failure",
+)
+
+
+def reference(problem: DesignProblem, theta, z, max_size: float, checked=()) -> dict[str, Any]:
+    """Speed, GSN and step-down tolerance of a design at its fixed point ``z``. The
+    tolerance of a design that is one of the ``checked`` records (the same variables and
+    fixed point, to the bit) is that record's: the same rollouts, not run again."""
+    gsn = float(gsn_columns(problem, np.asarray([theta]), [gait.CONVERGED], np.asarray([z]))[0][0])
+    key = [float(v) for v in (*theta, *z)]
+    names = [*problem.variables, *(f"z{i}" for i in range(6))]
+    same = [r for r in checked if r["found"] and [r[n] for n in names] == key]
+    if same:
+        tolerance = same[0]["step_down_tolerance"]
+    else:
+        p = design_params(problem, theta)
+        tol = gait.tolerance(p, np.asarray(z), "step_down", max_size=max_size)
+        tolerance = tol.tolerance
+    return {
+        "theta": [float(v) for v in theta],
+        "gsn_step_down": gsn,
+        "step_down_tolerance": tolerance,
+    }
+
+
+def references(problem, fast: Iterate, robust: Iterate | None, max_size: float, checked=()):
+    """The paper's design (its values of the variables, solved fresh), the fast
+    optimum and the robust end (when there is one), scored like the front (a design
+    among the ``checked`` records keeps its record's tolerance: :func:`reference`)."""
+    paper_theta = [PAPER_VALUES.get(n, float(getattr(problem.base, n))) for n in problem.variables]
+    g = gait.find_gait(design_params(problem, paper_theta), settings=problem.settings)
+    out = {}
+    if int(g.status) == gait.CONVERGED:
+        paper = reference(problem, paper_theta, np.asarray(g.z), max_size)
+        out["paper_design"] = {"speed": float(g.speed), **paper}
+    ends = {"fast_optimum": fast, "robust_end": robust}
+    for name, row in ends.items():
+        if row is not None:
+            ref = reference(problem, row.theta, row.z, max_size, checked)
+            out[name] = {"speed": row.speed, **ref}
+    return out
+
+
+def pareto_front(
+    problem: DesignProblem,
+    points: int = 10,
+    robustness: str = "gsn",
+    *,
+    starts: int = 4,
+    settings: OptimiserSettings = PARETO_SETTINGS,
+    lower: float | None = None,
+    max_size: float = 0.1,
+    min_step_down: float = gait.TOLERANCE_KINDS["step_down"][1],
+    progress: ProgressFn | None = None,
+    seeds: Sequence[Seed] = (),
+) -> ParetoFront:
+    """The epsilon-constraint front of speed against the GSN of a step down (see the
+    module docstring): ``points`` levels, one batched optimiser run of ``settings``
+    from both ends. ``problem``'s own ``max_gsn`` and ``min_step_down`` are ignored. A
+    design ``passes_step_down`` where its tolerance is at least ``min_step_down``
+    (default: the first 2 mm step). ``seeds`` (:class:`Seed`, fastest first: another
+    front's designs, :func:`front_seeds`) start the constrained run too, one a level
+    (:func:`run_levels`). ``ValueError`` where the unconstrained problem has
+    no feasible design; a bad ``points``, ``starts``, ``max_size`` or ``lower`` before any
+    work."""
+    check_measure(robustness)
+    check_front_arguments(points, starts, max_size, lower)
+    say = progress or (lambda line: None)
+    problem = dataclasses.replace(problem, max_gsn=None, min_step_down=None)
+    t0, timing = time.perf_counter(), {}
+    fast_result = run_unconstrained(problem, starts, settings, say)
+    fast = fast_result.best
+    timing["unconstrained"] = time.perf_counter() - t0
+    g_fast = float(row_gsn(problem, [fast])[0])
+    t = time.perf_counter()
+    robust = run_robust_end(problem, starts, settings, say) if lower is None else None
+    timing["robust_end"] = time.perf_counter() - t
+    low = lower_bound(robust, g_fast, lower)
+    levels = seeded_levels(gsn_levels(g_fast, low["g_low"], points), seeds)
+    say(
+        f"fast optimum {fast.speed:.5f} m/s, GSN {g_fast:.4f}; levels {g_fast:.4f} .. {levels[-1]:.4f}"
+    )
+    t = time.perf_counter()
+    robust_row = robust.best if "design" in low else None
+    ends = [fast] if robust_row is None else [fast, robust_row]
+    constrained = run_levels(problem, levels, ends, settings, say, seeds)
+    timing["constrained"] = time.perf_counter() - t
+    t = time.perf_counter()
+    checks = (max_size, min_step_down)
+    names = ("fast", "robust")[: len(ends)] + ("seed",)
+    records, rows = level_records(problem, levels, constrained, names, checks, False, say)
+    timing["checks"] = time.perf_counter() - t
+    t = time.perf_counter()
+    records, refinement = refine(problem, fast, records, rows, points, settings, checks, say)
+    levels = np.array([r["max_gsn"] for r in records])
+    timing.update({"refinement": time.perf_counter() - t} if refinement is not None else {})
+    for i, r in enumerate(records):
+        r["level"] = i
+    t = time.perf_counter()
+    mark_non_dominated(records)
+    # the robust end's first start: after one start a level at the fast optimum
+    firsts = [r for r in constrained.history if r.start == len(rows) and r.iteration == 0]
+    robust_start = firsts[0] if robust_row is not None and firsts else None
+    refs = references(problem, fast, robust_start, max_size, records)
+    timing["checks"] += time.perf_counter() - t
+    timing["total"] = time.perf_counter() - t0
+    return ParetoFront(
+        problem,
+        robustness,
+        levels,
+        low,
+        fast,
+        g_fast,
+        fast_result,
+        constrained,
+        records,
+        refs,
+        timing,
+        robust,
+        refinement,
+    )
+
+
+def run_unconstrained(problem, starts: int, settings, say) -> OptimisationResult:
+    """The fast end: the problem without a robustness limit from ``starts`` designs."""
+    say(f"unconstrained run: {starts} starts, {settings.steps} steps")
+    result = optimise(problem, front_starts(problem, starts), settings)
+    if result.best is None:
+        raise ValueError("the problem without a robustness limit has no feasible design")
+    return result
+
+
+def level_text(r: dict[str, Any]) -> str:
+    """One level's design on one line."""
+    if not r["found"]:
+        return "no feasible design"
+    tol = r["step_down_tolerance"]
+    tol_text = "n/a" if tol is None else f"{tol:.3f} m"
+    return (
+        f"speed {r['speed']:.5f} m/s, GSN {r['gsn_step_down']:.4f}, step-down tolerance "
+        f"{tol_text}, re-solve {r['resolve_status']} (same gait: {r['same_gait']})"
+    )
+
+
+def summary(front: ParetoFront) -> dict[str, Any]:
+    """What result.json would say: the levels, the references, counts and timing."""
+    found = [r for r in front.records if r["found"]]
+    runs = {"unconstrained": front.unconstrained, "constrained": front.constrained}
+    runs.update({"robust_end": front.robust} if front.robust is not None else {})
+    runs.update({"refinement": front.refinement} if front.refinement is not None else {})
+    return {
+        "robustness": front.robustness,
+        "variables": list(front.problem.variables),
+        "fast_gsn": front.fast_gsn,
+        "lower_bound": front.lower_bound,
+        "levels": [float(v) for v in front.levels],
+        "found": len(found),
+        "resolve_converged": sum(r["resolve_speed"] is not None for r in found),
+        "same_gait": sum(bool(r["same_gait"]) for r in found),
+        "passes_step_down": sum(bool(r["passes_step_down"]) for r in found),
+        "verified": sum(is_verified(r) for r in found),
+        "refined_levels": sum(bool(r["refined"]) for r in front.records),
+        "front": len(front.front),
+        "distinct_front_designs": len(
+            {tuple(r[n] for n in front.problem.variables) for r in front.front}
+        ),
+        "seeded_levels": sum(r["source_end"] == "seed" for r in found),
+        "non_dominated": sum(bool(r["non_dominated"]) for r in found),
+        "references": front.references,
+        "start_status": {name: start_status(run) for name, run in runs.items()},
+        "timing_s": front.timing,
+    }

@@ -1,0 +1,520 @@
+"""The design problem: what is optimised and how a design is evaluated.
+
+- :class:`DesignProblem`: maximise the gait's speed over a box of any float Params
+  leaves (``variables``, default ``("K", "B")``; :data:`DEFAULT_RANGES` are their default
+  ranges) subject to ``floquet_max <= margin`` and ``max_compression <= limit`` and,
+  with ``max_gsn``, the gait sensitivity norm of a step down ``gsn_step_down <=
+  max_gsn`` (a scalar, or one limit a start); its box coordinates (``x = (theta -
+  lower) / span`` in ``[0, 1]^d``) and its normalised constraints ``g_i <= 0``.
+- :func:`default_starts`: the given start (by default the base design's values) and a
+  Halton set in the box.
+- :class:`Probe` and :func:`model_probe`: a batch of designs evaluated by the gait
+  engine, with the implicit derivatives of speed, floquet_max, max_compression and of the
+  fixed point in the variables; any function of the same shape (:data:`ProbeFn`) can
+  stand in.
+- :class:`OptimiserSettings`: how the optimiser steps and when it rejects a trial.
+- :func:`trial_verdict` and :func:`branch_test`: whether an evaluated design is a usable
+  gait on the branch followed (``ACCEPTED``) or why not; shared by the optimiser
+  (:mod:`inerjax.design`) and the branch map (:mod:`inerjax.design`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from inerjax import gait
+from inerjax.robot import PAPER_VALUES, PARAM_FIELDS, UNITS, Params, Settings, batch_params
+
+#: The outputs whose gradients the optimiser uses, in this order.
+OBJECTIVE_OUTPUTS = ("speed", "floquet_max", "max_compression")
+
+#: The inequality constraints ``g_i <= 0`` (names used in history.csv and result.json).
+CONSTRAINTS = ("stability", "compression")
+
+#: Normalisation of the constraints: 0.01 of floquet_max, 0.01 m of compression.
+CONSTRAINT_SCALES = (0.01, 0.01)
+
+#: The robustness constraint (``DesignProblem(max_gsn=...)``): its name, the output it
+#: bounds (a fourth column of a Probe's values and jac) and its normalisation (1 m/m).
+ROBUSTNESS = "robustness"
+GSN_OUTPUT = "gsn_step_down"
+GSN_SCALE = 1.0
+
+#: The default variables.
+VARIABLES = ("K", "B")
+
+#: Default ranges ``(min, max)`` in SI units (``params.UNITS``) of the Params leaves a
+#: designer would vary; ``DesignProblem(ranges=...)`` overrides any of them.
+#:
+#: ======  ==========  =========  ================  ===========================
+#: name    unit        paper      default range     why
+#: ======  ==========  =========  ================  ===========================
+#: K       N/m         1500       1400 .. 1800      today's box (the paper's
+#:                                                  Fig. 6 region)
+#: B       kg          0          0 .. 0.006        today's box (0 to 6 g)
+#: KP1     N m/rad     1.0        0.5 .. 2.0        paper / 2 .. paper x 2
+#: KD1     N m s/rad   0.1        0.05 .. 0.2       paper / 2 .. paper x 2
+#: KP2     N m/rad     -10        -20 .. -5         paper x 2 .. paper / 2
+#: KD2     N m s/rad   -0.5       -1.0 .. -0.25     paper x 2 .. paper / 2
+#: m1      kg          0.05       0.025 .. 0.1      paper / 2 .. paper x 2
+#: l0      m           0.8        0.7 .. 0.9        paper -/+ 0.1 m
+#: ======  ==========  =========  ================  ===========================
+#:
+#: The gains keep the paper's signs (eqs (17)-(18): the stance gains positive, the
+#: flight gains negative) within a factor of 2 of the paper's values. No default for
+#: the body (m2, I), gravity or the slope: they are the robot's or the world's, not the
+#: leg's design; give their ranges to vary them.
+DEFAULT_RANGES: dict[str, tuple[float, float]] = {
+    "K": (1400.0, 1800.0),
+    "B": (0.0, 0.006),
+    "KP1": (0.5 * PAPER_VALUES["KP1"], 2.0 * PAPER_VALUES["KP1"]),
+    "KD1": (0.5 * PAPER_VALUES["KD1"], 2.0 * PAPER_VALUES["KD1"]),
+    "KP2": (2.0 * PAPER_VALUES["KP2"], 0.5 * PAPER_VALUES["KP2"]),
+    "KD2": (2.0 * PAPER_VALUES["KD2"], 0.5 * PAPER_VALUES["KD2"]),
+    "m1": (0.5 * PAPER_VALUES["m1"], 2.0 * PAPER_VALUES["m1"]),
+    "l0": (0.7, 0.9),
+}
+
+# Why a trial was rejected (or "accepted"), as written to history.csv.
+ACCEPTED = "accepted"
+UNSTABLE = "unstable (floquet_max >= 1)"
+BRANCH_JUMP = "branch jump"
+NO_GRADIENT = "gradient not finite"
+
+
+# -- the problem -----------------------------------------------------------------------
+
+
+def check_variables(variables: Sequence[str]) -> tuple[str, ...]:
+    """``variables`` as a tuple: one or more distinct float Params leaves, else a
+    ``ValueError`` naming the first offender."""
+    names = (variables,) if isinstance(variables, str) else tuple(variables)
+    if not names:
+        raise ValueError("the design needs at least one variable")
+    for name in names:
+        if name not in PARAM_FIELDS:
+            raise ValueError(
+                f"variable {name!r} is not a float Params leaf; choose from {PARAM_FIELDS}"
+            )
+        if names.count(name) > 1:
+            raise ValueError(f"variable {name} is listed twice in {names}")
+    return names
+
+
+def check_range(problem_base: Params, name: str, box, label: str) -> tuple[float, float]:
+    """The range ``box`` of variable ``name`` as floats: finite, ``min <= max`` and both
+    ends valid values of the Params leaf (e.g. K > 0, B >= 0), else a ``ValueError``
+    that starts with ``label`` (``"range of KP1"`` or, given as a keyword, ``"K_range"``)."""
+    try:
+        lo, hi = (float(v) for v in box)
+    except (TypeError, ValueError):
+        raise ValueError(f"{label} must be two numbers (min, max), got {box!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
+        raise ValueError(f"{label} must be finite with min <= max, got ({lo!r}, {hi!r})")
+    for end in (lo, hi):
+        try:
+            problem_base.replace(**{name: end})
+        except ValueError as err:
+            raise ValueError(f"{label} must lie in the domain of {name}: {err}") from None
+    return lo, hi
+
+
+def _merged_ranges(variables, ranges, legacy) -> dict[str, tuple[Any, str]]:
+    # name -> (box, label in messages): the defaults, then ``ranges``, then K_range= ...
+    given = dict(ranges or {})
+    for name in given:
+        if name not in variables:
+            raise ValueError(f"a range is given for {name}, which is not a variable {variables}")
+    boxes = {}
+    for name in variables:
+        if name in given:
+            boxes[name] = (given[name], f"range of {name}")
+        elif name in DEFAULT_RANGES:
+            boxes[name] = (DEFAULT_RANGES[name], f"range of {name}")
+        else:
+            raise ValueError(f"variable {name} has no default range; give ranges[{name!r}]")
+    for name, box in legacy.items():
+        if box is None:
+            continue
+        if name not in variables:
+            raise ValueError(f"{name}_range is given but {name} is not a variable {variables}")
+        if name in given and tuple(map(float, given[name])) != tuple(map(float, box)):
+            raise ValueError(f"{name}_range and a range of {name} are both given, and differ")
+        boxes[name] = (box, f"{name}_range")
+    return boxes
+
+
+@dataclasses.dataclass(frozen=True)
+class DesignProblem:
+    """Maximise the gait's speed over the ``variables`` (float Params leaves, default
+    ``("K", "B")``), each within its range, subject to ``floquet_max <= margin`` and
+    ``max_compression <= max_compression`` [m]; every other Params field from ``base``.
+
+    ``ranges`` maps a variable to its ``(min, max)`` in SI units (``params.UNITS``);
+    a variable not in it gets its :data:`DEFAULT_RANGES` box. ``K_range=`` and
+    ``B_range=`` are the older keywords for the ranges of K and B (they win over
+    ``ranges``). After construction ``variables`` is a tuple, ``ranges`` a dict in the
+    variables' order, and ``K_range`` / ``B_range`` the ranges of K and B (None where
+    not a variable). Validated: a ``ValueError`` names the variable at fault.
+
+    ``max_gsn`` [m/m] (keyword): a third smooth constraint ``gsn_step_down <= max_gsn``
+    (:func:`inerjax.gait.sensitivity_gradients` gives its implicit gradient); a
+    scalar, or one limit a start (stored as a tuple; the optimiser's batch must then
+    have that many starts: N epsilon-constraint problems as N starts of one run).
+    ``min_step_down`` [m] (keyword): not a constraint but a verification of the result:
+    the final best is the fastest feasible accepted iterate whose nonlinear step-down
+    tolerance (:func:`inerjax.gait.tolerance`) reaches it
+    (:func:`inerjax.design.verify_step_down`)."""
+
+    variables: tuple[str, ...] = VARIABLES
+    ranges: Mapping[str, tuple[float, float]] | None = None
+    margin: float = 0.99
+    max_compression: float = 0.2
+    # A factory, not Params() itself: building JAX arrays at import would initialise the
+    # backend before a user can start jax.distributed (inerjax sweep --distributed).
+    base: Params = dataclasses.field(default_factory=Params)
+    settings: Settings = Settings()
+    newton: gait.NewtonOptions = gait.NewtonOptions()
+    K_range: tuple[float, float] | None = dataclasses.field(default=None, kw_only=True)
+    B_range: tuple[float, float] | None = dataclasses.field(default=None, kw_only=True)
+    max_gsn: float | tuple[float, ...] | None = dataclasses.field(default=None, kw_only=True)
+    min_step_down: float | None = dataclasses.field(default=None, kw_only=True)
+
+    def __post_init__(self):
+        variables = check_variables(self.variables)
+        legacy = {"K": self.K_range, "B": self.B_range}
+        boxes = _merged_ranges(variables, self.ranges, legacy)
+        ranges = {n: check_range(self.base, n, *boxes[n]) for n in variables}
+        if not (0 < self.margin <= 1):
+            raise ValueError(f"margin must be in (0, 1], got {self.margin:g}")
+        if not (self.max_compression > 0 and math.isfinite(self.max_compression)):
+            raise ValueError(f"max_compression must be > 0 m, got {self.max_compression:g}")
+        object.__setattr__(self, "variables", variables)
+        object.__setattr__(self, "ranges", ranges)
+        object.__setattr__(self, "K_range", ranges.get("K"))
+        object.__setattr__(self, "B_range", ranges.get("B"))
+        object.__setattr__(self, "max_gsn", check_max_gsn(self.max_gsn))
+        if self.min_step_down is not None:
+            value, top = float(self.min_step_down), gait.MAX_STEP_DOWN
+            if not 0 < value <= top:
+                raise ValueError(f"min_step_down must be in (0, {top:g}] m, got {value!r}")
+            object.__setattr__(self, "min_step_down", value)
+
+    @property
+    def constraint_names(self) -> tuple[str, ...]:
+        """The smooth constraints: CONSTRAINTS, then ROBUSTNESS with ``max_gsn``."""
+        return CONSTRAINTS + ((ROBUSTNESS,) if self.max_gsn is not None else ())
+
+    @property
+    def constraint_scales(self) -> tuple[float, ...]:
+        return CONSTRAINT_SCALES + ((GSN_SCALE,) if self.max_gsn is not None else ())
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        """The probe's outputs: OBJECTIVE_OUTPUTS, then GSN_OUTPUT with ``max_gsn``."""
+        return OBJECTIVE_OUTPUTS + ((GSN_OUTPUT,) if self.max_gsn is not None else ())
+
+    @property
+    def units(self) -> tuple[str, ...]:
+        """The variables' units (``params.UNITS``)."""
+        return tuple(UNITS[n] for n in self.variables)
+
+    @property
+    def lower(self) -> np.ndarray:
+        return np.array([self.ranges[n][0] for n in self.variables])
+
+    @property
+    def upper(self) -> np.ndarray:
+        return np.array([self.ranges[n][1] for n in self.variables])
+
+    @property
+    def span(self) -> np.ndarray:
+        """The box's size; a fixed variable (min == max) gets span 1 and no steps."""
+        span = self.upper - self.lower
+        return np.where(span > 0, span, 1.0)
+
+    @property
+    def free(self) -> np.ndarray:
+        return self.upper > self.lower
+
+    def base_theta(self) -> np.ndarray:
+        """The base design's values of the variables (d,)."""
+        return np.array([float(getattr(self.base, n)) for n in self.variables])
+
+    def params(self, theta) -> Params:
+        """The designs ``theta`` (n, d) as a batch of Params (the rest from ``base``)."""
+        theta = np.atleast_2d(np.asarray(theta, float))
+        cols = {n: theta[:, j] for j, n in enumerate(self.variables)}
+        return batch_params(self.base, **cols)
+
+    def to_box(self, theta) -> np.ndarray:
+        return (np.asarray(theta, float) - self.lower) / self.span
+
+    def from_box(self, x) -> np.ndarray:
+        return self.lower + np.asarray(x, float) * self.span
+
+    def contains(self, theta) -> np.ndarray:
+        theta = np.asarray(theta, float)
+        return np.all((theta >= self.lower) & (theta <= self.upper), axis=-1)
+
+    def check_inside(self, theta, what: str = "the start") -> None:
+        """A ``ValueError`` naming the first variable of ``theta`` (d,) outside its range."""
+        for name, value, unit in zip(self.variables, np.asarray(theta, float), self.units):
+            lo, hi = self.ranges[name]
+            if not lo <= value <= hi:
+                raise ValueError(
+                    f"{what}: {name} = {value:g} {unit} is outside its range "
+                    f"[{lo:g}, {hi:g}] {unit}"
+                )
+
+    def constraints(self, values) -> np.ndarray:
+        """Normalised ``g_i`` (:attr:`constraint_names`) of the :attr:`outputs` values
+        ``(..., 3 or 4)``: ``<= 0`` holds. With one ``max_gsn`` a start, ``values`` must
+        be ``(n_starts, 4)``, one row a start."""
+        values = np.asarray(values, float)
+        limits = np.array([self.margin, self.max_compression])
+        g = (values[..., 1:3] - limits) / np.array(CONSTRAINT_SCALES)
+        if self.max_gsn is None:
+            return g
+        limit = np.asarray(self.max_gsn, float)
+        if limit.ndim and values.shape[:-1] != limit.shape:
+            raise ValueError(
+                f"max_gsn has one limit a start ({limit.size}); the values must be one "
+                f"row a start, got shape {values.shape}"
+            )
+        return np.concatenate([g, ((values[..., 3] - limit) / GSN_SCALE)[..., None]], -1)
+
+
+def check_max_gsn(max_gsn) -> float | tuple[float, ...] | None:
+    """``max_gsn`` as None, a float or a tuple of floats, each finite and > 0, else a
+    ``ValueError`` naming it."""
+    if max_gsn is None:
+        return None
+    limit = np.asarray(max_gsn, float)
+    if limit.ndim > 1 or limit.size == 0 or not np.all(np.isfinite(limit) & (limit > 0)):
+        raise ValueError(f"max_gsn must be > 0 m/m (a scalar or one a start), got {max_gsn!r}")
+    return float(limit) if limit.ndim == 0 else tuple(float(v) for v in limit)
+
+
+def feasible(problem: DesignProblem, status, values) -> np.ndarray:
+    """Which designs are feasible: a converged gait, stable with the margin, the
+    compression within its limit (``status`` (...), OBJECTIVE_OUTPUTS ``values`` (..., 3))
+    and, with one scalar ``max_gsn`` and values (..., 4), the GSN within it (one limit
+    a start is not checked here: the optimiser's rows are, with their start's limit)."""
+    with np.errstate(invalid="ignore"):
+        ok = (
+            (status == gait.CONVERGED)
+            & (values[..., 1] <= problem.margin)
+            & (values[..., 2] <= problem.max_compression)
+        )
+        if isinstance(problem.max_gsn, float) and values.shape[-1] > 3:
+            ok = ok & (values[..., 3] <= problem.max_gsn)
+        return ok
+
+
+def primes(d: int) -> tuple[int, ...]:
+    """The first ``d`` primes: the Halton bases of a ``d``-dimensional box."""
+    out: list[int] = []
+    k = 2
+    while len(out) < d:
+        if all(k % p for p in out):
+            out.append(k)
+        k += 1
+    return tuple(out)
+
+
+def halton(n: int, bases: Sequence[int] = (2, 3), skip: int = 1) -> np.ndarray:
+    """The first ``n`` points (after ``skip``) of the Halton sequence in
+    ``[0, 1)^len(bases)``, shape (n, len(bases))."""
+
+    def radical_inverse(i: int, b: int) -> float:
+        f, r = 1.0, 0.0
+        while i > 0:
+            f /= b
+            r += f * (i % b)
+            i //= b
+        return r
+
+    points = [[radical_inverse(i, b) for b in bases] for i in range(skip, skip + n)]
+    return np.array(points, float).reshape(n, len(bases))
+
+
+def start_design(problem: DesignProblem, start=None, K0=None, B0=None) -> np.ndarray:
+    """The start (d,): ``start`` (a mapping name -> value, or d values in the
+    variables' order; missing names from ``problem.base``), then ``K0`` / ``B0`` for K
+    and B (the older form). ``ValueError`` for an unknown name or a value outside the box."""
+    theta = dict(zip(problem.variables, problem.base_theta()))
+    if start is not None:
+        if not isinstance(start, Mapping):
+            values = np.atleast_1d(np.asarray(start, float))
+            if values.shape != (len(problem.variables),):
+                raise ValueError(
+                    f"a start has {len(problem.variables)} values "
+                    f"{problem.variables}, got {values.shape}"
+                )
+            start = dict(zip(problem.variables, values))
+        theta.update(start)
+    for name, value in (("K", K0), ("B", B0)):
+        if value is not None:
+            theta[name] = value
+    unknown = [n for n in theta if n not in problem.variables]
+    if unknown:
+        raise ValueError(
+            f"the start gives {unknown[0]}, which is not a variable {problem.variables}"
+        )
+    out = np.array([float(theta[n]) for n in problem.variables])
+    problem.check_inside(out)
+    return out
+
+
+def default_starts(problem: DesignProblem, n: int, K0=None, B0=None, *, start=None) -> np.ndarray:
+    """The start (:func:`start_design`: by default the base design's values; the older
+    call ``default_starts(problem, n, K0, B0)`` sets K and B) and ``n - 1`` points of the
+    Halton sequence (bases 2, 3, 5, 7, ...: one a variable) in the box, shape (n, d) [SI]."""
+    if n < 1:
+        raise ValueError(f"the number of starts must be >= 1, got {n}")
+    first = start_design(problem, start, K0, B0)
+    d = len(first)
+    others = problem.from_box(halton(n - 1, primes(d)) * problem.free)
+    return np.concatenate([first[None], others])[:n]
+
+
+# -- probes: what the optimiser evaluates ---------------------------------------------
+
+
+class Probe(NamedTuple):
+    """One batch of evaluated designs, host-side (NumPy), SI units; ``d`` variables."""
+
+    status: np.ndarray  # (n,) gait status code (gait.CONVERGED, ...)
+    reason: list[str]  # (n,) readable status
+    values: np.ndarray  # (n, 3) OBJECTIVE_OUTPUTS (n, 4): + GSN_OUTPUT with max_gsn
+    jac: np.ndarray  # (n, 3 or 4, d) d values / d variables
+    z: np.ndarray  # (n, 6) fixed point
+    dz: np.ndarray  # (n, 6, d) d z* / d variables
+    extra: dict[str, np.ndarray]  # step_length, step_time, iterations, residual ...
+
+
+#: A probe function: (theta (n, d) [SI], guess (n, 6), fresh (n,)) -> Probe.
+ProbeFn = Callable[[np.ndarray, np.ndarray, np.ndarray], Probe]
+
+
+def model_probe(problem: DesignProblem, batch_size: int = gait.DEFAULT_BATCH) -> ProbeFn:
+    """The running model's probe: the gait engine (:func:`inerjax.gait.solve`, the one
+    compiled program a set of names that every entry point shares) with the implicit
+    derivatives of ``OBJECTIVE_OUTPUTS`` and of the fixed point in the problem's
+    variables (the engine's ``names``), ``batch_size`` designs a device a call (the
+    default is the program every other caller uses)."""
+    rows = [gait.DERIVATIVE_OUTPUTS.index(o) for o in OBJECTIVE_OUTPUTS]
+
+    def probe(theta, guess, fresh) -> Probe:
+        theta = np.atleast_2d(np.asarray(theta, float))
+        sol = gait.solve(
+            problem.params(theta),
+            np.asarray(guess, float),
+            np.asarray(fresh, bool),
+            names=problem.variables,
+            settings=problem.settings,
+            options=problem.newton,
+            batch=batch_size,
+        )
+        g = sol.gait
+        status = np.asarray(g.status, int)
+        values = np.stack([np.asarray(getattr(g, o), float) for o in OBJECTIVE_OUTPUTS], 1)
+        jac = sol.doutputs[:, rows, :]
+        if problem.max_gsn is not None:
+            gsn, dgsn = gsn_columns(problem, theta, status, np.asarray(g.z, float))
+            values = np.concatenate([values, gsn[:, None]], 1)
+            jac = np.concatenate([np.asarray(jac, float), dgsn[:, None, :]], 1)
+        return Probe(
+            status=status,
+            reason=[gait.status_name(s, t) for s, t in zip(status, g.step_status)],
+            values=values,
+            jac=jac,
+            z=np.asarray(g.z, float),
+            dz=sol.dz,
+            extra={
+                "step_length": np.asarray(g.step_length, float),
+                "step_time": np.asarray(g.step_time, float),
+                "stance_time": np.asarray(g.stance_time, float),
+                "flight_time": np.asarray(g.flight_time, float),
+                "residual": np.asarray(g.residual, float),
+                "newton_iterations": np.asarray(g.iterations, int),
+                "fold_indicator": gait.fold_indicator(g.floquet),
+            },
+        )
+
+    return probe
+
+
+def design_params(problem: DesignProblem, theta) -> Params:
+    """One design ``theta`` (d,) [SI] as (unbatched) Params, the rest from ``base``."""
+    return problem.base.replace(**{n: float(v) for n, v in zip(problem.variables, theta)})
+
+
+def gsn_columns(problem: DesignProblem, theta, status, z) -> tuple[np.ndarray, np.ndarray]:
+    """GSN_OUTPUT of each design (n,) and its implicit gradient (n, d) in the variables
+    [SI], by :func:`inerjax.gait.sensitivity_gradients` (one call a converged
+    design, one compiled program per variables and settings); NaN where the gait did
+    not converge or the norm's status is not OK (inf where the gait is unstable)."""
+    theta = np.atleast_2d(np.asarray(theta, float))
+    gsn = np.full(len(theta), np.nan)
+    jac = np.full(theta.shape, np.nan)
+    column = gait.DISTURBANCES.index("step_down")
+    for i in np.flatnonzero(np.asarray(status) == gait.CONVERGED):
+        sens, grads = gait.sensitivity_gradients(
+            design_params(problem, theta[i]), z[i], problem.variables, problem.settings
+        )
+        gsn[i] = float(sens.gsn[column])
+        jac[i] = [float(grads[GSN_OUTPUT][n]) for n in problem.variables]
+    return gsn, jac
+
+
+# -- the optimiser's settings and its verdict on a trial ------------------------------
+
+
+class OptimiserSettings(NamedTuple):
+    """Settings of the constrained optimiser (lengths in box units: fractions of each
+    range; constraints normalised, see ``CONSTRAINT_SCALES``)."""
+
+    steps: int = 40  # trial evaluations per start after the start's own
+    learning_rate: float = 0.05  # initial step of the optax transformation
+    max_step: float = 0.25  # largest step of the default optimizer (Rprop)
+    active_band: float = 1.0  # a constraint with g > -active_band is a candidate for the active set
+    feasibility_offset: float = 1e-5  # restoration aims at g = -offset (1e-7 of floquet_max)
+    max_halvings: int = 10  # consecutive rejected trials before a start stops
+    jump_tolerance: float = 0.5  # max |z* - predicted z*| before a trial is a branch jump
+    floquet_tolerance: float = 0.05  # max |floquet_max - predicted| before it is one too
+    xtol: float = 1e-6  # a start has converged after ``patience`` steps below this
+    patience: int = 3
+    # Every trial solved as find_gait solves it (the rollout of the paper's initial
+    # state, then Newton) and kept only where that gait is the predicted one: the
+    # iterates are then gaits a robot started in the paper's state runs into.
+    reachable: bool = False
+
+
+DEFAULT_SETTINGS = OptimiserSettings()
+
+
+def branch_test(settings: OptimiserSettings) -> gait.BranchTest:
+    """The continuation's same-branch test with the optimiser's tolerances."""
+    return gait.BranchTest(settings.jump_tolerance, settings.floquet_tolerance)
+
+
+def trial_verdict(probe: Probe, i: int, stable, finite, jump, why: str = "") -> str:
+    """``ACCEPTED``, or why design ``i`` of ``probe`` is not a usable gait: its status
+    (no gait, a failing step ...), ``UNSTABLE``, ``NO_GRADIENT`` or ``BRANCH_JUMP`` (with
+    the branch test's reason ``why``), in that order of precedence."""
+    if probe.status[i] != gait.CONVERGED:
+        return probe.reason[i]
+    if not stable:
+        return UNSTABLE
+    if not finite:
+        return NO_GRADIENT
+    if jump:
+        return f"{BRANCH_JUMP}: {why}" if why else BRANCH_JUMP
+    return ACCEPTED

@@ -1,0 +1,96 @@
+"""Periodic gaits of the step map: the fixed-point solve and its implicit derivatives, the batched gait engine and its store of traced programs,
+Floquet stability, continuation of gait branches, and robustness (gait sensitivity norms and step tolerances)."""
+
+from inerjax.gait._batches import (
+    THREADS,
+)
+from inerjax.gait._continuation import (
+    BranchTest,
+    bifurcation_kind,
+    dominant,
+    fold_indicator,
+    is_fold,
+    locate_crossings,
+    same_branch,
+    walk,
+)
+from inerjax.gait._engine import (
+    DEFAULT_BATCH,
+    programs,
+    solve,
+)
+from inerjax.gait._exported import (
+    TRACED_PACKAGES,
+)
+from inerjax.gait._fixed_point import (
+    CONVERGED,
+    DEFAULT_NAMES,
+    DERIVATIVE_OUTPUTS,
+    GAIT_OUTPUTS,
+    GAIT_STATUS_NAMES,
+    INVALID,
+    NO_GAIT,
+    NOT_CONVERGED,
+    STEP_FAILURE,
+    Gait,
+    NewtonOptions,
+    status_name,
+)
+from inerjax.gait._gait import (
+    GRADIENT_OUTPUTS,
+    find_gait,
+    gait_gradients,
+    solve_gait,
+)
+from inerjax.gait._robustness import (
+    DISTURBANCES,
+    MAX_STEP_DOWN,
+    TOLERANCE_KINDS,
+    gait_sensitivity,
+    report,
+    sensitivity_gradients,
+    tolerance,
+)
+from inerjax.gait._xla_cache import (
+    enable_cache,
+)
+
+__all__ = [
+    "BranchTest",
+    "CONVERGED",
+    "DEFAULT_BATCH",
+    "DEFAULT_NAMES",
+    "DERIVATIVE_OUTPUTS",
+    "DISTURBANCES",
+    "GAIT_OUTPUTS",
+    "GAIT_STATUS_NAMES",
+    "GRADIENT_OUTPUTS",
+    "Gait",
+    "INVALID",
+    "MAX_STEP_DOWN",
+    "NOT_CONVERGED",
+    "NO_GAIT",
+    "NewtonOptions",
+    "STEP_FAILURE",
+    "THREADS",
+    "TOLERANCE_KINDS",
+    "TRACED_PACKAGES",
+    "bifurcation_kind",
+    "dominant",
+    "enable_cache",
+    "find_gait",
+    "fold_indicator",
+    "gait_gradients",
+    "gait_sensitivity",
+    "is_fold",
+    "locate_crossings",
+    "programs",
+    "report",
+    "same_branch",
+    "sensitivity_gradients",
+    "solve",
+    "solve_gait",
+    "status_name",
+    "tolerance",
+    "walk",
+]

@@ -1,0 +1,520 @@
+"""Robustness of a gait to disturbances: the gait sensitivity norm and its implicit
+gradients, and disturbance tolerances from batched nonlinear rollouts.
+
+Disturbances are those of :func:`inerjax.robot.step_map`, ``w = [dh, dv]``: a step
+down ``dh`` [m] at the disturbed step's touch-down and a push ``dv`` [m/s] of the hip
+along the slope at its lift-off (the step map's docstring says how they enter).
+
+**Gait sensitivity norm** (Hobbelen and Wisse, IEEE T-RO 23(6), 2007). At the fixed
+point ``z*`` of the Poincare map ``P(z, w)``, with the gait indicators ``y`` of a step
+(``INDICATORS``: step length [m] and step time [s]), ``A = P_z``, ``b = P_w`` (the
+column of one disturbance), ``C = y_z`` and ``D = y_w`` (the disturbed step's own
+indicators), a unit disturbance changes the indicators of the disturbed step by ``D``
+and those of the ``k``-th step after it by ``C A^(k-1) b``, so
+
+    GSN^2 = |D|^2 + sum_{k>=0} |C A^k b|^2 = |D|^2 + b^T W b,  W = A^T W A + C^T C,
+
+the discrete Lyapunov equation, solved in its Kronecker form
+``(I - A^T kron A^T) vec W = vec(C^T C)`` (36 unknowns). The sum converges only for a
+stable gait (all Floquet multipliers inside the unit circle); an unstable one has
+``GSN = inf``. ``parts`` are the same formula with ``C`` and ``D`` restricted to one
+indicator: for the step down in m/m (step length) and s/m (step time), for the push
+in m/(m/s) and s/(m/s).
+
+**Gradients** with respect to ``Params`` leaves are implicit: the norm is a function
+``G(p, z*)`` of the map's first derivatives, and ``dz*/dp = (I - A)^-1 P_p``, so
+``dG/dp = G_p + G_z (I - A)^-1 P_p``: by default (``method="differences"``) the central
+difference of ``G`` along each implicit direction ``(dz*/dp_j, e_j)``, through the
+first-order programs (the map's Jacobian for ``dz*/dp``, the linearisation at the
+``2 n`` points, one ``vmap``), at the steps of :data:`inerjax.gait.FLOQUET_STEP`;
+``method="exact"``: one forward-over-forward pass gives ``G_z``, ``G_p``, ``A`` and
+``P_p`` together (``jacfwd`` in ``(z, p)`` of the norms and of ``P``: second order).
+
+**Tolerance**: the largest size ``h`` on a grid such that every disturbance of size
+``0 < h' <= h`` is survived, by rollouts of all the sizes (``ROLLOUT_BATCH`` a call,
+one program for any grid): the disturbed step from ``z*`` and ``steps`` undisturbed
+steps. Survived: no step fails and ``|z - z*|`` (2-norm) after the last step is
+smaller than right after the disturbed step. Survival need not be monotonic in ``h``.
+
+Statuses, not NaN: a design whose ``z*`` is not a fixed point, whose step fails there,
+or (for the norm) whose gait is unstable reports why (``STATUS_NAMES``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from inerjax import robot, runs
+from inerjax.robot import Params, Settings, require_float64, require_one_design
+
+from . import _batches as batches
+from ._fixed_point import check_names, evaluate, leaves_vector, with_leaves
+from ._floquet import check_method, difference_points
+
+#: The disturbances of the norm, the columns of ``w = [dh, dv]``.
+DISTURBANCES = ("step_down", "push")
+#: The gait indicators, from the step map's StepInfo.
+INDICATORS = ("step_length", "step_time")
+#: The outputs that ``sensitivity_gradients`` differentiates, in this order.
+SENSITIVITY_OUTPUTS = (
+    *(f"gsn_{d}" for d in DISTURBANCES),
+    *(f"{d}_{i}" for d in DISTURBANCES for i in INDICATORS),
+)
+#: Tolerance kinds: the direction of ``w`` and the default grid spacing.
+TOLERANCE_KINDS = {
+    "step_down": ((1.0, 0.0), 2e-3),  # dh > 0 [m]
+    "step_up": ((-1.0, 0.0), 2e-3),  # dh < 0, sizes given as |dh| [m]
+    "push": ((0.0, 1.0), 0.02),  # dv > 0, forward (downhill) [m/s]
+}
+#: The largest step down a tolerance check of a design (``inerjax optimise
+#: --min-step-down``, ``inerjax pareto --step-down-max``) searches to [m]: above it a
+#: check rolls out more than 500 sizes of the 2 mm grid (about 10 minutes a design on
+#: this machine) for a drop longer than the leg (l0 = 0.8 m).
+MAX_STEP_DOWN = 1.0
+
+OK, NO_GAIT, STEP_FAILURE, UNSTABLE = range(4)
+STATUS_NAMES = {
+    OK: "ok",
+    NO_GAIT: "no gait: z_star is not a fixed point of the step map",
+    STEP_FAILURE: "step failure at z_star",
+    UNSTABLE: "unstable gait: the norm's sum diverges",
+}
+SURVIVED, STEP_FAILED, NOT_RECOVERED = range(3)
+OUTCOME_NAMES = {SURVIVED: "survived", STEP_FAILED: "step failure", NOT_RECOVERED: "not recovered"}
+
+
+def _indicators(info: robot.StepInfo) -> jax.Array:
+    return jnp.stack([getattr(info, n) for n in INDICATORS])
+
+
+# -- the gait sensitivity norm -----------------------------------------------------------
+
+
+class Linearisation(NamedTuple):
+    """The step map at ``(z*, w = 0)`` and its first derivatives."""
+
+    z_next: jax.Array  # P(z*) (6,)
+    step_status: jax.Array
+    A: jax.Array  # dP/dz (6, 6)
+    b: jax.Array  # dP/dw (6, 2): columns DISTURBANCES
+    C: jax.Array  # dy/dz (2, 6): rows INDICATORS
+    D: jax.Array  # dy/dw (2, 2)
+
+
+def linearise(p: Params, z_star: jax.Array, settings: Settings = Settings()) -> Linearisation:
+    """``P`` and ``y`` with their derivatives in ``z`` and ``w`` at ``(z*, 0)``: the map
+    and its 8 tangents in one forward pass. Traceable."""
+    nz = z_star.shape[0]
+
+    def f(x):
+        z_next, info = robot.step_map(x[:nz], p, settings, w=x[nz:])
+        return (z_next, _indicators(info)), (z_next, info.status)
+
+    x0 = jnp.concatenate([z_star, jnp.zeros(2, z_star.dtype)])
+    (jp, jy), (z_next, status) = jax.jacfwd(f, has_aux=True)(x0)
+    return Linearisation(z_next, status, jp[:, :nz], jp[:, nz:], jy[:, :nz], jy[:, nz:])
+
+
+def lyapunov_gramians(a: jax.Array, c: jax.Array) -> jax.Array:
+    """``W_i = A^T W_i A + c_i^T c_i`` for each row ``c_i`` of ``c``, shape (rows, n, n):
+    the Kronecker form solved at once for every row (differentiable in every mode).
+    ``sum_i W_i`` is the Gramian of all of ``c``."""
+    n = a.shape[0]
+    m = jnp.eye(n * n, dtype=a.dtype) - jnp.kron(a.T, a.T)
+    rhs = jax.vmap(lambda ci: jnp.outer(ci, ci).reshape(-1))(c)  # (rows, n*n)
+    return jnp.linalg.solve(m, rhs.T).T.reshape(-1, n, n)
+
+
+def _safe_sqrt(x: jax.Array) -> jax.Array:
+    # The double-where: sqrt'(0) = inf must not reach the gradient.
+    pos = x > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
+
+
+def _squared_parts(lin: Linearisation) -> jax.Array:
+    """``D_ij^2 + b_j^T W_i b_j``, shape (DISTURBANCES, INDICATORS)."""
+    w = lyapunov_gramians(lin.A, lin.C)  # (indicators, 6, 6)
+    series = jnp.einsum("aj,iab,bj->ji", lin.b, w, lin.b)
+    return lin.D.T**2 + series
+
+
+class GaitSensitivity(NamedTuple):
+    """The gait sensitivity norm of one design (SI units, see the module docstring).
+
+    ``gsn[j]`` for ``DISTURBANCES[j]``; ``parts[j, i]`` its part in ``INDICATORS[i]``
+    (``gsn^2 = sum_i parts^2``). NaN where ``status`` is not OK (``inf`` where the gait
+    is unstable); the reason is ``STATUS_NAMES[status]``."""
+
+    status: jax.Array
+    step_status: jax.Array  # the step map's status at z*
+    residual: jax.Array  # max |P(z*) - z*|
+    floquet_max: jax.Array  # spectral radius of A
+    gsn: jax.Array  # (2,)
+    parts: jax.Array  # (2, 2)
+    linearisation: Linearisation
+
+
+def _status(lin: Linearisation, z_star, tol: float):
+    residual = jnp.max(jnp.abs(lin.z_next - z_star))
+    # No derivative through the eigensolver: the spectral radius only decides the status.
+    rho = jnp.max(jnp.abs(jnp.linalg.eigvals(jnp.nan_to_num(jax.lax.stop_gradient(lin.A)))))
+    status = jnp.where(
+        lin.step_status != robot.OK,
+        STEP_FAILURE,
+        jnp.where(~(residual <= tol), NO_GAIT, jnp.where(rho >= 1.0, UNSTABLE, OK)),
+    )
+    return status.astype(jnp.int32), residual, rho
+
+
+def _from_linearisation(lin: Linearisation, z_star, tol: float) -> GaitSensitivity:
+    status, residual, rho = _status(lin, z_star, tol)
+    sq = _squared_parts(lin)
+    bad = jnp.where(status == UNSTABLE, jnp.inf, jnp.nan)
+    mask = lambda x: jnp.where(status == OK, x, bad)
+    return GaitSensitivity(
+        status=status,
+        step_status=lin.step_status,
+        residual=residual,
+        floquet_max=jnp.where(jnp.isfinite(residual), rho, jnp.nan),
+        gsn=mask(_safe_sqrt(jnp.sum(sq, axis=1))),
+        parts=mask(_safe_sqrt(sq)),
+        linearisation=lin,
+    )
+
+
+def _one_design(params: Params, z_star) -> jax.Array:
+    """``z_star`` as a step state, after checking that ``params`` is one design (these
+    functions take one; ``jax.vmap`` them, or call them per design, for a batch)."""
+    require_one_design(params)
+    z = jnp.asarray(z_star, jnp.result_type(float))
+    if z.shape != (6,):
+        raise ValueError(f"z_star must be a step state of shape (6,), got {z.shape}")
+    return z
+
+
+@runs.memoised("gait_sensitivity")
+def gait_sensitivity(
+    params: Params, z_star: jax.Array, settings: Settings = Settings(), *, tol: float = 1e-8
+) -> GaitSensitivity:
+    """The gait sensitivity norm of the design ``params`` at its fixed point ``z_star``
+    (e.g. ``find_gait(params).z``; ``tol`` bounds the residual ``max |P(z*) - z*|``
+    that still counts as a fixed point). It is computed by the program of
+    :func:`sensitivity_gradients` (in K and B, the gradients dropped): one compiled
+    program for both, per ``settings``."""
+    require_float64()
+    z = _one_design(params, z_star)
+    return _gradients_jit["differences"](params, z, names=("K", "B"), settings=settings, tol=tol)[0]
+
+
+def _flat_norms(lin: Linearisation) -> jax.Array:
+    """The ``SENSITIVITY_OUTPUTS`` (unmasked) as one vector."""
+    sq = _squared_parts(lin)
+    return jnp.concatenate([_safe_sqrt(jnp.sum(sq, axis=1)), _safe_sqrt(sq).reshape(-1)])
+
+
+def _sensitivity_gradients(p: Params, z_star, names, settings: Settings, tol: float):
+    nz = z_star.shape[0]
+    theta = jnp.stack([jnp.asarray(getattr(p, n), z_star.dtype) for n in names])
+
+    def g(x):
+        lin = linearise(with_leaves(p, names, x[nz:]), x[:nz], settings)
+        return (_flat_norms(lin), lin.z_next), lin
+
+    # Forward over forward: G_z, G_p and [A | P_p] (the derivatives of P(z*)) at once.
+    (jg, jp), lin = jax.jacfwd(g, has_aux=True)(jnp.concatenate([z_star, theta]))
+    dz = jnp.linalg.solve(jnp.eye(nz, dtype=z_star.dtype) - jp[:, :nz], jp[:, nz:])
+    total = jg[:, nz:] + jg[:, :nz] @ dz  # (outputs, names)
+    sens = _from_linearisation(lin, z_star, tol)
+    return sens, jnp.where(sens.status == OK, total, jnp.nan)
+
+
+def _sensitivity_differences(p: Params, z_star, names, settings: Settings, tol: float):
+    n = len(names)
+    theta = leaves_vector(p, names, z_star.dtype)
+    ev = evaluate(z_star, p, names, settings)
+    dz = jnp.linalg.solve(jnp.eye(z_star.shape[0], dtype=z_star.dtype) - ev.jac, ev.jp)
+    zs, thetas, h = difference_points(z_star, dz, theta, names)
+    # The fixed point itself first: one call site of the linearisation for all 2n + 1.
+    zs, thetas = jnp.concatenate([z_star[None], zs]), jnp.concatenate([theta[None], thetas])
+    lins = jax.vmap(lambda z, th: linearise(with_leaves(p, names, th), z, settings))(zs, thetas)
+    norms = jax.vmap(_flat_norms)(lins)  # (2n + 1, outputs)
+    total = ((norms[1 : n + 1] - norms[n + 1 :]) / (2 * h[:, None])).T  # (outputs, names)
+    lin = jax.tree_util.tree_map(lambda a: a[0], lins)
+    sens = _from_linearisation(lin, z_star, tol)
+    return sens, jnp.where(sens.status == OK, total, jnp.nan)
+
+
+_gradients_jit = {
+    "exact": jax.jit(_sensitivity_gradients, static_argnames=("names", "settings", "tol")),
+    "differences": jax.jit(_sensitivity_differences, static_argnames=("names", "settings", "tol")),
+}
+
+
+@runs.memoised("sensitivity_gradients")
+def sensitivity_gradients(
+    params: Params,
+    z_star: jax.Array,
+    names: Sequence[str] = ("K", "B"),
+    settings: Settings = Settings(),
+    *,
+    tol: float = 1e-8,
+    method: str = "differences",
+) -> tuple[GaitSensitivity, dict[str, dict[str, jax.Array]]]:
+    """The norm of :func:`gait_sensitivity` and the total (implicit) derivatives of
+    its ``SENSITIVITY_OUTPUTS`` with respect to the ``Params`` leaves ``names``:
+    ``grads["gsn_step_down"]["K"]`` in the norm's units per N/m. NaN where the status
+    is not OK. ``method`` (``"differences"`` or ``"exact"``, see the module docstring):
+    how the derivatives are taken. One compiled program per ``(names, settings,
+    method)``."""
+    require_float64()
+    names = check_names(names)
+    sens, total = _gradients_jit[check_method(method, "method")](
+        params, _one_design(params, z_star), names=names, settings=settings, tol=tol
+    )
+    grads = {
+        out: {n: total[r, k] for k, n in enumerate(names)}
+        for r, out in enumerate(SENSITIVITY_OUTPUTS)
+    }
+    return sens, grads
+
+
+# -- disturbance tolerance by batched rollouts --------------------------------------------
+
+
+class Rollouts(NamedTuple):
+    """Nonlinear rollouts from ``z*``, one a disturbance ``ws[m]``: the disturbed step
+    (index 0) and ``steps`` undisturbed ones. Leading axis: the disturbances."""
+
+    outcome: jax.Array  # OUTCOME_NAMES
+    step_status: jax.Array  # the first failed step's status (hybrid.STATUS_NAMES), or OK
+    failed_step: jax.Array  # its index (0 the disturbed step), -1 if none failed
+    distance: jax.Array  # (steps + 1,) |z - z*| after each step (NaN after a failure)
+    indicators: jax.Array  # (steps + 1, 2) INDICATORS of each step (NaN after a failure)
+
+
+def _rollout(p: Params, z_star, w, steps: int, settings: Settings):
+    """One disturbed rollout: one call site of the step map in a scan (the steps after
+    the first get w = 0, which is the undisturbed map to round-off)."""
+
+    def body(carry, k):
+        z, alive = carry
+        wk = jnp.where(k == 0, w, jnp.zeros_like(w))
+        # A failed member is fed z* (a bounded cost under vmap) and its results dropped.
+        z_next, info = robot.step_map(jnp.where(alive, z, z_star), p, settings, w=wk)
+        ok = alive & (info.status == robot.OK)
+        status = jnp.where(alive, info.status, robot.OK)
+        nan = jnp.asarray(jnp.nan, z.dtype)
+        dist = jnp.where(ok, jnp.linalg.norm(z_next - z_star), nan)
+        return (jnp.where(ok, z_next, nan), ok), (
+            status,
+            dist,
+            jnp.where(ok, _indicators(info), nan),
+        )
+
+    init = (z_star, jnp.ones((), bool))
+    _, (status, dist, ind) = jax.lax.scan(body, init, jnp.arange(steps + 1))
+    failed = status != robot.OK
+    first = jnp.argmax(failed)
+    any_failed = jnp.any(failed)
+    outcome = jnp.where(
+        any_failed, STEP_FAILED, jnp.where(dist[-1] < dist[0], SURVIVED, NOT_RECOVERED)
+    )
+    return Rollouts(
+        outcome=outcome.astype(jnp.int32),
+        step_status=jnp.where(any_failed, status[first], robot.OK).astype(jnp.int32),
+        failed_step=jnp.where(any_failed, first, -1).astype(jnp.int32),
+        distance=dist,
+        indicators=ind,
+    )
+
+
+def _batched_rollouts(p, z_star, ws, steps, settings):
+    return jax.vmap(lambda w: _rollout(p, z_star, w, steps, settings))(ws)
+
+
+_rollouts_jit = jax.jit(_batched_rollouts, static_argnames=("steps", "settings"))
+
+#: Disturbances a call of the compiled rollout program: any number runs as calls of it
+#: (the last padded with undisturbed rollouts, dropped): one program a (steps, settings).
+ROLLOUT_BATCH = 8
+
+
+@runs.memoised("rollouts")
+def rollouts(
+    params: Params,
+    z_star: jax.Array,
+    ws: jax.Array,
+    steps: int = 200,
+    settings: Settings = Settings(),
+) -> Rollouts:
+    """Disturbed rollouts from ``z_star``, one per row ``[dh, dv]`` of ``ws`` (n, 2),
+    ``ROLLOUT_BATCH`` of them a call of one ``vmap`` (on ``batches.THREADS`` threads);
+    compiled once per ``(steps, settings)``."""
+    require_float64()
+    ws = jnp.asarray(ws, jnp.result_type(float))
+    if ws.ndim != 2 or ws.shape[1] != 2 or ws.shape[0] == 0:
+        raise ValueError(f"ws must have shape (n, 2) with n >= 1, got {ws.shape}")
+    n, size = ws.shape[0], ROLLOUT_BATCH
+    ws = jnp.concatenate([ws, jnp.zeros((-n % size, 2), ws.dtype)])
+    z = _one_design(params, z_star)
+
+    def call(i: int) -> Rollouts:  # one batch, waited for (its thread runs it)
+        out = _rollouts_jit(params, z, ws[i : i + size], steps=steps, settings=settings)
+        return jax.block_until_ready(out)
+
+    parts = batches.in_threads(call, range(0, ws.shape[0], size))
+    return jax.tree.map(lambda *a: jnp.concatenate(a)[:n], *parts)
+
+
+class Tolerance(NamedTuple):
+    """The disturbance tolerance of one design for one kind (``TOLERANCE_KINDS``).
+
+    ``tolerance`` is the largest grid size up to which every size is survived (0.0 if
+    the smallest is not; ``None`` where ``status`` is not OK); ``first_failure`` the
+    smallest size not survived (``None`` if every size up to ``max_size`` is) and
+    ``failure_reason`` why. ``sizes`` and ``rollouts`` hold the whole grid (size 0,
+    the undisturbed rollout, first)."""
+
+    kind: str
+    status: int
+    reason: str
+    tolerance: float | None
+    first_failure: float | None
+    failure_reason: str | None
+    sizes: np.ndarray
+    rollouts: Rollouts
+
+
+def _outcome_name(r: Rollouts, m: int) -> str:
+    outcome = int(r.outcome[m])
+    if outcome == STEP_FAILED:
+        return (
+            f"step failure ({robot.STATUS_NAMES[int(r.step_status[m])]}) "
+            f"at step {int(r.failed_step[m])} (0: the disturbed step)"
+        )
+    return OUTCOME_NAMES[outcome]
+
+
+def tolerance(
+    params: Params,
+    z_star: jax.Array,
+    kind: str,
+    step: float | None = None,
+    max_size: float = 0.1,
+    steps: int = 200,
+    settings: Settings = Settings(),
+    *,
+    tol: float = 1e-8,
+) -> Tolerance:
+    """The tolerance of the gait ``z_star`` of ``params`` to disturbances of ``kind``
+    ("step_down", "step_up" [m] or "push" [m/s], forward), on the grid ``step, 2 step,
+    ..., max_size`` (default spacing: 2 mm, 0.02 m/s). Every size is rolled out
+    (survival need not be monotonic); see the module docstring for "survived". The
+    status is NO_GAIT where ``z_star`` is not finite or ``|P(z*) - z*| > tol`` (2-norm,
+    from the undisturbed member), STEP_FAILURE where the step from it fails; an
+    unstable gait is rolled out as any other (its small disturbances do not recover).
+    One compiled program per ``(steps, settings)``, shared by the kinds and grids. Raises
+    ``ValueError`` for ``steps < 1`` (no recovery can be seen in no steps) and for a
+    ``step`` or ``max_size`` that is not finite."""
+    require_one_design(params)
+    if kind not in TOLERANCE_KINDS:
+        raise ValueError(f"unknown disturbance kind {kind!r}; choose from {tuple(TOLERANCE_KINDS)}")
+    direction, default_step = TOLERANCE_KINDS[kind]
+    step = default_step if step is None else float(step)
+    max_size = float(max_size)
+    if not (math.isfinite(step) and math.isfinite(max_size)):
+        raise ValueError(f"step and max_size must be finite, got step={step}, max_size={max_size}")
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(
+            f"steps (undisturbed steps after the disturbed one) must be >= 1, got {steps!r}"
+        )
+    n = int(np.floor(max_size / step + 1e-9)) if step > 0 else 0
+    if not (step > 0 and n >= 1):
+        raise ValueError(f"need 0 < step <= max_size, got step={step}, max_size={max_size}")
+    sizes = np.round(step * np.arange(n + 1), 12)  # 0.036, not 0.036000000000000004
+    z = np.asarray(z_star, float)
+    if z.shape != (6,) or not np.all(np.isfinite(z)):
+        empty = Rollouts(*(np.zeros(0),) * 5)
+        return Tolerance(kind, NO_GAIT, STATUS_NAMES[NO_GAIT], None, None, None, sizes, empty)
+    r = jax.tree.map(
+        np.asarray, rollouts(params, z, sizes[:, None] * np.asarray(direction), steps, settings)
+    )
+    # Member 0 is undisturbed: its first step checks z_star (residual and status).
+    if int(r.failed_step[0]) == 0:
+        return Tolerance(kind, STEP_FAILURE, STATUS_NAMES[STEP_FAILURE], None, None, None, sizes, r)
+    if not float(r.distance[0, 0]) <= tol:
+        return Tolerance(kind, NO_GAIT, STATUS_NAMES[NO_GAIT], None, None, None, sizes, r)
+    survived = r.outcome[1:] == SURVIVED
+    if survived.all():
+        return Tolerance(kind, OK, STATUS_NAMES[OK], float(sizes[-1]), None, None, sizes, r)
+    m = int(np.argmin(survived)) + 1
+    return Tolerance(
+        kind,
+        OK,
+        STATUS_NAMES[OK],
+        float(sizes[m - 1]),
+        float(sizes[m]),
+        _outcome_name(r, m),
+        sizes,
+        r,
+    )
+
+
+# -- the report: what inerjax gait --robustness prints --------------------------------------
+
+#: The largest size each tolerance is searched to: steps of 0.1 m, pushes of 1 m/s (51
+#: sizes each on the default grids: one compiled rollout program for the three kinds).
+REPORT_MAX_SIZES = {"step_down": 0.1, "step_up": 0.1, "push": 1.0}
+
+
+def _number(x) -> float | None:
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def report(
+    params: Params,
+    z_star,
+    names: Sequence[str] = ("K", "B"),
+    settings: Settings = Settings(),
+) -> dict:
+    """The robustness of the gait ``z_star`` of ``params`` as JSON-able data: the gait
+    sensitivity norm of each disturbance with its parts per indicator and the gradients
+    of all of them in ``names``, and the step-down, step-up and push tolerances with the
+    first size not survived (``REPORT_MAX_SIZES``, default grids)."""
+    sens, grads = sensitivity_gradients(params, z_star, names, settings)
+    gsn: dict = {"status": STATUS_NAMES[int(sens.status)]}
+    for j, d in enumerate(DISTURBANCES):
+        gsn[d] = {
+            "norm": _number(sens.gsn[j]),
+            **{i: _number(sens.parts[j, k]) for k, i in enumerate(INDICATORS)},
+            "grad": {
+                out: {n: _number(grads[key][n]) for n in grads[key]}
+                for out, key in (("norm", f"gsn_{d}"), *((i, f"{d}_{i}") for i in INDICATORS))
+            },
+        }
+    tolerances = {}
+    for kind, max_size in REPORT_MAX_SIZES.items():
+        t = tolerance(params, z_star, kind, max_size=max_size, settings=settings)
+        tolerances[kind] = {
+            "status": t.reason,
+            "tolerance": t.tolerance,
+            "first_failure": t.first_failure,
+            "failure_reason": t.failure_reason,
+            "searched_to": max_size,
+            "grid": TOLERANCE_KINDS[kind][1],
+        }
+    return {"gsn": gsn, "tolerance": tolerances, "units": _REPORT_UNITS}
+
+
+_REPORT_UNITS = {
+    "step_down": "norm and step_length part in m/m, step_time part in s/m",
+    "push": "norm and step_length part in m/(m/s), step_time part in s/(m/s)",
+    "tolerance": "step_down, step_up in m; push in m/s",
+}

@@ -1,0 +1,233 @@
+"""Resumable runs: the costly calls of a run kept in its run folder as they finish.
+
+A run of ``inerjax optimise`` or ``inerjax pareto`` is a deterministic program of host
+logic around a few costly, pure computations: the gait engine's solves
+(:func:`inerjax.gait.solve_vectors`), the gait sensitivity norm and its gradients
+(:func:`inerjax.gait.sensitivity_gradients`, :func:`~inerjax.gait.gait_sensitivity`)
+and the disturbed rollouts of the step-down checks (:func:`inerjax.gait.rollouts`).
+Those functions are :func:`memoised`: inside :func:`kept_in` ``(folder)`` every call's
+result is written to ``folder/state/calls/`` as soon as it returns, under a key that
+is the SHA-256 of the function's name, all of its arguments (arrays to the bit) and the
+source of the subpackages it computes with (:data:`COMPUTING_PACKAGES`, with the JAX and
+NumPy versions: results of other code are never reused; an edit of the host logic
+around the calls, the optimiser's say, keeps them). Rerunning the same command in the
+same folder replays the host logic and takes every call it finished before from the
+folder, so it resumes where a kill (Ctrl-C or SIGKILL) stopped it and ends with the
+same files as a run that was never stopped; a finished run rerun computes nothing.
+Outside :func:`kept_in` the functions run as they are. A folder copied to another
+machine resumes with that machine's calls after the copied ones (the same computations,
+equal to round-off, not necessarily to the bit).
+
+A result is stored as it is returned, moved to the host (NumPy arrays), and the same
+host copy is what the run goes on with, so a stored and a computed result are the same
+objects to the bit. Each file is written whole (a temporary file renamed into place); a
+file that cannot be read back (a torn write, another version's classes) is computed
+again. The files are pickles read with a loader that admits only NumPy's and inerjax's
+own types. Delete ``state/`` to recompute a run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import contextvars
+import dataclasses
+import functools
+import hashlib
+import io
+import pickle
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from . import _rundir as rundir
+
+#: Where a run folder keeps its calls.
+CALLS_FOLDER = Path("state") / "calls"
+
+#: The subpackages whose code the kept functions compute with (the model, the gait
+#: engine, its chunking and the robustness measures): the source of every module of
+#: each, with this module's, is part of every key.
+COMPUTING_PACKAGES = ("robot", "gait")
+_PACKAGE = Path(__file__).resolve().parents[1]
+
+
+def source_files(packages: tuple[str, ...]) -> list[Path]:
+    """Every module of the named subpackages of inerjax, in a fixed order."""
+    return sorted(path for name in packages for path in (_PACKAGE / name).glob("*.py"))
+
+
+def source_digest(paths: list[Path]) -> str:
+    """The SHA-256 of the files' names (relative to the package) and contents."""
+    h = hashlib.sha256()
+    for path in paths:
+        h.update(path.relative_to(_PACKAGE).as_posix().encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+@functools.cache
+def computing_source() -> str:
+    """The SHA-256 of the computing modules' source and of the JAX, jaxlib and NumPy
+    versions: a kept call is reused only by the code and libraries that made it."""
+    import jaxlib
+
+    h = hashlib.sha256()
+    h.update(source_digest([*source_files(COMPUTING_PACKAGES), Path(__file__).resolve()]).encode())
+    h.update(f"jax {jax.__version__} jaxlib {jaxlib.__version__} numpy {np.__version__}".encode())
+    return h.hexdigest()
+
+
+_STORE: contextvars.ContextVar[Store | None] = contextvars.ContextVar("inerjax_store", default=None)
+
+
+class Unkeyable(TypeError):
+    """An argument that has no canonical encoding (the call is then not kept)."""
+
+
+def _encode(h, x: Any) -> None:
+    """Feed a canonical encoding of ``x`` to the hash ``h``: arrays by dtype, shape and
+    bytes; numbers by ``repr`` (every digit); containers, dataclasses and NamedTuples by
+    their type's name and their items in order."""
+    if x is None or isinstance(x, (bool, int, float, complex, str, bytes)):
+        h.update(f"{type(x).__name__}:{x!r};".encode())
+    elif isinstance(x, (np.ndarray, np.generic, jax.Array)):
+        a = np.ascontiguousarray(np.asarray(x))
+        if a.dtype == object:
+            raise Unkeyable("object arrays have no canonical encoding")
+        h.update(f"array:{a.dtype.str}:{a.shape};".encode())
+        h.update(a.tobytes())
+    elif isinstance(x, tuple) and hasattr(x, "_fields"):
+        h.update(f"namedtuple:{type(x).__qualname__}:{len(x)};".encode())
+        for item in x:
+            _encode(h, item)
+    elif isinstance(x, (tuple, list)):
+        h.update(f"{type(x).__name__}:{len(x)};".encode())
+        for item in x:
+            _encode(h, item)
+    elif isinstance(x, dict):
+        h.update(f"dict:{len(x)};".encode())
+        for k in sorted(x, key=repr):
+            _encode(h, k)
+            _encode(h, x[k])
+    elif dataclasses.is_dataclass(x) and not isinstance(x, type):
+        h.update(f"dataclass:{type(x).__qualname__};".encode())
+        for f in dataclasses.fields(x):
+            _encode(h, f.name)
+            _encode(h, getattr(x, f.name))
+    else:
+        raise Unkeyable(f"no canonical encoding of a {type(x).__qualname__}")
+
+
+class _Loader(pickle.Unpickler):
+    """Unpickles NumPy's and inerjax's types and Python's plain containers only."""
+
+    _BUILTINS = frozenset(
+        {"tuple", "list", "dict", "set", "frozenset", "int", "float", "complex", "bool", "str"}
+    )
+
+    def find_class(self, module: str, name: str):
+        top = module.split(".")[0]
+        if top in ("numpy", "inerjax") or (module == "builtins" and name in self._BUILTINS):
+            return super().find_class(module, name)
+        if module == "collections" and name == "OrderedDict":
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"{module}.{name} is not a type a run keeps")
+
+
+class Store:
+    """The calls of one run folder (see the module docstring); ``hits`` and ``misses``
+    count the calls taken from it and computed since it was opened."""
+
+    def __init__(self, folder: str | Path):
+        self.folder = Path(folder) / CALLS_FOLDER
+        self.source = computing_source()
+        self.hits = 0
+        self.misses = 0
+        self._inside = False
+
+    def path(self, name: str, args: tuple, kwargs: dict[str, Any]) -> Path:
+        """The file of the call ``name(*args, **kwargs)``; :class:`Unkeyable` if an
+        argument has no canonical encoding."""
+        h = hashlib.sha256()
+        _encode(h, (self.source, name, args, kwargs))
+        return self.folder / f"{name}-{h.hexdigest()[:32]}.pkl"
+
+    def load(self, path: Path) -> tuple[bool, Any]:
+        """``(True, result)`` if ``path`` holds a result that can be read back."""
+        try:
+            return True, _Loader(io.BytesIO(path.read_bytes())).load()
+        except Exception:  # missing, torn or foreign: computed again
+            return False, None
+
+    def call(self, name: str, fn: Callable, args: tuple, kwargs: dict[str, Any]) -> Any:
+        """``fn(*args, **kwargs)``, from the folder when it holds it, else computed and
+        kept. Calls made inside a kept call are not kept again (they are part of it)."""
+        if self._inside:
+            return fn(*args, **kwargs)
+        try:
+            path = self.path(name, args, kwargs)
+        except Unkeyable:
+            return fn(*args, **kwargs)
+        found, result = self.load(path)
+        if found:
+            self.hits += 1
+            return result
+        self._inside = True
+        try:
+            result = jax.device_get(fn(*args, **kwargs))
+        finally:
+            self._inside = False
+        self.misses += 1
+        try:
+            data = pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL)
+        except (pickle.PicklingError, TypeError, AttributeError):
+            return result  # a result that cannot be kept is computed again on a rerun
+        self.folder.mkdir(parents=True, exist_ok=True)
+        rundir.write_bytes(path, data)
+        return result
+
+
+def memoised(name: str) -> Callable[[Callable], Callable]:
+    """Keep the decorated function's calls in the open :class:`Store` (:func:`kept_in`);
+    without one it is the function itself. ``name`` keys its files."""
+
+    def decorate(fn: Callable) -> Callable:
+        @functools.wraps(fn)
+        def kept(*args, **kwargs):
+            store = _STORE.get()
+            if store is None:
+                return fn(*args, **kwargs)
+            return store.call(name, fn, args, kwargs)
+
+        return kept
+
+    return decorate
+
+
+@contextlib.contextmanager
+def kept_in(folder: str | Path | None) -> Iterator[Store | None]:
+    """Keep the memoised calls made inside in ``folder`` (None: keep nothing); yields the
+    :class:`Store`, whose ``hits`` say how much of the run came from the folder."""
+    if folder is None:
+        yield None
+        return
+    store = Store(folder)
+    token = _STORE.set(store)
+    try:
+        yield store
+    finally:
+        _STORE.reset(token)
+
+
+def resumed_text(store: Store | None) -> str | None:
+    """One line on how much of a run its folder held (None when nothing came from it)."""
+    if store is None or store.hits == 0:
+        return None
+    total = store.hits + store.misses
+    return (
+        f"resumed: {store.hits} of {total} computations taken from {store.folder} "
+        f"({store.misses} computed now)"
+    )
