@@ -401,10 +401,15 @@ def test_estimates_and_limits():
     with pytest.raises(budget.JobTooLarge, match="more memory than this machine's 100 MB"):
         budget.check("simulate", budget.simulate_estimate(150), memory=10**8)
     assert budget.machine_memory() > 10**8
-    # The grid is counted from its tokens; malformed tokens count one (parse_grid says why).
-    assert budget.grid_count(["1:2:100000000", "5", "0:1:x"]) == 100_000_002
-    # The step rule: |K - anchor| / max_dK steps in K at B = 0, then one a B column.
-    est = budget.sweep_estimate([1500.0, 1525.0, 1550.0], np.linspace(0, 0.004, 41))
+    # The grid is counted from its tokens, by parse_grid's grammar (its checks, its errors).
+    assert sweep_pkg.grid_count(["1:2:100000000", "5", "0:1:3"]) == 100_000_004
+    with pytest.raises(ValueError, match="B range '0:1:x': N must be an integer"):
+        sweep_pkg.grid_count(["5", "0:1:x"], "B")
+    # The step rule: |K - anchor| / max_dK steps in K at B = 0, then one a B column, with
+    # the spec's steps (here its defaults: anchor 1500 N/m, 10 N/m, the grid's spacing).
+    spec = sweep_pkg.SweepSpec(K=(1500.0, 1525.0, 1550.0), B=tuple(np.linspace(0, 0.004, 41)))
+    steps = (spec.anchor_K, spec.max_dK, spec.step_B, spec.chunk)
+    est = budget.sweep_estimate(spec.K, spec.B, *steps)
     assert est.what.startswith("123 designs (3 K x 41 B), 138 gait solves")  # (1 + 5 + 40) x 3
     assert est.at_least and "at least" in est.describe()
     default = budget.optimise_estimate(4, 40, 7, 13)

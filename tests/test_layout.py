@@ -191,3 +191,22 @@ def test_the_docs_layout_table_names_every_module_in_its_layer_order():
     for package in LAYERS:
         modules = {p.stem for p in (SRC / package).glob("_*.py") if p.stem != "__init__"}
         assert modules <= listed, f"{package}/: {sorted(modules - listed)} not in the table"
+
+
+def test_nothing_below_the_command_line_and_the_plots_draws():
+    drawing = []
+    for name, tree, _ in _modules():
+        if _package(name) in ("cli", "plots"):
+            continue
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom | ast.Import):
+                modules = [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+                modules += [a.name for a in node.names] if isinstance(node, ast.Import) else []
+                names = [a.name for a in node.names] if isinstance(node, ast.ImportFrom) else []
+                if any(m.startswith(("matplotlib", "inerjax.plots")) for m in modules) or (
+                    node.__class__ is ast.ImportFrom
+                    and node.module == "inerjax"
+                    and "plots" in names
+                ):
+                    drawing.append(f"{name}:{node.lineno}")
+    assert drawing == []

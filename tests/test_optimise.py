@@ -27,6 +27,7 @@ from inerjax.cli import main
 from inerjax.design import _optimise as opt
 from inerjax.gait import _engine as engine
 from inerjax.gait import _gait as gait
+from inerjax.plots.run_figures import optimisation_figures
 from inerjax.runs import _checkpoint as checkpoint
 
 BATCH = 4  # the CLI's default --starts: one batch size, one compiled program
@@ -283,6 +284,7 @@ def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
         config={"note": "a test"},
         progress=seen.append,
         probe=probe,
+        figures=optimisation_figures,
     )
     assert run.error is None and run.written == list(opt.RUN_FILES)
     assert run.summary["found"] and run.branch is not None
@@ -290,7 +292,7 @@ def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
     result = opt.optimise(problem, starts, settings, probe=probe)
     best = result.best
     assert repr(run.result.history) == repr(result.history)
-    reevaluation = opt.reevaluate(problem, probe, best.K, best.B, best.z)
+    reevaluation = opt.reevaluate(problem, probe, best.theta, best.z)
     verified = opt.verified_best(problem, probe, result, reevaluation, 3)
     assert verified["same_as_best"] and verified["speed"] == best.speed
     reevaluation["verified_best"] = verified
@@ -343,6 +345,14 @@ def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
     assert repr(quiet.result.history) == repr(result.history)
     with pytest.raises(ValueError, match="map_points"):
         opt.run_optimisation(problem, starts, map_points=1, probe=lambda *a: pytest.fail("ran"))
+    # Without figures (the library's default: the command line draws), the same files
+    # but the figures, and no matplotlib in a process that has not drawn.
+    plain = opt.run_optimisation(
+        problem, starts, settings, grid_points=3, map_points=4, out=tmp_path / "plain", probe=probe
+    )
+    assert plain.written == [f for f in opt.RUN_FILES if f not in opt.FIGURES]
+    for name in ("history.csv", "grid.csv", "branch_map.csv"):
+        assert (tmp_path / "plain" / name).read_bytes() == (folder / name).read_bytes()
 
 
 def test_problem_validation_and_starts():
@@ -412,7 +422,7 @@ def test_real_model_optimum_is_on_the_bound_and_the_margin(small_problem, probe,
 
 def test_real_model_optimum_holds_when_solved_afresh(small_problem, probe, small_result):
     best = small_result.best
-    re = opt.reevaluate(small_problem, probe, best.K, best.B, best.z)
+    re = opt.reevaluate(small_problem, probe, best.theta, best.z)
     assert re["fresh"]["status"] == "converged" and re["fresh"]["feasible"]
     assert re["same_gait"]
     assert re["fresh"]["speed"] == pytest.approx(best.speed, rel=1e-9)

@@ -1,7 +1,7 @@
 """The ``inerjax`` command line: a thin layer over the library.
 
 One module a subcommand (``translational``, ``simulate``, ``gait``, ``sweep``,
-``optimise``), each with ``add_parser(subparsers)``, which registers its options and
+``optimise``, ``pareto``), each with ``add_parser(subparsers)``, which registers its options and
 sets the handler ``run(args) -> int``: argument parsing and printing around one library
 call. :func:`main` parses, turns float64 and the compilation cache on, and runs the
 handler through :func:`common.guarded`, so every subcommand reports a bad argument the

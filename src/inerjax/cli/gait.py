@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -169,31 +168,26 @@ def _closure(traj, z, params) -> float:
 
 
 def _stage_figures(run: runs.RunFolder, args, g, traj, params) -> None:
-    from inerjax import plots  # matplotlib only when figures are drawn
+    from inerjax.plots.run_figures import gait_figures  # matplotlib only when drawn
 
     design = f"K = {float(params.K):g} N/m, B = {float(params.B):g} kg"
-    title = f"Periodic gait ({design}): one step, {float(g.speed):.4f} m/s"
-    run.write_with(
-        "trajectory.png",
-        partial(
-            plots.plot_step_trajectory,
-            traj,
-            params,
-            title=title,
-            xlabel="time since touch-down [s]",
-        ),
+    titles = (
+        f"Periodic gait ({design}): one step, {float(g.speed):.4f} m/s",
+        f"periodic gait, {design}, {args.animation_steps} steps",
+        f"Floquet multipliers of the gait ({design})",
     )
-    n = args.animation_steps
-    steps = plots.repeat_step(traj, n, float(g.step_time), float(g.step_length))
-    run.write_with(
-        "animation.gif",
-        partial(plots.animate_steps, steps, params, title=f"periodic gait, {design}, {n} steps"),
+    drawers = gait_figures(
+        traj,
+        params,
+        g,
+        _GAIT_FIGURES,
+        titles,
+        steps=args.animation_steps,
+        margin=args.margin,
+        label="the gait",
     )
-    title = f"Floquet multipliers of the gait ({design})"
-    run.write_with(
-        "floquet.png",
-        partial(plots.plot_floquet, {"the gait": g.floquet}, margin=args.margin, title=title),
-    )
+    for name, draw in drawers.items():
+        run.write_with(name, draw)
 
 
 def _save_gait(folder, args, rec, g, params):

@@ -1,5 +1,5 @@
-"""``inerjax optimise``: maximise the periodic gait's speed over (K, B) under the
-stability and compression limits."""
+"""``inerjax optimise``: maximise the periodic gait's speed over the design variables
+(``--vars``, K and B by default) under the stability and compression limits."""
 
 from __future__ import annotations
 
@@ -262,6 +262,12 @@ def _print_optimise(summary: dict[str, Any], written: list[str], out: Path) -> N
         print(f"wrote {out}/: {' '.join(written)}")
 
 
+def _figures(out):
+    from inerjax.plots.run_figures import optimisation_figures  # matplotlib only to draw
+
+    return optimisation_figures(out)
+
+
 def run(args: argparse.Namespace) -> int:
     if args.grid < 0 or args.map < 0:
         raise ValueError("--grid and --map must be >= 0")
@@ -293,6 +299,7 @@ def run(args: argparse.Namespace) -> int:
         out=folder,
         config=vars(args),
         progress=_progress,
+        figures=_figures,
     )
     if args.json:
         common.print_json(outcome.summary)

@@ -198,8 +198,9 @@ def _spec(args: argparse.Namespace) -> sweep.SweepSpec:
     """The sweep's spec from the options, refused (``budget``) if the job is too large."""
     # The grid's size from the tokens, before building it: an absurd grid is refused
     # before its arrays exist; then the continuation's step rule on the built grid.
-    sizes = (runs.grid_count(args.K), runs.grid_count(args.B))
-    runs.check("sweep", runs.sweep_estimate(*sizes, chunk=args.chunk), args.force, quiet=True)
+    sizes = (sweep.grid_count(args.K, "K"), sweep.grid_count(args.B, "B"))
+    counted = runs.sweep_estimate(*sizes, None, None, None, chunk=args.chunk)
+    runs.check("sweep", counted, args.force, quiet=True)
     K = sweep.parse_grid(args.K, "K")
     B = sweep.parse_grid(args.B, "B")
     params = tuple(

@@ -11,6 +11,7 @@ from inerjax.design._fronts import (
     read_front,
 )
 from inerjax.design._gaits import (
+    ANIMATION_STEPS,
     GAIT_FIGURES,
     PAPER_DESIGN,
 )
@@ -29,6 +30,9 @@ from inerjax.design._maps import (
 from inerjax.design._optimise import (
     FIGURES,
     RUN_FILES,
+    FiguresFn,
+    OptimisationRun,
+    draws_paths,
     reevaluate,
     run_optimisation,
 )
@@ -64,15 +68,18 @@ from inerjax.design._result import (
 
 __all__ = [
     "ACCEPTED",
+    "ANIMATION_STEPS",
     "BRANCH_JUMP",
     "CONSTRAINTS",
     "DEFAULT_RANGES",
     "DesignProblem",
     "FIGURES",
+    "FiguresFn",
     "GAIT_FIGURES",
     "GridResult",
     "Iterate",
     "OptimisationResult",
+    "OptimisationRun",
     "OptimiserSettings",
     "PAPER_DESIGN",
     "Probe",
@@ -87,6 +94,7 @@ __all__ = [
     "compare",
     "default_starts",
     "designs",
+    "draws_paths",
     "fastest_within",
     "feasible",
     "final_result",

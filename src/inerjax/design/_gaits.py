@@ -1,16 +1,15 @@
 """The gaits an optimisation shows: the optimum's (the very gait the optimiser found,
 solved warm from its z*) and the paper design's (solved fresh), with their one-step
-trajectories for the figures: ``gait_trajectory.png``, ``gait_animation.gif``,
-``gait_floquet.png`` and ``gait_comparison.png`` of ``inerjax optimise``."""
+trajectories for the figures (``GAIT_FIGURES`` of ``inerjax optimise``, drawn by
+:func:`inerjax.plots.run_figures.optimisation_figures`)."""
 
 from __future__ import annotations
 
-from functools import partial
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from inerjax import gait, runs
+from inerjax import gait
 from inerjax import gait as gait_pkg
 from inerjax.robot import PAPER_VALUES, PARAM_FIELDS, Params, batch_params, step_trajectory
 
@@ -120,60 +119,3 @@ def gaits_summary(gaits: dict[str, DesignGait]) -> dict[str, Any]:
         gain = best["speed"] - paper["speed"] if both else None
         paper["optimum_minus_paper_design_speed"] = gain
     return out
-
-
-def _design_label(name: str, dg: DesignGait) -> str:
-    what = "optimum" if name == "optimum" else "paper design"
-    return f"{what} (K = {float(dg.params.K):.6g} N/m, B = {float(dg.params.B) * 1e3:.4g} g)"
-
-
-def stage_gait_figures(run: runs.RunFolder, gaits: dict[str, DesignGait], margin: float):
-    """Stage GAIT_FIGURES: the optimum's gait (one step, the stick figure, its Floquet
-    multipliers) and its comparison with the paper design's."""
-    from inerjax import plots
-
-    best = gaits["optimum"]
-    label = _design_label("optimum", best)
-    title = f"Periodic gait of the {label}: one step"
-    run.write_with(
-        "gait_trajectory.png",
-        partial(
-            plots.plot_step_trajectory,
-            best.trajectory,
-            best.params,
-            title=title,
-            xlabel="time since touch-down [s]",
-        ),
-    )
-    g = best.gait
-    steps = plots.repeat_step(
-        best.trajectory, ANIMATION_STEPS, float(g.step_time), float(g.step_length)
-    )
-    run.write_with(
-        "gait_animation.gif",
-        partial(plots.animate_steps, steps, best.params, title=f"{label}: periodic gait"),
-    )
-    run.write_with(
-        "gait_floquet.png",
-        partial(
-            plots.plot_floquet,
-            {"optimum": g.floquet},
-            margin=margin,
-            title=f"Floquet multipliers of the {label}",
-        ),
-    )
-    shown = {
-        _design_label(n, dg): (dg.trajectory, dg.gait.floquet)
-        for n, dg in gaits.items()
-        if dg.trajectory is not None
-    }
-    run.write_with(
-        "gait_comparison.png",
-        partial(
-            plots.plot_gait_comparison,
-            shown,
-            margin=margin,
-            l0=float(best.params.l0),
-            title="The optimum's periodic gait beside the paper design's",
-        ),
-    )

@@ -1,26 +1,19 @@
-"""Constrained design optimisation of the leg's spring ``K`` and inerter ``B``.
+"""Constrained design optimisation of the leg (its spring ``K`` and inerter ``B`` by default).
 
-Maximise the speed of the periodic gait over ``(K, B)`` subject to
+Maximise the speed of the periodic gait over the problem's variables (``(K, B)`` by
+default; any float ``Params`` leaves) subject to
 
 - ``K`` and ``B`` within their ranges (a box),
 - the gait exists and is stable with a margin, ``floquet_max <= margin``,
 - the leg's maximum compression within its limit, ``max_compression <= limit``.
 
-The names a user needs are here; the implementation is in modules named for each part:
-
-- :mod:`inerjax.design`: the problem (:class:`DesignProblem`), the starts
-  (:func:`default_starts`), the probe that evaluates a batch of designs through the gait
-  engine (:func:`model_probe`, :class:`Probe`), the optimiser's settings and its verdict
-  on a trial.
-- :mod:`inerjax.design`: the constraint geometry at an iterate (multipliers, KKT
-  residual, tangent projector, restoration step: :func:`plan_step`).
-- :mod:`inerjax.design`: the optimiser, optax style (:func:`init`,
-  :func:`step` over an :class:`OptimiserState`, the driver :func:`optimise`).
-- :mod:`inerjax.design`: :func:`grid_search` (fresh solves) and :func:`branch_map`
-  (continuation), the references a result is compared with.
-- :mod:`inerjax.design`: the result (:class:`OptimisationResult`, its
-  history rows :class:`Iterate`) and its report: :func:`history_records` (history.csv),
-  :func:`active_constraints`, :func:`summarise` (result.json).
+The names a user needs are :mod:`inerjax.design`'s; the parts are its modules: the
+problem (``_problem``: :class:`DesignProblem`, the starts, the probe through the gait
+engine, the verdict on a trial), the constraint geometry at an iterate (``_active_set``:
+:func:`plan_step`), the optimiser, optax style (``_gradient_projection``: :func:`init`,
+:func:`step`, the driver :func:`optimise`), the references a result is compared with
+(``_maps``: :func:`grid_search`, :func:`branch_map`) and the result and its report
+(``_result``: :class:`OptimisationResult`, :func:`history_records`, :func:`summarise`).
 
 This module adds :func:`reevaluate` (the fresh re-solve of the optimum),
 :func:`design_gaits` (the optimum's gait and the paper design's, for the figures and the
@@ -46,7 +39,6 @@ from ._gaits import (
     DesignGait,
     design_gaits,
     gaits_summary,
-    stage_gait_figures,
 )
 from ._gradient_projection import (
     optimise,
@@ -79,14 +71,12 @@ RUN_FILES = ("config.json", "result.json", "history.csv", "grid.csv", "branch_ma
 # -- re-evaluation ----------------------------------------------------------------------
 
 
-def reevaluate(problem: DesignProblem, probe: ProbeFn, *design_and_z) -> dict[str, Any]:
-    """The design solved afresh as ``find_gait(p)`` solves it (from the paper's initial
-    state) and, for comparison, warm from the optimiser's fixed point ``z``: both gaits
-    with their constraint values. ``reevaluate(problem, probe, theta, z)`` with
-    ``theta`` (d,) the problem's variables, or ``reevaluate(problem, probe, K, B, z)``
-    for the (K, B) problem."""
-    *design, z = design_and_z
-    theta = np.asarray(design[0] if len(design) == 1 else design, float).reshape(-1)
+def reevaluate(problem: DesignProblem, probe: ProbeFn, theta, z) -> dict[str, Any]:
+    """The design ``theta`` (d,), the problem's variables [SI], solved afresh as
+    ``find_gait(p)`` solves it (from the paper's initial state) and, for comparison,
+    warm from the optimiser's fixed point ``z`` (6,): both gaits with their constraint
+    values, and whether they are the same gait."""
+    theta = np.asarray(theta, float).reshape(-1)
     theta = np.stack([theta, theta])
     guess = np.stack([np.zeros(6), np.asarray(z, float)])
     pr = probe(theta, guess, np.array([True, False]))
@@ -265,9 +255,12 @@ def draws_paths(problem: DesignProblem) -> bool:
     return tuple(problem.variables[:2]) == ("K", "B")
 
 
-def _stage_files(run: runs.RunFolder, config: dict[str, Any], out: OptimisationRun) -> None:
-    from inerjax import plots  # matplotlib only when figures are drawn
+#: The figures a run draws, as {file name: drawer} for an OptimisationRun (the command
+#: line's is :func:`inerjax.plots.run_figures.optimisation_figures`; None: no figures).
+FiguresFn = Callable[["OptimisationRun"], dict[str, Callable[[Path], Any]]]
 
+
+def _stage_files(run: runs.RunFolder, config: dict[str, Any], out: OptimisationRun, drawers):
     result, grid, branch = out.result, out.grid, out.branch
     record = optimisation_record(result.problem, result.starts, result.settings)
     run.json("config.json", runs.run_record(config, **record))
@@ -277,33 +270,22 @@ def _stage_files(run: runs.RunFolder, config: dict[str, Any], out: OptimisationR
         run.csv("grid.csv", *runs.records_table(grid_records(grid)))
     if branch is not None:
         run.csv("branch_map.csv", *runs.records_table(grid_records(branch)))
-    if draws_paths(result.problem):
-        run.write_with(
-            "paths.png",
-            lambda p: plots.plot_optimisation_paths(result, p, branch=branch, grid=grid),
-        )
-    run.write_with("progress.png", lambda p: plots.plot_optimisation_progress(result, p))
-    if _draws_gaits(out):
-        stage_gait_figures(run, out.gaits, result.problem.margin)
+    for name, draw in drawers.items():
+        run.write_with(name, draw)
 
 
-def _draws_gaits(out: OptimisationRun) -> bool:
-    best = (out.gaits or {}).get("optimum")
-    return best is not None and best.trajectory is not None
-
-
-def _save(folder: runs.RunFolder | None, config: dict[str, Any], out: OptimisationRun):
+def _save(folder: runs.RunFolder | None, config: dict[str, Any], out: OptimisationRun, figures):
     """Write the run folder (config.json: ``config`` with the run's record and its
-    provenance); the names written and the error, if any."""
+    provenance) and the figures ``figures`` gives; the names written and the error."""
     if folder is None:
         return [], None
+    drawers = {} if figures is None else figures(out)
     expected = ["config.json", "result.json", "history.csv"]
     expected += ["grid.csv"] if out.grid is not None else []
     expected += ["branch_map.csv"] if out.branch is not None else []
-    expected += [f for f in FIGURES if f != "paths.png" or draws_paths(out.result.problem)]
-    expected += list(GAIT_FIGURES) if _draws_gaits(out) else []
+    expected += list(drawers)
     try:
-        return folder.save(lambda run: _stage_files(run, config, out), expected), None
+        return folder.save(lambda run: _stage_files(run, config, out, drawers), expected), None
     except runs.WriteError as err:
         return err.written, err
 
@@ -343,6 +325,7 @@ def run_optimisation(
     progress: ProgressFn | None = None,
     probe: ProbeFn | None = None,
     gaits: bool | None = None,
+    figures: FiguresFn | None = None,
 ) -> OptimisationRun:
     """The whole run of ``inerjax optimise``: :func:`optimise` from ``starts`` (n, 2)
     [N/m, kg], the fresh re-evaluation of the optimum, a ``grid_points`` x
@@ -356,9 +339,10 @@ def run_optimisation(
     with ``gaits``, :data:`GAIT_FIGURES`, or a folder, checked before anything is
     computed) the run writes config.json (``config``, e.g. the parsed command line, with
     :func:`optimisation_record` and the provenance: :func:`inerjax.runs.run_record`),
-    result.json, history.csv, grid.csv, branch_map.csv, paths.png, progress.png and,
-    with ``gaits`` and an optimum, GAIT_FIGURES; a failure to write is returned as
-    ``error`` (the results are returned all the same). ``progress`` (see
+    result.json, history.csv, grid.csv, branch_map.csv and the figures ``figures`` draws
+    (:data:`FiguresFn`; the command line's: paths.png, progress.png and, with ``gaits``
+    and an optimum, GAIT_FIGURES); a failure to write is returned as ``error`` (the
+    results are returned all the same). ``progress`` (see
     :data:`ProgressFn`) is called after every iteration and before each map. ``probe``
     defaults to the running model (:func:`model_probe`).
     """
@@ -413,5 +397,5 @@ def run_optimisation(
     if store is not None:
         summary["calls"] = {"from_run_folder": store.hits, "computed": store.misses}
     run = OptimisationRun(summary, [], None, result, *refs, drawn)
-    written, error = _save(folder, config or {}, run)
+    written, error = _save(folder, config or {}, run, figures)
     return run._replace(written=written, error=error)

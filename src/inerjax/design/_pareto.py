@@ -163,13 +163,13 @@ def row_gsn(problem: DesignProblem, rows: list[Iterate]) -> np.ndarray:
     return gsn_columns(problem, theta, status, np.array([r.z for r in rows]))[0]
 
 
-def gsn_objective(problem: DesignProblem, probe: ProbeFn | None = None) -> ProbeFn:
-    """``probe`` (default: the running model's) with its objective column, the speed,
+def gsn_objective(problem: DesignProblem) -> ProbeFn:
+    """The running model's probe with its objective column, the speed,
     replaced by ``-gsn_step_down`` and its implicit gradient (:func:`gsn_columns`): the
     optimiser, which maximises that column, then minimises the GSN under the problem's
     own constraints. The true speed is kept in ``extra["speed"]``; the rows of such a
     run hold ``-gsn`` as their ``speed``."""
-    base = model_probe(problem) if probe is None else probe
+    base = model_probe(problem)
 
     def probe_gsn(theta, guess, fresh):
         out = base(theta, guess, fresh)

@@ -15,7 +15,7 @@
 - :class:`OptimiserSettings`: how the optimiser steps and when it rejects a trial.
 - :func:`trial_verdict` and :func:`branch_test`: whether an evaluated design is a usable
   gait on the branch followed (``ACCEPTED``) or why not; shared by the optimiser
-  (:mod:`inerjax.design`) and the branch map (:mod:`inerjax.design`).
+  (``_gradient_projection``) and the branch map (``_maps``).
 """
 
 from __future__ import annotations

@@ -5,9 +5,9 @@ every entry point calls.
 **The host side** (:func:`solve`): any batch of designs (``Params`` with leaves of shape
 ``(n,)`` or scalars), padded to a fixed batch (``DEFAULT_BATCH`` designs a device, so
 that every caller shares one compiled program), chunked and sharded over the local JAX
-devices (:mod:`inerjax.gait`); the chunks run at once on host threads (XLA runs two
+devices (``_batches``); the chunks run at once on host threads (XLA runs two
 calls of one compiled program concurrently, each on its own core). The programs' traced
-form is kept on disk (:mod:`inerjax.gait`) and their compiled form in JAX's persistent compilation cache when one is set (the ``inerjax``
+form is kept on disk (``_exported``) and their compiled form in JAX's persistent compilation cache when one is set (the ``inerjax``
 command sets ``~/.cache/inerjax/jax``): a new process then neither traces nor compiles.
 ``find_gait``, ``gait_gradients``, ``inerjax gait``, ``sweep``, ``optimise``, the
 notebooks and the benchmarks all go through :func:`solve`.

@@ -1,6 +1,6 @@
 """The fixed point of one design, pure and traceable: Newton's method on the Poincare map
 with exact Jacobians, the implicit tangents and the Floquet derivative. The gait engine
-(:mod:`inerjax.gait`) batches and compiles these.
+(``_engine``) batches and compiles these.
 
 The Poincare section is just after the touch-down impact; its coordinates are the
 step state ``z = [th1, th2, l1, th1dot, th2dot, l1dot]`` and the Poincare map ``P`` is

@@ -18,7 +18,7 @@ from the Newton iterations: ``solve_gait`` carries a ``custom_jvp`` that compute
 the columns for the leaves whose tangents are not symbolically zero, so ``jax.jvp``,
 ``jax.jacfwd`` and ``jax.grad`` all work (also under ``jit`` and ``vmap``). The
 derivative of ``floquet_max`` uses the dominant eigenpair
-(:func:`inerjax.gait.floquet_derivative`). The individual ``floquet`` multipliers are
+(``floquet_derivative`` of the engine's Floquet module, ``inerjax.gait._floquet``). The individual ``floquet`` multipliers are
 returned without gradient (they are not differentiable where they collide).
 """
 

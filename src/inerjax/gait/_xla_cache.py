@@ -9,7 +9,7 @@ an existing file alone, so a damaged entry stays damaged: every later run warns 
 compiles again. :func:`install_repair` wraps that one function so that a failed read
 also deletes the entry's files (``<key>-cache`` and ``<key>-atime``); the compilation
 that JAX then runs writes the entry afresh, and the next run reads it. inerjax's own
-cache of traced programs (:mod:`inerjax.gait`) replaces its bad files the same way.
+cache of traced programs (``_exported``) replaces its bad files the same way.
 
 Only an entry that was read and then failed to decompress or deserialise counts as
 damaged: a read that fails (``OSError``: a permission denied in a shared cache, a cache

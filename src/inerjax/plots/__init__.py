@@ -7,7 +7,8 @@ like the paper: ``translational`` (Section IV), ``running`` (a step, the speed p
 the animation), ``gait`` (the periodic gait and its Floquet multipliers), ``sweep``
 (Section V's sweeps and the stability boundary), ``optimise`` and ``progress`` (design
 optimisation), ``pareto`` (the speed-robustness fronts) and ``robot`` (the model's
-schematic).
+schematic); ``run_figures`` hands each command's run-folder figures to the library as
+``{file name: drawer}``.
 """
 
 from __future__ import annotations

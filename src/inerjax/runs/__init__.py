@@ -3,7 +3,6 @@
 from inerjax.runs._budget import (
     check,
     format_duration,
-    grid_count,
     optimise_estimate,
     pareto_estimate,
     simulate_estimate,
@@ -39,7 +38,6 @@ __all__ = [
     "WriteError",
     "check",
     "format_duration",
-    "grid_count",
     "json_text",
     "kept_in",
     "memoised",

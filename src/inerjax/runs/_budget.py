@@ -26,7 +26,6 @@ __all__ = [
     "Estimate",
     "JobTooLarge",
     "check",
-    "grid_count",
     "machine_memory",
     "optimise_estimate",
     "pareto_estimate",
@@ -41,12 +40,12 @@ TIME_LIMIT_S = 24 * 3600.0
 #: Jobs estimated to take longer print their estimate on stderr first [s].
 LONG_JOB_S = 60.0
 
-# -- measured costs (this project's machine: 2-core Xeon, jax 0.10.2, float64) ---------
+# -- measured costs (2-core CPUs, jax 0.10.2, float64; each says when and where) --------
 
-#: One design's batched gait solve with its implicit gradients [s]: README, Benchmarks,
-#: "inerjax gait + Floquet + d speed/d(K, B), per design" 27.4 ms at 16 designs a call
-#: (33.9 ms at 32, the sweep's default chunk), rounded to 30 ms. A sweep's continuation
-#: step is one such solve from a predicted guess.
+#: One design's batched gait solve with its implicit gradients [s], a sweep's
+#: continuation step (one solve from a predicted guess): set at 27.4 ms a design (16 a
+#: call) before the engine's speed-ups; benchmarks/results.json now has 17.3 ms a design
+#: (row (a), 2-core AMD EPYC, 2026-12-20), so the estimate errs long.
 GAIT_SOLVE_S = 0.030
 
 #: One simulated step of ``inerjax simulate`` (the step map in one ``lax.scan``) [s]:
@@ -65,10 +64,11 @@ SIMULATE_STEP_BYTES = 4096
 TRANSLATIONAL_SAMPLE_S = 2.0e-5
 TRANSLATIONAL_SAMPLE_BYTES = 650
 
-#: ``inerjax optimise``, per design and call [s]: README, Design optimisation, the
-#: default job on this machine: the optimisation 35 s for 24 calls of 4 designs (0.36 s
-#: a design evaluated), the 7 x 7 grid solved from the paper's initial state in about
-#: 50 s (1.0 s a design), the 13 x 13 branch map by continuation in about 50 s (0.3 s).
+#: ``inerjax optimise``, per design and call [s], set from the default job before the
+#: engine's speed-ups: the optimisation 35 s for 24 calls of 4 designs (0.36 s a design
+#: evaluated), the 7 x 7 grid in about 50 s (1.0 s a design), the 13 x 13 branch map in
+#: about 50 s (0.3 s). The job now takes 20.8, 10.2 and 17.4 s (result.json's timing_s,
+#: 2026-12-20): the estimates err long.
 OPTIMISE_EVALUATION_S = 0.36
 OPTIMISE_GRID_DESIGN_S = 1.0
 OPTIMISE_MAP_DESIGN_S = 0.3
@@ -199,24 +199,6 @@ def check(
 # -- the estimates ------------------------------------------------------------------------
 
 
-def grid_count(tokens: str | Sequence[str | float]) -> int:
-    """How many values the grid tokens of :func:`inerjax.sweep.parse_grid` give (a
-    number, or ``START:STOP:N``), counted without building them; a malformed token
-    counts as one value (``parse_grid`` reports it)."""
-    if isinstance(tokens, str | float | int):
-        tokens = [tokens]
-    count = 0
-    for token in tokens:
-        if isinstance(token, str) and token.count(":") == 2:
-            try:
-                count += max(int(token.split(":")[2]), 1)
-            except ValueError:
-                count += 1
-        else:
-            count += 1
-    return count
-
-
 def _steps(distance, step) -> np.ndarray:
     # As the continuation counts them: ceil(need), at least one a move.
     return np.maximum(np.ceil(np.abs(distance) / step - 1e-9), 1.0)
@@ -225,17 +207,19 @@ def _steps(distance, step) -> np.ndarray:
 def sweep_estimate(
     K: Sequence[float] | int,
     B: Sequence[float] | int,
-    anchor_K: float = 1500.0,
-    max_dK: float = 10.0,
-    step_B: float | None = None,
-    chunk: int = 32,
+    anchor_K: float | None,
+    max_dK: float | None,
+    step_B: float | None,
+    chunk: int,
 ) -> Estimate:
-    """A sweep over the grid ``K x B`` (values, or only their counts: then each design
-    counts one solve). With values, the continuation's step rule gives the solves: per
+    """A sweep over the grid ``K x B``, its continuation as a ``SweepSpec`` states it
+    (``anchor_K``, ``max_dK``, ``step_B``, ``chunk``: the caller's spec; the estimate
+    keeps no defaults of its own). With only the grid's counts (ints), each design
+    counts one solve. With values, the continuation's step rule gives the solves: per
     chunk of ``chunk`` K lines, one batched call for each step of the longest line's walk
     in K at B = 0 from ``anchor_K`` (``|K - anchor_K| / max_dK`` steps), then of the walk
-    in B up to each B value (``dB / step_B`` steps; ``step_B`` defaults to the grid's
-    smallest spacing), each call solving the chunk's batch. That is the fewest solves
+    in B up to each B value (``dB / step_B`` steps: ``SweepSpec.step_B``), each call
+    solving the chunk's batch. That is the fewest solves
     the sweep can take (rejected steps near folds and the boundary solves add to it: the
     README's 15 x 31 study takes 10 minutes, estimated at least 29 s), so the estimate
     is a lower bound."""
@@ -247,8 +231,8 @@ def sweep_estimate(
     else:
         Kv, Bv = np.asarray(K, float), np.asarray(B, float)
         nK, nB = Kv.size, Bv.size
-        if step_B is None:
-            step_B = float(np.min(np.diff(Bv))) if nB > 1 else 1e-4
+        if anchor_K is None or max_dK is None or step_B is None:
+            raise ValueError("a sweep's estimate from its values needs its spec's steps")
         b_calls = float(np.sum(_steps(np.diff(Bv), step_B))) if nB > 1 else 0.0
         if Bv.size and Bv[0] > 0:
             b_calls += float(_steps(Bv[0], step_B))

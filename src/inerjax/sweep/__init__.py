@@ -3,9 +3,12 @@
 from inerjax.sweep._files import (
     BOUNDARY_COLUMNS,
     SWEEP_COLUMNS,
+    SweepResult,
+    read_csv,
 )
 from inerjax.sweep._spec import (
     SweepSpec,
+    grid_count,
     parse_grid,
 )
 from inerjax.sweep._sweep import (
@@ -17,9 +20,12 @@ from inerjax.sweep._sweep import (
 __all__ = [
     "BOUNDARY_COLUMNS",
     "SWEEP_COLUMNS",
+    "SweepResult",
     "SweepSpec",
+    "grid_count",
     "load_sweep",
     "parse_grid",
+    "read_csv",
     "run_sweep",
     "summary",
 ]

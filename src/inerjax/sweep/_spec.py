@@ -16,13 +16,11 @@ from inerjax.robot import PAPER_VALUES, PARAM_FIELDS, Params, Settings
 # -- grids -------------------------------------------------------------------------------
 
 
-def parse_grid(tokens: str | Sequence[str | float], name: str = "value") -> np.ndarray:
-    """Grid values from tokens, each a number or ``START:STOP:N`` (N evenly spaced
-    values from START to STOP inclusive; N = 1 gives START). Raises ``ValueError``
-    with a readable message for N < 1, STOP < START, or a malformed token."""
+def _grid_parts(tokens: str | Sequence[str | float], name: str):
+    """Each grid token as ``(start, stop, n)`` (a number is ``(v, v, 1)``), checked: the
+    one grammar of :func:`parse_grid` and :func:`grid_count`."""
     if isinstance(tokens, str | float | int):
         tokens = [tokens]
-    values: list[float] = []
     for token in tokens:
         if isinstance(token, str) and ":" in token:
             parts = token.split(":")
@@ -46,15 +44,32 @@ def parse_grid(tokens: str | Sequence[str | float], name: str = "value") -> np.n
                 raise ValueError(f"{name} range {token!r}: STOP ({stop:g}) < START ({start:g})")
             if n > 1 and stop == start:
                 raise ValueError(f"{name} range {token!r}: STOP = START with N = {n} > 1")
-            values.extend(np.linspace(start, stop, n).tolist() if n > 1 else [start])
+            yield start, stop, n
         else:
             try:
-                values.append(float(token))
+                value = float(token)
             except ValueError:
                 raise ValueError(
                     f"{name} value {token!r} is neither a number nor START:STOP:N"
                 ) from None
+            yield value, value, 1
+
+
+def parse_grid(tokens: str | Sequence[str | float], name: str = "value") -> np.ndarray:
+    """Grid values from tokens, each a number or ``START:STOP:N`` (N evenly spaced
+    values from START to STOP inclusive; N = 1 gives START). Raises ``ValueError``
+    with a readable message for N < 1, STOP < START, or a malformed token."""
+    values: list[float] = []
+    for start, stop, n in _grid_parts(tokens, name):
+        values.extend(np.linspace(start, stop, n).tolist() if n > 1 else [start])
     return np.asarray(values, dtype=float)
+
+
+def grid_count(tokens: str | Sequence[str | float], name: str = "value") -> int:
+    """How many values :func:`parse_grid` gives for ``tokens``, counted without building
+    them (so that an absurd grid is refused before its arrays exist), with its checks
+    and its errors."""
+    return sum(n for _, _, n in _grid_parts(tokens, name))
 
 
 #: Newton settings of a sweep: from a predicted guess a gait converges in 3-6
