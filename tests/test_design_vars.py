@@ -16,10 +16,10 @@ import pytest
 
 import inerjax.design
 from inerjax import gait
+from inerjax.design import DEFAULT_RANGES
 from inerjax.design import _optimise as opt
 from inerjax.design._active_set import PLAN_CONSTRAINTS, plan_constraints
 from inerjax.design._maps import grid_records, map_axes
-from inerjax.design._problem import DEFAULT_RANGES
 from inerjax.design._result import gradient_columns, history_units
 from inerjax.robot._params import PAPER_VALUES, UNITS, Params, batch_params
 

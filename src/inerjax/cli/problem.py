@@ -9,7 +9,7 @@ import contextlib
 import re
 
 from inerjax.cli import common
-from inerjax.design import DEFAULT_RANGES, VARIABLES, DesignProblem
+from inerjax.design import DEFAULT_RANGES, VARIABLES, DesignProblem, FieldError
 from inerjax.robot import UNITS
 
 
@@ -61,33 +61,37 @@ def add_reachable_option(parser: argparse.ArgumentParser, default: bool) -> None
     )
 
 
-#: The library's names in its errors, and the options that set them.
-_OPTION_NAMES = (
-    (re.compile(r"\b([KB])_range\b"), r"--\1-range"),
-    (re.compile(r"\brange of (\w+)"), r"--range \1"),
-    (re.compile(r"ranges\['(\w+)'\]"), r"--range \1 LO HI"),
-    (re.compile(r"^(variable|the design needs)"), r"--vars: \1"),
-    (re.compile(r"^max_compression\b"), "--max-compression"),
-    (re.compile(r"^margin\b"), "--margin"),
-    (re.compile(r"^max_gsn\b"), "--max-gsn"),
-    (re.compile(r"^min_step_down\b"), "--min-step-down"),
-    (re.compile(r"^the start: (\w+) ="), lambda m: f"the start ({_start_option(m[1])}): {m[1]} ="),
-)
-
-
-def _start_option(name: str) -> str:
-    return f"--{name}0 or --{name}" if name in ("K", "B") else f"--{name}"
+def option_text(field: str) -> tuple[str, str]:
+    """The one table of the design problem's fields (``FieldError.fields``) and the
+    options that set them: (what the library's message says, what the command line
+    says)."""
+    found = re.fullmatch(r"start:(\w+)|range of (\w+)|ranges\['(\w+)'\]|(\w+)_range", field)
+    name = next((g for g in found.groups() if g), "") if found else ""
+    start = f"--{name}0 or --{name}" if name in ("K", "B") else f"--{name}"
+    table = {
+        "variables": ("", "--vars: "),
+        "margin": ("margin", "--margin"),
+        "max_compression": ("max_compression", "--max-compression"),
+        "max_gsn": ("max_gsn", "--max-gsn"),
+        "min_step_down": ("min_step_down", "--min-step-down"),
+        f"{name}_range": (f"{name}_range", f"--{name}-range"),
+        f"range of {name}": (f"range of {name}", f"--range {name}"),
+        f"ranges[{name!r}]": (f"ranges[{name!r}]", f"--range {name} LO HI"),
+        f"start:{name}": (f"the start: {name} =", f"the start ({start}): {name} ="),
+    }
+    return table[field]
 
 
 @contextlib.contextmanager
 def named_options():
-    """A ValueError of the design problem, said with the options' names."""
+    """A FieldError of the design problem, said with the options' names."""
     try:
         yield
-    except ValueError as err:
+    except FieldError as err:
         message = str(err)
-        for pattern, option in _OPTION_NAMES:
-            message = pattern.sub(option, message)
+        for field in err.fields:
+            library, option = option_text(field)
+            message = option + message if not library else message.replace(library, option, 1)
         raise ValueError(message) from None
 
 

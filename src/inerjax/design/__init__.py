@@ -1,6 +1,10 @@
 """Design of the leg: the design problem, its constrained optimiser (gradient projection with an active set), the reference maps,
 the speed-robustness (Pareto) front and the comparison of fronts."""
 
+from inerjax.design._fields import (
+    DEFAULT_RANGES,
+    FieldError,
+)
 from inerjax.design._fronts import (
     compare,
     designs,
@@ -45,7 +49,6 @@ from inerjax.design._problem import (
     ACCEPTED,
     BRANCH_JUMP,
     CONSTRAINTS,
-    DEFAULT_RANGES,
     UNSTABLE,
     VARIABLES,
     DesignProblem,
@@ -74,6 +77,7 @@ __all__ = [
     "DEFAULT_RANGES",
     "DesignProblem",
     "FIGURES",
+    "FieldError",
     "FiguresFn",
     "GAIT_FIGURES",
     "GridResult",

@@ -245,8 +245,8 @@ def level_design(problem: DesignProblem, history: list[Iterate], limit: float):
     """The fastest accepted row feasible for the limit ``gsn_step_down <= limit``."""
     best = None
     for r in history:
-        ok = r.accepted and r.floquet_max <= problem.margin
-        ok = ok and r.max_compression <= problem.max_compression and r.gsn_step_down <= limit
+        g = problem.constraints((r.speed, r.floquet_max, r.max_compression, r.gsn_step_down), limit)
+        ok = r.accepted and bool(np.all(np.less_equal(g, 0.0)))
         if ok and (best is None or r.speed > best.speed):
             best = r
     return best

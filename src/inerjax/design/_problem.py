@@ -28,7 +28,15 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from inerjax import gait
-from inerjax.robot import PAPER_VALUES, PARAM_FIELDS, UNITS, Params, Settings, batch_params
+from inerjax.robot import UNITS, Params, Settings, batch_params
+
+from ._fields import (
+    FieldError,
+    check_max_gsn,
+    check_range,
+    check_variables,
+    merged_ranges,
+)
 
 #: The outputs whose gradients the optimiser uses, in this order.
 OBJECTIVE_OUTPUTS = ("speed", "floquet_max", "max_compression")
@@ -48,38 +56,6 @@ GSN_SCALE = 1.0
 #: The default variables.
 VARIABLES = ("K", "B")
 
-#: Default ranges ``(min, max)`` in SI units (``params.UNITS``) of the Params leaves a
-#: designer would vary; ``DesignProblem(ranges=...)`` overrides any of them.
-#:
-#: ======  ==========  =========  ================  ===========================
-#: name    unit        paper      default range     why
-#: ======  ==========  =========  ================  ===========================
-#: K       N/m         1500       1400 .. 1800      today's box (the paper's
-#:                                                  Fig. 6 region)
-#: B       kg          0          0 .. 0.006        today's box (0 to 6 g)
-#: KP1     N m/rad     1.0        0.5 .. 2.0        paper / 2 .. paper x 2
-#: KD1     N m s/rad   0.1        0.05 .. 0.2       paper / 2 .. paper x 2
-#: KP2     N m/rad     -10        -20 .. -5         paper x 2 .. paper / 2
-#: KD2     N m s/rad   -0.5       -1.0 .. -0.25     paper x 2 .. paper / 2
-#: m1      kg          0.05       0.025 .. 0.1      paper / 2 .. paper x 2
-#: l0      m           0.8        0.7 .. 0.9        paper -/+ 0.1 m
-#: ======  ==========  =========  ================  ===========================
-#:
-#: The gains keep the paper's signs (eqs (17)-(18): the stance gains positive, the
-#: flight gains negative) within a factor of 2 of the paper's values. No default for
-#: the body (m2, I), gravity or the slope: they are the robot's or the world's, not the
-#: leg's design; give their ranges to vary them.
-DEFAULT_RANGES: dict[str, tuple[float, float]] = {
-    "K": (1400.0, 1800.0),
-    "B": (0.0, 0.006),
-    "KP1": (0.5 * PAPER_VALUES["KP1"], 2.0 * PAPER_VALUES["KP1"]),
-    "KD1": (0.5 * PAPER_VALUES["KD1"], 2.0 * PAPER_VALUES["KD1"]),
-    "KP2": (2.0 * PAPER_VALUES["KP2"], 0.5 * PAPER_VALUES["KP2"]),
-    "KD2": (2.0 * PAPER_VALUES["KD2"], 0.5 * PAPER_VALUES["KD2"]),
-    "m1": (0.5 * PAPER_VALUES["m1"], 2.0 * PAPER_VALUES["m1"]),
-    "l0": (0.7, 0.9),
-}
-
 # Why a trial was rejected (or "accepted"), as written to history.csv.
 ACCEPTED = "accepted"
 UNSTABLE = "unstable (floquet_max >= 1)"
@@ -88,65 +64,6 @@ NO_GRADIENT = "gradient not finite"
 
 
 # -- the problem -----------------------------------------------------------------------
-
-
-def check_variables(variables: Sequence[str]) -> tuple[str, ...]:
-    """``variables`` as a tuple: one or more distinct float Params leaves, else a
-    ``ValueError`` naming the first offender."""
-    names = (variables,) if isinstance(variables, str) else tuple(variables)
-    if not names:
-        raise ValueError("the design needs at least one variable")
-    for name in names:
-        if name not in PARAM_FIELDS:
-            raise ValueError(
-                f"variable {name!r} is not a float Params leaf; choose from {PARAM_FIELDS}"
-            )
-        if names.count(name) > 1:
-            raise ValueError(f"variable {name} is listed twice in {names}")
-    return names
-
-
-def check_range(problem_base: Params, name: str, box, label: str) -> tuple[float, float]:
-    """The range ``box`` of variable ``name`` as floats: finite, ``min <= max`` and both
-    ends valid values of the Params leaf (e.g. K > 0, B >= 0), else a ``ValueError``
-    that starts with ``label`` (``"range of KP1"`` or, given as a keyword, ``"K_range"``)."""
-    try:
-        lo, hi = (float(v) for v in box)
-    except (TypeError, ValueError):
-        raise ValueError(f"{label} must be two numbers (min, max), got {box!r}") from None
-    if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
-        raise ValueError(f"{label} must be finite with min <= max, got ({lo!r}, {hi!r})")
-    for end in (lo, hi):
-        try:
-            problem_base.replace(**{name: end})
-        except ValueError as err:
-            raise ValueError(f"{label} must lie in the domain of {name}: {err}") from None
-    return lo, hi
-
-
-def _merged_ranges(variables, ranges, legacy) -> dict[str, tuple[Any, str]]:
-    # name -> (box, label in messages): the defaults, then ``ranges``, then K_range= ...
-    given = dict(ranges or {})
-    for name in given:
-        if name not in variables:
-            raise ValueError(f"a range is given for {name}, which is not a variable {variables}")
-    boxes = {}
-    for name in variables:
-        if name in given:
-            boxes[name] = (given[name], f"range of {name}")
-        elif name in DEFAULT_RANGES:
-            boxes[name] = (DEFAULT_RANGES[name], f"range of {name}")
-        else:
-            raise ValueError(f"variable {name} has no default range; give ranges[{name!r}]")
-    for name, box in legacy.items():
-        if box is None:
-            continue
-        if name not in variables:
-            raise ValueError(f"{name}_range is given but {name} is not a variable {variables}")
-        if name in given and tuple(map(float, given[name])) != tuple(map(float, box)):
-            raise ValueError(f"{name}_range and a range of {name} are both given, and differ")
-        boxes[name] = (box, f"{name}_range")
-    return boxes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,12 +105,14 @@ class DesignProblem:
     def __post_init__(self):
         variables = check_variables(self.variables)
         legacy = {"K": self.K_range, "B": self.B_range}
-        boxes = _merged_ranges(variables, self.ranges, legacy)
+        boxes = merged_ranges(variables, self.ranges, legacy)
         ranges = {n: check_range(self.base, n, *boxes[n]) for n in variables}
         if not (0 < self.margin <= 1):
-            raise ValueError(f"margin must be in (0, 1], got {self.margin:g}")
+            raise FieldError(f"margin must be in (0, 1], got {self.margin:g}", "margin")
         if not (self.max_compression > 0 and math.isfinite(self.max_compression)):
-            raise ValueError(f"max_compression must be > 0 m, got {self.max_compression:g}")
+            raise FieldError(
+                f"max_compression must be > 0 m, got {self.max_compression:g}", "max_compression"
+            )
         object.__setattr__(self, "variables", variables)
         object.__setattr__(self, "ranges", ranges)
         object.__setattr__(self, "K_range", ranges.get("K"))
@@ -202,7 +121,9 @@ class DesignProblem:
         if self.min_step_down is not None:
             value, top = float(self.min_step_down), gait.MAX_STEP_DOWN
             if not 0 < value <= top:
-                raise ValueError(f"min_step_down must be in (0, {top:g}] m, got {value!r}")
+                raise FieldError(
+                    f"min_step_down must be in (0, {top:g}] m, got {value!r}", "min_step_down"
+                )
             object.__setattr__(self, "min_step_down", value)
 
     @property
@@ -267,21 +188,24 @@ class DesignProblem:
         for name, value, unit in zip(self.variables, np.asarray(theta, float), self.units):
             lo, hi = self.ranges[name]
             if not lo <= value <= hi:
-                raise ValueError(
+                raise FieldError(
                     f"{what}: {name} = {value:g} {unit} is outside its range "
-                    f"[{lo:g}, {hi:g}] {unit}"
+                    f"[{lo:g}, {hi:g}] {unit}",
+                    *((f"start:{name}",) if what == "the start" else ()),
                 )
 
-    def constraints(self, values) -> np.ndarray:
+    def constraints(self, values, max_gsn: Any = "problem") -> np.ndarray:
         """Normalised ``g_i`` (:attr:`constraint_names`) of the :attr:`outputs` values
-        ``(..., 3 or 4)``: ``<= 0`` holds. With one ``max_gsn`` a start, ``values`` must
-        be ``(n_starts, 4)``, one row a start."""
+        ``(..., 3 or 4)``: ``<= 0`` holds (the one definition of a feasible design's
+        outputs). ``max_gsn`` is the problem's unless given (None: no GSN limit). With
+        one limit a start, ``values`` must be ``(n_starts, 4)``, one row a start."""
         values = np.asarray(values, float)
+        max_gsn = self.max_gsn if isinstance(max_gsn, str) else max_gsn
         limits = np.array([self.margin, self.max_compression])
         g = (values[..., 1:3] - limits) / np.array(CONSTRAINT_SCALES)
-        if self.max_gsn is None:
+        if max_gsn is None:
             return g
-        limit = np.asarray(self.max_gsn, float)
+        limit = np.asarray(max_gsn, float)
         if limit.ndim and values.shape[:-1] != limit.shape:
             raise ValueError(
                 f"max_gsn has one limit a start ({limit.size}); the values must be one "
@@ -290,31 +214,16 @@ class DesignProblem:
         return np.concatenate([g, ((values[..., 3] - limit) / GSN_SCALE)[..., None]], -1)
 
 
-def check_max_gsn(max_gsn) -> float | tuple[float, ...] | None:
-    """``max_gsn`` as None, a float or a tuple of floats, each finite and > 0, else a
-    ``ValueError`` naming it."""
-    if max_gsn is None:
-        return None
-    limit = np.asarray(max_gsn, float)
-    if limit.ndim > 1 or limit.size == 0 or not np.all(np.isfinite(limit) & (limit > 0)):
-        raise ValueError(f"max_gsn must be > 0 m/m (a scalar or one a start), got {max_gsn!r}")
-    return float(limit) if limit.ndim == 0 else tuple(float(v) for v in limit)
-
-
 def feasible(problem: DesignProblem, status, values) -> np.ndarray:
     """Which designs are feasible: a converged gait, stable with the margin, the
     compression within its limit (``status`` (...), OBJECTIVE_OUTPUTS ``values`` (..., 3))
     and, with one scalar ``max_gsn`` and values (..., 4), the GSN within it (one limit
     a start is not checked here: the optimiser's rows are, with their start's limit)."""
+    values = np.asarray(values, float)
+    gsn = isinstance(problem.max_gsn, float) and values.shape[-1] > 3
+    g = problem.constraints(values[..., : 4 if gsn else 3], problem.max_gsn if gsn else None)
     with np.errstate(invalid="ignore"):
-        ok = (
-            (status == gait.CONVERGED)
-            & (values[..., 1] <= problem.margin)
-            & (values[..., 2] <= problem.max_compression)
-        )
-        if isinstance(problem.max_gsn, float) and values.shape[-1] > 3:
-            ok = ok & (values[..., 3] <= problem.max_gsn)
-        return ok
+        return (status == gait.CONVERGED) & np.all(g <= 0.0, axis=-1)
 
 
 def primes(d: int) -> tuple[int, ...]:
