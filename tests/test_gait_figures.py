@@ -25,6 +25,7 @@ from inerjax.cli import main
 from inerjax.design import _optimise as opt
 from inerjax.robot._params import PARAM_FIELDS, Params
 from inerjax.robot._simulate import step_trajectory
+from inerjax.runs import _budget as budget
 
 GAIT_FILES = ["config.json", "trajectory.png", "animation.gif", "floquet.png"]
 # The small box of tests/test_optimise.py (its optimum on the stability margin), a few
@@ -115,6 +116,19 @@ def test_gait_writes_its_run_folder(gait_run, paper_gait):
     )
     # The drawn step closes the gait (see test_the_drawn_step_closes_the_gait).
     assert config["trajectory"]["closure"] < 1e-9
+
+
+def test_gait_with_no_write_prints_the_same_result_and_writes_nothing(gait_run, tmp_path, capsys):
+    # The run-folder options of every subcommand: --no-write beats --out.
+    out = tmp_path / "not_written"
+    assert main(["gait", "--K", "1500", "--B", "0", "--json", "--out", str(out), "--no-write"]) == 0
+    assert json.loads(capsys.readouterr().out) == gait_run[1] and not out.exists()
+    # The estimate: measured costs, figures only when a folder is written.
+    plain, drawn = budget.gait_estimate(False, False, 3), budget.gait_estimate(True, True, 20)
+    assert plain.seconds == budget.GAIT_S and plain.what == "1 design"
+    parts = budget.GAIT_S + budget.GAIT_ROBUSTNESS_S + budget.GAIT_FIGURES_S
+    assert drawn.seconds == pytest.approx(parts + 20 * budget.GAIT_ANIMATION_STEP_S)
+    assert drawn.what == "1 design, its robustness (3 tolerances), figures (20 animated steps)"
 
 
 def test_gait_figures_are_images_of_the_expected_size(gait_run):

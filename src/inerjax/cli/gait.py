@@ -61,6 +61,10 @@ def add_parser(subparsers) -> None:
         "created if missing (default: none; nothing is written)",
     )
     parser.add_argument(
+        "--no-write", action="store_true", help="compute and print only; write no run folder"
+    )
+    common.add_force_option(parser)
+    parser.add_argument(
         "--animation-steps",
         type=common.positive_int,
         default=3,
@@ -227,9 +231,12 @@ def run(args: argparse.Namespace) -> int:
             "animation.gif keeps at most 200 frames"
         )
     params = common.params_from_args(args)
+    writes = args.out is not None and not args.no_write
+    estimate = runs.gait_estimate(args.robustness, writes, args.animation_steps)
+    runs.check("gait", estimate, args.force)
     # Checked (created, writable) before computing: a bad folder is exit status 2.
     names = (*_GAIT_FILES, *_GAIT_FIGURES)
-    folder = None if args.out is None else runs.RunFolder(args.out, names, kind="gait")
+    folder = runs.RunFolder(args.out, names, kind="gait") if writes else None
     # The gait engine's shared program (traced program on disk, compiled one in the
     # XLA cache: a rerun skips both; sweep and optimise read the same ones).
     g, grads = gait.gait_gradients(params)
@@ -248,5 +255,5 @@ def run(args: argparse.Namespace) -> int:
     if not args.json:
         if folder is not None and not rec["converged"]:
             print("no gait: trajectory.png, animation.gif and floquet.png not drawn")
-        common.print_written(written if error is None else [], args.out)
+        common.print_written(written if error is None else [], args.out if writes else None)
     return common.finish(error)

@@ -3,6 +3,7 @@
 from inerjax.runs._budget import (
     check,
     format_duration,
+    gait_estimate,
     optimise_estimate,
     pareto_estimate,
     simulate_estimate,
@@ -38,6 +39,7 @@ __all__ = [
     "WriteError",
     "check",
     "format_duration",
+    "gait_estimate",
     "json_text",
     "kept_in",
     "memoised",

@@ -102,7 +102,21 @@ SWEEP_DESIGN_BYTES = 4_000
 
 #: The process itself, JAX and the compiled programs [bytes]: peak RSS measured of
 #: ``inerjax simulate --steps 20`` (600 MB) and of the gait benchmark (1.8 GB, README).
-PROCESS_BYTES = {"simulate": 650e6, "translational": 350e6, "sweep": 2e9, "optimise": 2e9}
+PROCESS_BYTES = {
+    "simulate": 650e6,
+    "translational": 350e6,
+    "sweep": 2e9,
+    "optimise": 2e9,
+    "gait": 1e9,  # peak RSS 0.55 GB (--json) to 0.86 GB (--robustness), measured
+}
+
+#: ``inerjax gait`` [s], measured once compiled (2-core AMD EPYC, 2026-12-21, load 0.6):
+#: ``--K 1500 --B 0 --json`` 4.9 s; with ``--out`` 12.2 s (3 animated steps) and 14.7 s
+#: (20 steps); ``--robustness --json`` 51.6 s (0.86 GB peak RSS), 47 s more.
+GAIT_S = 5.0
+GAIT_ROBUSTNESS_S = 47.0
+GAIT_FIGURES_S = 7.0
+GAIT_ANIMATION_STEP_S = 0.15
 
 
 class JobTooLarge(ValueError):
@@ -319,6 +333,18 @@ def pareto_estimate(
         f"{levels + 3:,} step-down checks of {sizes:,.0f} sizes)"
     )
     return Estimate(what, seconds, memory)
+
+
+def gait_estimate(robustness: bool, figures: bool, animation_steps: int) -> Estimate:
+    """``inerjax gait``: one design's gait and gradients, with ``robustness`` its
+    sensitivity norms and three tolerances, with ``figures`` the run folder's figures
+    (the animation over ``animation_steps`` steps)."""
+    seconds = GAIT_S + (GAIT_ROBUSTNESS_S if robustness else 0.0)
+    if figures:
+        seconds += GAIT_FIGURES_S + float(animation_steps) * GAIT_ANIMATION_STEP_S
+    parts = ["1 design"] + (["its robustness (3 tolerances)"] if robustness else [])
+    what = ", ".join(parts) + (f", figures ({animation_steps} animated steps)" if figures else "")
+    return Estimate(what, seconds, PROCESS_BYTES["gait"])
 
 
 def simulate_estimate(steps: int) -> Estimate:
