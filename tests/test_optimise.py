@@ -239,6 +239,7 @@ def test_stepping_by_hand_is_the_driver():
         assert repr(inerjax.design.step(state).rows) == repr(new.rows)
         assert new.iteration == state.iteration + 1
         assert new.history == state.history + new.rows
+        assert new.log[1] is state.log  # the rows appended, nothing before them copied
         state = new
         stepped.append((state.iteration - 1, list(state.rows), state.best))
     by_hand = inerjax.design.final_result(state)

@@ -20,13 +20,12 @@ host:
   bound is reached, not approached.
 - **Stability and compression** are inequality constraints ``g_i(x) <= 0``, normalised
   (``g_1 = (floquet_max - margin) / 0.01``, ``g_2 = (max_compression - limit) / 0.01 m``),
-  handled by gradient projection with restoration (Rosen's method,
-  :mod:`inerjax.design`): at an accepted iterate the multipliers come from
-  non-negative least squares, their residual (the projected gradient, the KKT residual)
-  is what the optax step is taken on (:func:`projected_gradient_step`, kept in the tangent
-  space of the active constraints), and a Gauss-Newton restoration step brings the
-  active and any violated constraints to their limits (:func:`proposed_step` adds it and
-  caps the step at ``max_step``).
+  handled by gradient projection with restoration (Rosen's method, ``_active_set``): at
+  an accepted iterate the multipliers come from non-negative least squares, their
+  residual (the projected gradient, the KKT residual) is what the optax step is taken on
+  (:func:`projected_gradient_step`, kept in the tangent space of the active
+  constraints), and a Gauss-Newton restoration step brings the active and violated
+  constraints to their limits (:func:`proposed_step`, capped at ``max_step``).
 - **Steps** come from an optax transformation (default ``optax.rprop``: deterministic
   gradients of a badly scaled map suit its sign-based, per-coordinate step sizes; any
   ``optax.GradientTransformation`` can be passed).
@@ -52,8 +51,7 @@ host:
   fastest that also passes the nonlinear step-down check (a filter, not a constraint:
   :func:`inerjax.design.verify_step_down`).
 
-Each start's first evaluation is ``find_gait``'s own: a rollout from the paper's initial
-state, then Newton.
+Each start's first evaluation is ``find_gait``'s own: a rollout, then Newton.
 """
 
 from __future__ import annotations
@@ -156,13 +154,22 @@ class OptimiserState(NamedTuple):
     trials: Trials
     donors: Donors
     counts: np.ndarray  # (n, 3) evaluations, accepted, rejected
-    history: tuple[Iterate, ...]  # every evaluated design so far
+    log: tuple  # (rows, the log before them), () at the start: appended without a copy
     rows: tuple[Iterate, ...]  # those of the last iteration
     best_rows: tuple[Iterate | None, ...]  # best feasible accepted iterate of each start
     last_rows: tuple[Iterate | None, ...]  # last accepted iterate of each start
     best: Iterate | None  # best feasible accepted iterate over all starts
     best_start: int | None
     best_plan: StepPlan | None
+
+    @property
+    def history(self) -> tuple[Iterate, ...]:
+        """Every evaluated design so far, in order (the log flattened)."""
+        chunks, log = [], self.log
+        while log:
+            chunks.append(log[0])
+            log = log[1]
+        return tuple(row for chunk in reversed(chunks) for row in chunk)
 
 
 def _optimizer_update(optimizer: optax.GradientTransformation) -> Callable:
@@ -221,7 +228,7 @@ def init(
         trials=trials,
         donors=Donors(np.full(n, -1), nan(d), nan(6), nan(6, d), nan()),
         counts=np.zeros((n, 3), int),
-        history=(),
+        log=(),
         rows=(),
         best_rows=(None,) * n,
         last_rows=(None,) * n,
@@ -362,7 +369,7 @@ def record(state: OptimiserState, ev: Evaluation, plans) -> OptimiserState:
                 best, best_start, best_plan = row, int(i), plans[i]
     return state._replace(
         counts=counts,
-        history=state.history + tuple(rows),
+        log=(tuple(rows), state.log),
         rows=tuple(rows),
         best_rows=tuple(best_rows),
         last_rows=tuple(last_rows),
