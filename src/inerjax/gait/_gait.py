@@ -108,9 +108,22 @@ def solve_gait(
     floquet_method: str = "differences",
 ) -> Gait:
     """The gait of one design, traceable (for use inside a user's own jit, vmap or
-    grad): ``guess`` a post-impact state, by default the rollout of the paper's initial
-    state. Differentiable in ``p`` by the implicit rule; the derivative of
-    ``floquet_max`` as ``floquet_method`` says (``engine.FLOQUET_METHODS``)."""
+    grad). Differentiable in ``p`` by the implicit rule.
+
+    Args:
+        p: one design (scalar leaves, SI units: K in N/m, B in kg, ...).
+        guess: a post-impact state ``z`` (6,) [rad, m, rad/s, m/s]; by default the
+            rollout of the paper's initial state.
+        settings: the step map's integration settings.
+        options: Newton's settings.
+        floquet_method: how ``floquet_max`` is differentiated: ``"differences"``
+            (central differences of the exact Jacobian) or ``"exact"`` (forward over
+            forward).
+
+    Returns:
+        The :class:`Gait` (speed in m/s, lengths in m, times in s), its float fields
+        differentiable in ``p``; NaN where it did not converge.
+    """
     check_method(floquet_method)
     fresh = guess is None
     dtype = jnp.result_type(float)
@@ -146,14 +159,27 @@ def find_gait(
     settings: Settings = Settings(),
     options: NewtonOptions = NewtonOptions(),
 ) -> Gait:
-    """The 1-periodic gait of design ``p`` (or of each design of a batch: leaves of
-    shape ``(n,)``): a fixed point of the Poincare map.
+    """The 1-periodic gait of design ``p`` (or of each design of a batch): a fixed
+    point of the Poincare map.
 
-    ``guess`` is a post-impact state ``z`` (or ``(n, 6)``); by default the state after
-    ``options.warmup_steps`` steps from the paper's initial state. Concrete arguments go
-    through the engine's compiled program; traced ones (inside ``jit``, ``vmap`` or
-    ``grad``) through :func:`solve_gait`, so ``jax.vmap(find_gait)`` and ``jax.grad`` of
-    any function of its float outputs work too.
+    Concrete arguments go through the engine's compiled program; traced ones (inside
+    ``jit``, ``vmap`` or ``grad``) through :func:`solve_gait`, so ``jax.vmap(find_gait)``
+    and ``jax.grad`` of any function of its float outputs work too.
+
+    Args:
+        p: the design (SI units: K in N/m, B in kg, ...), scalar leaves or leaves of
+            shape ``(n,)`` for a batch (:func:`inerjax.batch_params`).
+        guess: a post-impact state ``z`` (6,) or ``(n, 6)`` [rad, m, rad/s, m/s]; by
+            default the state after ``options.warmup_steps`` steps from the paper's
+            initial state.
+        settings: the step map's integration settings.
+        options: Newton's settings.
+
+    Returns:
+        The :class:`Gait`: ``status`` (:func:`status_name` says it), the fixed point
+        ``z``, speed [m/s], step length [m], step and phase times [s], maximum
+        compression [m], the Floquet multipliers and ``stable``; NaN numbers where it
+        did not converge.
     """
     require_float64()
     if _traced(p, guess):
@@ -170,10 +196,22 @@ def gait_gradients(
     settings: Settings = Settings(),
     options: NewtonOptions = NewtonOptions(),
 ) -> tuple[Gait, dict[str, dict[str, jax.Array]]]:
-    """The gait of ``p`` (concrete; one design or a batch) and the gradients of
-    ``GRADIENT_OUTPUTS`` with respect to the Params leaves ``names`` (implicit
-    differentiation), in SI units: ``grads["speed"]["K"]`` is d(speed)/dK in
-    (m/s)/(N/m). NaN where the gait did not converge ("not available")."""
+    """The gait of ``p`` and the gradients of ``GRADIENT_OUTPUTS`` with respect to the
+    Params leaves ``names``, by implicit differentiation at the fixed point.
+
+    Args:
+        p: the design, concrete: scalar leaves or a batch of shape ``(n,)`` (SI units).
+        names: the Params leaves to differentiate in (default ``("K", "B")``).
+        guess: a post-impact state (6,) or ``(n, 6)``; by default a rollout of the
+            paper's initial state.
+        settings: the step map's integration settings.
+        options: Newton's settings.
+
+    Returns:
+        ``(gait, grads)``: the :class:`Gait` and ``grads[output][name]``, in SI units
+        (``grads["speed"]["K"]`` is d(speed)/dK in (m/s)/(N/m)); NaN where the gait did
+        not converge ("not available").
+    """
     names = engine.check_names(names)
     sol = engine.solve(p, guess, names=names, settings=settings, options=options)
     batched = _batched(p)

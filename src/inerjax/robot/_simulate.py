@@ -182,8 +182,22 @@ def simulate(
     batch of designs ``jax.vmap(lambda p: simulate(p, steps))``. Differentiable in
     forward mode (``jax.jacfwd``; its compilation takes minutes on a CPU).
 
-    With ``progress``, ``progress(done, steps)`` is called each time at least ``chunk``
-    more steps are done, and at the end. Needs float64.
+    Needs float64.
+
+    Args:
+        params: the design (scalar leaves, SI units).
+        steps: how many steps to run, >= 1.
+        z0: the post-impact state to start from (6,) [rad, m, rad/s, m/s]; by default
+            the paper's initial state.
+        settings: the step map's integration settings.
+        progress: called as ``progress(done, steps)`` each time at least ``chunk`` more
+            steps are done, and at the end.
+        chunk: steps between progress calls.
+
+    Returns:
+        The :class:`Rollout`: the states ``(steps + 1, 6)``, each step's ``StepInfo``
+        (status, step length [m], step time [s], ...), the number of steps completed and
+        the first failure's status; the steps after a failure are ``NOT_RUN``.
     """
     require_float64()
     if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:

@@ -113,14 +113,23 @@ def run_sweep(
     progress: ProgressFn | None = None,
     config: dict[str, Any] | None = None,
 ) -> SweepResult:
-    """Run (or resume) the sweep ``spec``; with ``out`` keep its state, sweep.csv and
-    boundary.csv in that folder, updated after every B column of every chunk.
+    """Run (or resume) the sweep ``spec``. Needs float64.
 
-    ``config`` (JSON-able) is written to ``out/config.json`` with the spec under the
-    key ``"sweep"``, and the result and the run's statistics when it ends (run_sweep is
-    that file's one writer); an existing folder whose ``"sweep"`` differs is refused
-    (``ValueError``). ``progress`` is called with a dict (``done``, ``total``,
-    ``rate`` designs/s, ``eta`` s, ``message``) after every column. Needs float64.
+    Args:
+        spec: the grid (K [N/m] x B [kg]), the parameters held fixed and the
+            continuation's steps.
+        out: a run folder that keeps the sweep's state, sweep.csv and boundary.csv,
+            updated after every B column of every chunk (a rerun resumes from it); an
+            existing folder whose ``"sweep"`` differs from ``spec`` is refused
+            (``ValueError``). None: nothing is written.
+        progress: called after every column with a dict (``done``, ``total``, ``rate``
+            designs/s, ``eta`` s, ``message``).
+        config: JSON-able, written to ``out/config.json`` with the spec under the key
+            ``"sweep"``, and the result and the run's statistics when it ends.
+
+    Returns:
+        The :class:`SweepResult`: every design's status and outputs over the grid, and
+        each K line's stability boundary in B.
     """
     require_float64()
     writer = jax.process_index() == 0
