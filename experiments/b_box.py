@@ -24,7 +24,6 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 from inerjax import gait, sweep  # noqa: E402
-from inerjax import gait as engine  # noqa: E402
 from inerjax.design._problem import DesignProblem, feasible  # noqa: E402
 from inerjax.robot._params import batch_params  # noqa: E402
 from inerjax.runs import _rundir as rundir  # noqa: E402
@@ -36,7 +35,7 @@ OPTIMUM_K = 1611.0617596519082
 def scan(K_values, B_values) -> list[dict]:
     """The reachable gait of every (K, B), one batched engine call."""
     K, B = (a.ravel() for a in np.meshgrid(K_values, B_values, indexing="ij"))
-    g = engine.solve(batch_params(K=K, B=B), floquet=False).gait
+    g = gait.solve(batch_params(K=K, B=B), floquet=False).gait
     problem = DesignProblem()
     status = np.asarray(g.status)
     values = np.stack(

@@ -21,7 +21,6 @@ import pytest
 import inerjax.design
 from inerjax import Params, design, robot
 from inerjax import gait as gait_mod
-from inerjax import robot as tr
 from inerjax import sweep as sweep_pkg
 from inerjax.cli import main
 from inerjax.design import _optimise as opt
@@ -30,6 +29,7 @@ from inerjax.runs import _budget as budget
 from inerjax.runs import _rundir as rundir
 from inerjax.sweep import _files as sweep_files
 from inerjax.sweep import _lines as sweep_lines
+from inerjax.sweep import _spec as sweep_spec
 from inerjax.sweep import _sweep as sweep
 
 # The module: ``inerjax.robot`` is also the name of the function it re-exports.
@@ -88,7 +88,7 @@ def test_a_folder_that_cannot_be_created_is_refused_before_computing(tmp_path, c
     def no_computing(*args, **kwargs):
         raise AssertionError("computed before the folder was checked")
 
-    monkeypatch.setattr(tr, "analyse_translational", no_computing)
+    monkeypatch.setattr(robot, "analyse_translational", no_computing)
     monkeypatch.setattr(robot, "simulate", no_computing)
     blocker = tmp_path / "f"
     blocker.write_text("x\n")
@@ -146,8 +146,8 @@ def _fake_sweep(block: Path | None = None):
             chunk.save(out / "state" / "chunk_0000.npz")
             cfg = {**(config or {}), "command": "sweep", "sweep": spec.record()}
             rundir.write_json(out / "config.json", cfg)
-            sweep.write_sweep_csv(result, out / "sweep.csv")
-            sweep.write_boundary_csv(result, out / "boundary.csv")
+            sweep_files.write_sweep_csv(result, out / "sweep.csv")
+            sweep_files.write_boundary_csv(result, out / "boundary.csv")
             sweep.record_result(out / "config.json", result)  # as run_sweep ends
         if block is not None:
             block.mkdir()
@@ -198,11 +198,11 @@ def _block_after_computing(monkeypatch, module, name, target: Path):
 
 def test_translational_prints_its_result_when_writing_fails(tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
-    _block_after_computing(monkeypatch, tr, "analyse_translational", out / "results.json")
+    _block_after_computing(monkeypatch, robot, "analyse_translational", out / "results.json")
     assert main(["translational", "--json", "--out", str(out)]) == 1
     captured = capsys.readouterr()
     data = json.loads(captured.out)  # the result, computed, is not lost
-    assert [c["name"] for c in data["conditions"]] == list(tr.PAPER_CONDITIONS)
+    assert [c["name"] for c in data["conditions"]] == list(robot.PAPER_CONDITIONS)
     line = _one_line(captured.err)
     assert "results.json is a folder" in line and "written: none" in line
     assert "not written: " + " ".join(TRANSLATIONAL_FILES) in line
@@ -314,10 +314,10 @@ def test_sweep_temporary_files_are_unique_per_process(tmp_path):
     again = sweep_lines.Chunk.load(state / "chunk_0000.npz", np.asarray(spec.K), len(spec.B))
     np.testing.assert_array_equal(again.a["line_K"], spec.K)
     result = sweep_files.assemble(spec, [chunk], {}, False, {})
-    sweep.write_sweep_csv(result, tmp_path / "sweep.csv")
-    sweep.write_boundary_csv(result, tmp_path / "boundary.csv")
+    sweep_files.write_sweep_csv(result, tmp_path / "sweep.csv")
+    sweep_files.write_boundary_csv(result, tmp_path / "boundary.csv")
     header = (tmp_path / "sweep.csv").read_text().splitlines()[0]
-    assert header == ",".join(sweep.SWEEP_COLUMNS)
+    assert header == ",".join(sweep_pkg.SWEEP_COLUMNS)
     assert not [p for p in tmp_path.rglob(".*tmp*")]
 
 
@@ -359,12 +359,12 @@ def test_jobs_that_cannot_finish_are_refused_at_once(
     # Refused before the grid (unless the step rule needs it), the starts or anything
     # else is built.
     if "--max-dK" not in argv:
-        monkeypatch.setattr(sweep, "parse_grid", no_building)
+        monkeypatch.setattr(sweep_spec, "parse_grid", no_building)  # SweepSpec's own
         monkeypatch.setattr(sweep_pkg, "parse_grid", no_building)
     monkeypatch.setattr(sweep_pkg, "run_sweep", no_building)
     monkeypatch.setattr(design, "default_starts", no_building)
     monkeypatch.setattr(robot, "simulate", no_building)
-    monkeypatch.setattr(tr, "analyse_translational", no_building)
+    monkeypatch.setattr(robot, "analyse_translational", no_building)
     monkeypatch.setattr(design, "pareto_front", no_building)
     out = tmp_path / "run"
     assert main([*argv, "--out", str(out)]) == 2

@@ -18,7 +18,6 @@ LONG_FUNCTIONS = {
     ("cli/optimise.py", "add_parser"): "the option table",
     ("cli/sweep.py", "add_parser"): "the option table",
     ("cli/pareto.py", "add_parser"): "the option table",
-    ("cli/gait.py", "add_parser"): "the option table",
     # The traced core: one loop each, whose parts share a carry; editing them rebuilds
     # every cached program, so they are left as they are verified.
     ("robot/_events.py", "integrate_to_event"): "one while_loop and its carry",

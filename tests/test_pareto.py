@@ -21,7 +21,6 @@ import pytest
 
 import inerjax.design
 from inerjax import gait
-from inerjax import gait as robustness
 from inerjax import runs as checkpoint
 from inerjax.cli import main
 from inerjax.design import _fronts as fronts
@@ -127,7 +126,7 @@ def test_constraint_gradient_is_the_implicit_gsn_gradient(problem, interior):
     pb = dataclasses.replace(problem, max_gsn=20.0)
     pr = design.model_probe(pb)(theta[None], z[None], np.array([False]))
     assert pr.values.shape == (1, 4) and pr.jac.shape == (1, 4, 2)
-    gsn = float(robustness.gait_sensitivity(design.design_params(pb, theta), pr.z[0]).gsn[0])
+    gsn = float(gait.gait_sensitivity(design.design_params(pb, theta), pr.z[0]).gsn[0])
     np.testing.assert_allclose(pr.values[0, 3], gsn, rtol=1e-10)
     for j, h in enumerate((0.5, 2e-5)):
         values = []
@@ -136,7 +135,7 @@ def test_constraint_gradient_is_the_implicit_gsn_gradient(problem, interior):
             t[j] += sign * h
             p = design.design_params(pb, t)
             zj = gait.find_gait(p, guess=pr.z[0]).z
-            values.append(float(robustness.gait_sensitivity(p, zj).gsn[0]))
+            values.append(float(gait.gait_sensitivity(p, zj).gsn[0]))
         fd = (values[0] - values[1]) / (2 * h)
         np.testing.assert_allclose(pr.jac[0, 3, j], fd, rtol=2e-4)
 

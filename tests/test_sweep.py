@@ -19,11 +19,10 @@ import numpy as np
 import pytest
 
 from conftest import MAIN_K, assert_figure, assert_notebook_is_fresh
-from inerjax import cli, gait
-from inerjax import gait as engine
+from inerjax import cli, gait, sweep
 from inerjax.cli import sweep as sweep_cli
 from inerjax.robot._params import Params
-from inerjax.sweep import _sweep as sweep
+from inerjax.sweep._spec import spec_from_record
 
 # The main sweep (conftest.main_sweep, shared with the sweep notebook's test).
 # A small sweep for resuming and sharding: three K lines near the anchor, four B.
@@ -272,7 +271,7 @@ def test_parse_grid_and_spec_record_round_trip():
     )
     assert sweep.parse_grid("0.002:0.002:1").tolist() == [0.002]
     spec = sweep.SweepSpec(K=(1525.0, 1500.0), B=(0.0, 0.001), params=(("slope", 0.01),))
-    assert sweep.spec_from_record(spec.record()).record() == spec.record()
+    assert spec_from_record(spec.record()).record() == spec.record()
     with pytest.raises(ValueError, match="give K and B as the grid"):
         sweep.SweepSpec(K=(1500.0,), B=(0.0,), params=(("K", 1.0),))
 
@@ -351,7 +350,7 @@ def test_two_processes_give_the_same_results_as_one(tmp_path, small_result):
     assert [p.returncode for p in procs] == [0, 0], [o[1][-2000:] for o in outputs]
     config = json.loads((out / "config.json").read_text())
     assert config["devices"]["count"] == 2 and config["devices"]["processes"] == 2
-    assert config["result"]["stats"]["batch_size"] == 2 * engine.DEFAULT_BATCH
+    assert config["result"]["stats"]["batch_size"] == 2 * gait.DEFAULT_BATCH
     _assert_holds_the_small_sweep(out, small_result)
 
 
@@ -376,5 +375,5 @@ def test_two_devices_give_the_same_results_as_one(tmp_path, small_result):
     config = json.loads((out / "config.json").read_text())
     # The engine's batch: DEFAULT_BATCH designs a device, sharded over the two devices.
     assert config["devices"]["count"] == 2
-    assert config["result"]["stats"]["batch_size"] == 2 * engine.DEFAULT_BATCH
+    assert config["result"]["stats"]["batch_size"] == 2 * gait.DEFAULT_BATCH
     _assert_holds_the_small_sweep(out, small_result)

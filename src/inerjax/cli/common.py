@@ -156,11 +156,15 @@ def add_output_options(parser: argparse.ArgumentParser, default_out: str) -> Non
         metavar="DIR",
         help=f"run folder for figures and results, created if missing (default: {default_out})",
     )
-    parser.add_argument(
-        "--no-write", action="store_true", help="compute and print only; write no run folder"
-    )
+    add_no_write_option(parser)
     parser.add_argument(
         "--json", action="store_true", help="print one JSON object to stdout instead of a table"
+    )
+
+
+def add_no_write_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--no-write", action="store_true", help="compute and print only; write no run folder"
     )
 
 

@@ -60,9 +60,7 @@ def add_parser(subparsers) -> None:
         help="run folder for config.json, trajectory.png, animation.gif and floquet.png, "
         "created if missing (default: none; nothing is written)",
     )
-    parser.add_argument(
-        "--no-write", action="store_true", help="compute and print only; write no run folder"
-    )
+    common.add_no_write_option(parser)
     common.add_force_option(parser)
     parser.add_argument(
         "--animation-steps",

@@ -42,6 +42,7 @@ from inerjax.design._optimise import (
 )
 from inerjax.design._pareto import (
     ROBUSTNESS_MEASURES,
+    ParetoFront,
     pareto_front,
     summary,
 )
@@ -86,6 +87,7 @@ __all__ = [
     "OptimisationRun",
     "OptimiserSettings",
     "PAPER_DESIGN",
+    "ParetoFront",
     "Probe",
     "ProbeFn",
     "ROBUSTNESS_MEASURES",

@@ -1,4 +1,4 @@
-"""Two speed-robustness fronts compared (:mod:`inerjax.design`'s records, or its
+"""Two speed-robustness fronts compared (:func:`pareto_front`'s records, or its
 ``pareto.csv`` read back with :func:`read_front`).
 
 A front is read only at its designs, never between them: every number these functions

@@ -10,7 +10,6 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from inerjax import gait
-from inerjax import gait as gait_pkg
 from inerjax.robot import PAPER_VALUES, PARAM_FIELDS, Params, batch_params, step_trajectory
 
 from ._problem import VARIABLES, DesignProblem
@@ -85,7 +84,7 @@ def design_gaits(
     fresh = np.array([z is None for _, z in designs.values()])
     rows = {f: np.array([float(getattr(q, f)) for q in chosen.values()]) for f in PARAM_FIELDS}
     p = batch_params(problem.base, **rows)
-    sol = gait_pkg.solve(
+    sol = gait.solve(
         p,
         guess,
         fresh,

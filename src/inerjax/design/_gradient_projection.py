@@ -49,7 +49,7 @@ host:
 - **Result.** The fastest *feasible* accepted iterate over all starts and iterations
   (feasible exactly: no tolerance on the constraints); with ``min_step_down``, the
   fastest that also passes the nonlinear step-down check (a filter, not a constraint:
-  :func:`inerjax.design.verify_step_down`).
+  ``_result.verify_step_down``).
 
 Each start's first evaluation is ``find_gait``'s own: a rollout, then Newton.
 """

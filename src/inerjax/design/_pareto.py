@@ -246,7 +246,7 @@ def level_design(problem: DesignProblem, history: list[Iterate], limit: float):
     best = None
     for r in history:
         g = problem.constraints((r.speed, r.floquet_max, r.max_compression, r.gsn_step_down), limit)
-        ok = r.accepted and bool(np.all(np.less_equal(g, 0.0)))
+        ok = r.accepted and bool(np.all(g <= 0.0))
         if ok and (best is None or r.speed > best.speed):
             best = r
     return best

@@ -63,6 +63,10 @@ BRANCH_JUMP = "branch jump"
 NO_GRADIENT = "gradient not finite"
 
 
+#: ``DesignProblem.constraints``'s default ``max_gsn``: the problem's own limit.
+_OWN_LIMIT = object()
+
+
 # -- the problem -----------------------------------------------------------------------
 
 
@@ -86,7 +90,7 @@ class DesignProblem:
     ``min_step_down`` [m] (keyword): not a constraint but a verification of the result:
     the final best is the fastest feasible accepted iterate whose nonlinear step-down
     tolerance (:func:`inerjax.gait.tolerance`) reaches it
-    (:func:`inerjax.design.verify_step_down`)."""
+    (``_result.verify_step_down``)."""
 
     variables: tuple[str, ...] = VARIABLES
     ranges: Mapping[str, tuple[float, float]] | None = None
@@ -194,13 +198,13 @@ class DesignProblem:
                     *((f"start:{name}",) if what == "the start" else ()),
                 )
 
-    def constraints(self, values, max_gsn: Any = "problem") -> np.ndarray:
+    def constraints(self, values, max_gsn: Any = _OWN_LIMIT) -> np.ndarray:
         """Normalised ``g_i`` (:attr:`constraint_names`) of the :attr:`outputs` values
         ``(..., 3 or 4)``: ``<= 0`` holds (the one definition of a feasible design's
         outputs). ``max_gsn`` is the problem's unless given (None: no GSN limit). With
         one limit a start, ``values`` must be ``(n_starts, 4)``, one row a start."""
         values = np.asarray(values, float)
-        max_gsn = self.max_gsn if isinstance(max_gsn, str) else max_gsn
+        max_gsn = self.max_gsn if max_gsn is _OWN_LIMIT else max_gsn
         limits = np.array([self.margin, self.max_compression])
         g = (values[..., 1:3] - limits) / np.array(CONSTRAINT_SCALES)
         if max_gsn is None:

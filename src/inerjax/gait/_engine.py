@@ -1,5 +1,5 @@
 """The gait engine: the fixed-point solve, its implicit tangents and its Floquet
-derivative (:mod:`inerjax.gait`, one design), as batched, compiled programs that
+derivative (``_fixed_point``, one design), as batched, compiled programs that
 every entry point calls.
 
 **The host side** (:func:`solve`): any batch of designs (``Params`` with leaves of shape
@@ -412,7 +412,7 @@ def _solve_chunk(progs: _Programs, pm, guess, fresh, opts, floquet, one) -> Solu
 def _floquet_by_differences(progs: _Programs, pm, z, jac, dz, one) -> np.ndarray:
     """``d floquet_max / dtheta`` (size, n) of a padded chunk by central differences
     of the exact Jacobian along each implicit tangent
-    (:func:`inerjax.gait.floquet_from_differences`): the ``2 n`` points of each
+    (``_floquet.floquet_from_differences``): the ``2 n`` points of each
     design are evaluated by the solve program itself (one evaluation each, from the
     point as its guess), ``2 n`` calls of it. NaN where there is no gait."""
     names, size = progs.names, progs.size

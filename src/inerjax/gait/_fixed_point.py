@@ -19,7 +19,7 @@ paper's initial state) for the members marked ``fresh``: the rollout and the sea
 one call site of the map, the evaluation the one call site of its Jacobian. A member of
 a ``vmap`` batch that has converged or failed is frozen and reports its own status.
 
-The derivative of ``floquet_max`` is :mod:`inerjax.gait`'s.
+The derivative of ``floquet_max`` is ``_floquet``'s.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ implicit gradients.
 The Poincare section is just after the touch-down impact; its coordinates are the
 step state ``z = [th1, th2, l1, th1dot, th2dot, l1dot]`` and the Poincare map ``P`` is
 :func:`inerjax.robot.step_map`. A 1-periodic gait is a root of ``P(z) - z``, solved
-by Newton's method with the exact Jacobian ``dP/dz`` (:mod:`inerjax.gait` says how).
+by Newton's method with the exact Jacobian ``dP/dz`` (``_engine`` says how).
 
 - :func:`find_gait` and :func:`gait_gradients` take concrete ``Params`` (one design, or
   a batch: leaves of shape ``(n,)``) and go through the engine's one compiled program,
@@ -17,9 +17,9 @@ implicit function theorem at the fixed point, ``dz*/dp = (I - P_z)^-1 P_p``, nev
 from the Newton iterations: ``solve_gait`` carries a ``custom_jvp`` that computes only
 the columns for the leaves whose tangents are not symbolically zero, so ``jax.jvp``,
 ``jax.jacfwd`` and ``jax.grad`` all work (also under ``jit`` and ``vmap``). The
-derivative of ``floquet_max`` uses the dominant eigenpair
-(``floquet_derivative`` of the engine's Floquet module, ``inerjax.gait._floquet``). The individual ``floquet`` multipliers are
-returned without gradient (they are not differentiable where they collide).
+derivative of ``floquet_max`` uses the dominant eigenpair (``_floquet.floquet_derivative``).
+The individual ``floquet`` multipliers are returned without gradient (they are not
+differentiable where they collide).
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ _DIFFERENTIABLE = ("z", *GAIT_OUTPUTS, "floquet_max")
 
 def _floquet_differences(g: Gait, jac, dz, p: Params, names, settings: Settings):
     """``d floquet_max / dtheta`` by central differences of the exact Jacobian along
-    the implicit tangents (:func:`inerjax.gait.floquet_from_differences`): one
+    the implicit tangents (``_floquet.floquet_from_differences``): one
     vmapped evaluation of the map's z-Jacobian at the ``2 n`` points."""
     theta = leaves_vector(p, names, g.z.dtype)
     zs, thetas, h = engine.difference_points(g.z, dz, theta, names)

@@ -26,7 +26,7 @@ in m/(m/s) and s/(m/s).
 ``dG/dp = G_p + G_z (I - A)^-1 P_p``: by default (``method="differences"``) the central
 difference of ``G`` along each implicit direction ``(dz*/dp_j, e_j)``, through the
 first-order programs (the map's Jacobian for ``dz*/dp``, the linearisation at the
-``2 n`` points, one ``vmap``), at the steps of :data:`inerjax.gait.FLOQUET_STEP`;
+``2 n`` points, one ``vmap``), at the steps of ``_floquet.FLOQUET_STEP``;
 ``method="exact"``: one forward-over-forward pass gives ``G_z``, ``G_p``, ``A`` and
 ``P_p`` together (``jacfwd`` in ``(z, p)`` of the norms and of ``P``: second order).
 

@@ -204,7 +204,7 @@ def integrate_numerically(
 ) -> jax.Array:
     """z [m] at the times ``t`` [s] (1-D, non-decreasing, ``t >= 0``) by integrating eq (22)
     from rest at ``z = 0``, ``t = 0`` with the 8th-order fixed-step Runge-Kutta scheme of
-    :mod:`inerjax.robot`, ``substeps`` equal steps between consecutive samples (keep
+    ``_integrate``, ``substeps`` equal steps between consecutive samples (keep
     those steps well below the period; at 1 ms sampling the default is accurate to
     ~1e-14 m). Needs float64."""
     require_float64()

@@ -2,9 +2,9 @@
 
 A run of ``inerjax optimise`` or ``inerjax pareto`` is a deterministic program of host
 logic around a few costly, pure computations: the gait engine's solves
-(:func:`inerjax.gait.solve_vectors`), the gait sensitivity norm and its gradients
+(``inerjax.gait._engine.solve_vectors``), the gait sensitivity norm and its gradients
 (:func:`inerjax.gait.sensitivity_gradients`, :func:`~inerjax.gait.gait_sensitivity`)
-and the disturbed rollouts of the step-down checks (:func:`inerjax.gait.rollouts`).
+and the disturbed rollouts of the step-down checks (``inerjax.gait._robustness.rollouts``).
 Those functions are :func:`memoised`: inside :func:`kept_in` ``(folder)`` every call's
 result is written to ``folder/state/calls/`` as soon as it returns, under a key that
 is the SHA-256 of the function's name, all of its arguments (arrays to the bit) and the

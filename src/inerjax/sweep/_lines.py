@@ -1,5 +1,5 @@
 """The continuation of a sweep along a chunk of K lines: the state of the chunk and the
-steps that move it (the method is described in :mod:`inerjax.sweep`).
+steps that move it (the method is described in ``_sweep``).
 
 - :class:`Solver` solves a batch of designs ``(K, B)`` with the gait engine's one
   compiled program (:func:`inerjax.gait.solve`) and returns the gaits with their

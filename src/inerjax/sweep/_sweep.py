@@ -35,11 +35,9 @@ of each chunk is saved after every B column, so a killed sweep rerun with the sa
 arguments resumes where it stopped and recomputes nothing finished; a folder holding
 a sweep with other arguments is refused.
 
-This module holds the spec and the driver; :mod:`inerjax.sweep` the state of a
-chunk of K lines and the continuation along them, :mod:`inerjax.sweep` the
-result, the CSV files and the saved state. The names of the latter that a user needs
-(the column tables, :class:`SweepResult`, the CSV writers and reader) are re-exported
-here.
+This module holds the driver; ``_spec`` the spec and the grid grammar, ``_lines`` the
+state of a chunk of K lines and the continuation along them, ``_files`` the result, the
+CSV files and the saved state (:mod:`inerjax.sweep` exports the names a user needs).
 """
 
 from __future__ import annotations
@@ -57,9 +55,6 @@ from inerjax import runs
 from inerjax.robot import require_float64
 
 from ._files import (
-    BOUNDARY_COLUMNS,
-    COMPLEX_COLUMNS,
-    SWEEP_COLUMNS,
     SweepResult,
     anchor_path,
     anchor_record,
@@ -70,28 +65,14 @@ from ._files import (
     has_state,
     load_anchor,
     load_states,
-    read_csv,
     state_dir,
     write_boundary_csv,
     write_sweep_csv,
 )
 from ._lines import Chunk, Solver, grid_column, root_solve, solve_anchor, start_lines
-from ._spec import SweepSpec, parse_grid, spec_from_record
+from ._spec import SweepSpec, spec_from_record
 
-__all__ = [
-    "SWEEP_COLUMNS",
-    "BOUNDARY_COLUMNS",
-    "COMPLEX_COLUMNS",
-    "SweepSpec",
-    "SweepResult",
-    "parse_grid",
-    "run_sweep",
-    "load_sweep",
-    "spec_from_record",
-    "write_sweep_csv",
-    "write_boundary_csv",
-    "read_csv",
-]
+__all__ = ["load_sweep", "record_result", "run_sweep", "summary"]
 
 
 def load_sweep(out: str | Path) -> SweepResult:
