@@ -133,7 +133,7 @@ def anchor(batch: int) -> tuple[np.ndarray, np.ndarray, dict]:
     t0 = time.perf_counter()
     sol = engine.solve(Params(), names=NAMES, floquet=False, batch=batch)
     first = time.perf_counter() - t0
-    if sol.gait.status[0] != inerjax.gait.CONVERGED:
+    if sol.gait.status[0] != inerjax.Result.CONVERGED:
         raise SystemExit(f"the paper design did not converge: {sol.gait.status[0]}")
     return sol.gait.z[0], sol.dz[0], {"first_call_s": first}
 
@@ -214,7 +214,7 @@ def bench_batch(n: int, repeat: int, chunk: int, batch_table: bool) -> dict:
             table[str(b)] = {**t, "timings": _timings(NAMES, b)}
 
     g = sol_a.gait
-    ok = g.status == inerjax.gait.CONVERGED
+    ok = g.status == inerjax.Result.CONVERGED
     progs_a = engine.programs(NAMES, Settings(), chunk)
     diff = lambda x, y: float(np.nanmax(np.abs(x - y))) if x.size else float("nan")
     return {
@@ -281,7 +281,7 @@ def bench_gpu(n: int, z0=None, dz0=None) -> dict:
     t_a["timings"] = _timings(NAMES, batch)
     sol_b, t_b = _timed_solve(p, guesses, 1, names=NAMES, floquet=True, **kw)
     t_b["timings"] = _timings(NAMES, batch)
-    ok = sol_a.gait.status == inerjax.gait.CONVERGED
+    ok = sol_a.gait.status == inerjax.Result.CONVERGED
     return {
         **start,
         "designs": n,

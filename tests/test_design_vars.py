@@ -21,6 +21,7 @@ from inerjax.design import _optimise as opt
 from inerjax.design._active_set import PLAN_CONSTRAINTS, plan_constraints
 from inerjax.design._maps import grid_records, map_axes
 from inerjax.design._result import gradient_columns, history_units
+from inerjax.results import Result
 from inerjax.robot._params import PAPER_VALUES, UNITS, Params, batch_params
 
 NAMES = ("K", "B", "KP1", "KD1", "KP2", "KD2")
@@ -58,7 +59,7 @@ def _smooth_probe(theta, guess, fresh):
     dz = np.zeros((n, 6, d))
     for j, scale in enumerate([1e-3, 100.0, 1.0][:d]):
         dz[:, j, j] = scale
-    status = np.full(n, gait.CONVERGED)
+    status = np.full(n, Result.CONVERGED)
     extra = {"step_length": np.full(n, 0.5), "step_time": np.full(n, 0.4)}
     return inerjax.design.Probe(
         status, [gait.status_name(s) for s in status], values, jac, z, dz, extra
@@ -69,19 +70,18 @@ def test_the_default_problem_is_the_explicit_K_B_problem():
     ranges = {"K": (1400.0, 1800.0), "B": (0.0, 0.006)}
     default = opt.DesignProblem()
     explicit = opt.DesignProblem(variables=("K", "B"), ranges=ranges)
-    legacy = opt.DesignProblem(K_range=(1400, 1800), B_range=(0, 0.006))
-    for pb in (default, explicit, legacy):
+    integers = opt.DesignProblem(ranges={"K": (1400, 1800), "B": (0, 0.006)})
+    for pb in (default, explicit, integers):
         assert pb.variables == ("K", "B") and pb.ranges == ranges
-        assert pb.K_range == (1400.0, 1800.0) and pb.B_range == (0.0, 0.006)
         assert pb.units == ("N/m", "kg")
     # The same starts: the base design (K = 1500, B = 0) and Halton points in bases 2, 3.
-    old_call = inerjax.design.default_starts(default, 6, 1500.0, 0.0)
+    old_call = inerjax.design.default_starts(default, 6)
     halton = inerjax.design.halton(5, (2, 3))
     expected = np.concatenate([[[1500.0, 0.0]], [1400.0, 0.0] + halton * [400.0, 0.006]])
     np.testing.assert_array_equal(old_call, expected)
     for starts in (
         inerjax.design.default_starts(explicit, 6),
-        inerjax.design.default_starts(legacy, 6, start=None),
+        inerjax.design.default_starts(integers, 6, start=None),
         inerjax.design.default_starts(explicit, 6, start={"K": 1500.0, "B": 0.0}),
         inerjax.design.default_starts(explicit, 6, start=[1500.0, 0.0]),
     ):
@@ -189,9 +189,9 @@ def test_maps_are_over_two_variables_with_the_others_held():
             {"ranges": {"B": (-0.001, 0.0)}},
             "range of B must lie in the domain of B: B must be >= 0",
         ),
-        ({"K_range": (1800.0, 1400.0)}, "K_range must be finite with min <= max"),
+        ({"ranges": {"K": (1800.0, 1400.0)}}, "range of K must be finite with min <= max"),
         ({"variables": ("K", "B"), "ranges": {"KP1": (0.5, 2.0)}}, "range is given for KP1"),
-        ({"variables": ("KP1",), "B_range": (0.0, 0.001)}, "B_range is given but B is not"),
+        ({"variables": ("KP1",), "ranges": {"B": (0.0, 0.001)}}, "range is given for B"),
         ({"variables": ("K", "m2")}, "variable m2 has no default range"),
     ],
 )
@@ -210,7 +210,7 @@ def test_starts_outside_the_box_are_refused_naming_the_variable():
     with pytest.raises(ValueError, match="a start has 6 values"):
         inerjax.design.default_starts(problem, 4, start=[1500.0, 0.0])
     with pytest.raises(ValueError, match="the start: K = 1300 N/m is outside"):
-        inerjax.design.default_starts(problem, 4, 1300.0, 0.0)
+        inerjax.design.default_starts(problem, 4, start={"K": 1300.0, "B": 0.0})
     # The base design is the default start: outside a box that excludes it, refused.
     narrow = opt.DesignProblem(variables=("B",), ranges={"B": (0.001, 0.004)})
     with pytest.raises(ValueError, match=r"the start: B = 0 kg is outside its range \[0.001"):
@@ -313,7 +313,7 @@ def test_six_variable_gradients_match_central_differences_of_find_gait(small_res
     columns["B"][i : i + 2] = [steps["B"], 2 * steps["B"]]
     p = batch_params(Params(), **{n: np.array(v) for n, v in columns.items()})
     g = gait.find_gait(p, np.tile(np.asarray(row.z), (len(columns["K"]), 1)))
-    assert np.all(np.asarray(g.status) == gait.CONVERGED)
+    assert np.all(np.asarray(g.status) == Result.CONVERGED)
     speed = np.asarray(g.speed)
     for k, name in enumerate(NAMES):
         plus, minus, h = speed[2 * k], speed[2 * k + 1], steps[name]

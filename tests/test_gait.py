@@ -16,10 +16,10 @@ import pytest
 
 import inerjax.gait
 from conftest import run_batch
-from inerjax import robot as hybrid
 from inerjax.gait import _batches as batches
 from inerjax.gait import _engine as engine
 from inerjax.gait import _gait as gait
+from inerjax.results import Result
 from inerjax.robot._params import Params, batch_params
 
 # Designs on the paper's branch, B > 0 among them (B at gram scale, see issue 4).
@@ -54,7 +54,7 @@ def grads(gradients):
 
 
 def test_paper_gait_converges_and_is_stable(solved, batched_step):
-    assert np.all(np.asarray(solved.status) == gait.CONVERGED)
+    assert np.all(np.asarray(solved.status) == Result.CONVERGED)
     assert np.all(np.asarray(solved.residual) <= 1e-10)
     assert bool(solved.stable[0])
     assert float(solved.floquet_max[0]) < 1.0
@@ -78,7 +78,7 @@ def test_gradients_match_finite_differences(gradients):
     K = np.concatenate([DESIGNS_K + eps_k, DESIGNS_K - eps_k, DESIGNS_K, DESIGNS_K])
     B = np.concatenate([DESIGNS_B, DESIGNS_B, DESIGNS_B + eps_b, DESIGNS_B + 2 * eps_b])
     g = gait.find_gait(batch_params(K=K, B=B))
-    assert np.all(np.asarray(g.status) == gait.CONVERGED)
+    assert np.all(np.asarray(g.status) == Result.CONVERGED)
     base = gait.find_gait(batch_params(K=DESIGNS_K, B=DESIGNS_B))
     for out, rtol in (("speed", 1e-5), ("step_length", 1e-5), ("floquet_max", 1e-5)):
         s = np.asarray(getattr(g, out)).reshape(4, n)
@@ -141,7 +141,7 @@ def test_floquet_multipliers_match_finite_difference_jacobian(solved, batched_st
     eye = np.eye(6)
     states = np.concatenate([z + eps * eye, z - eps * eye])
     z_next, info = run_batch(batched_step, states, [p] * len(states))
-    assert np.all(np.asarray(info.status) == hybrid.OK)
+    assert np.all(np.asarray(info.status) == Result.OK)
     zn = np.asarray(z_next)
     jac_fd = ((zn[:6] - zn[6:]) / (2 * eps)).T
     fd = np.sort_complex(np.linalg.eigvals(jac_fd))
@@ -160,7 +160,7 @@ def test_design_without_gait_reports_status_without_spoiling_neighbours(solved, 
     assert np.isnan(float(g.speed[1]))
     assert not bool(g.stable[1])
     for i, j in ((0, 0), (2, 1)):
-        assert status[i] == gait.CONVERGED
+        assert status[i] == Result.CONVERGED
         np.testing.assert_allclose(float(g.speed[i]), float(solved.speed[j]), rtol=1e-12)
     # its gradient is "not available" (NaN), its neighbours' are finite and unchanged
     gk = np.asarray(gr["speed"]["K"])
@@ -177,11 +177,11 @@ def test_invalid_parameters_in_a_batch_have_their_own_status(solved):
     rows[2, 0] = -1.0  # m1
     sol = engine.solve_vectors(rows, floquet=False)
     status = np.asarray(sol.gait.status)
-    assert status[0] == gait.CONVERGED
+    assert status[0] == Result.CONVERGED
     assert float(sol.gait.speed[0]) == pytest.approx(float(solved.speed[0]), rel=1e-12)
-    assert list(status[1:]) == [inerjax.gait.INVALID, inerjax.gait.INVALID]
+    assert list(status[1:]) == [inerjax.Result.INVALID_PARAMETER, inerjax.Result.INVALID_PARAMETER]
     assert np.all(np.isnan(sol.gait.speed[1:])) and np.all(np.isnan(sol.dz[1:]))
-    assert inerjax.gait.status_name(inerjax.gait.INVALID) == "invalid parameter"
+    assert inerjax.gait.status_name(inerjax.Result.INVALID_PARAMETER) == "invalid parameter"
 
 
 def test_new_values_reuse_the_one_program(solved, grads):
@@ -192,7 +192,7 @@ def test_new_values_reuse_the_one_program(solved, grads):
     gait.find_gait(Params(K=1510.0))
     gait.find_gait(Params(K=1520.0, B=0.001))
     assert engine.builds() == before
-    assert int(g2.status) == gait.CONVERGED
+    assert int(g2.status) == Result.CONVERGED
     assert all(np.isfinite(float(v)) for per in gr2.values() for v in per.values())
     with pytest.raises(ValueError, match="unknown Params field"):
         gait.gait_gradients(Params(), names=("Q",))
@@ -236,7 +236,7 @@ def test_threads_change_no_result(solved, monkeypatch):
         monkeypatch.setattr(batches, "THREADS", threads)
         solutions.append(engine.solve(p, floquet=False))
     one, two = solutions
-    assert np.all(one.gait.status == gait.CONVERGED)
+    assert np.all(one.gait.status == Result.CONVERGED)
     for a, b in zip(one.gait, two.gait):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(one.dz, two.dz)

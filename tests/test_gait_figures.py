@@ -23,6 +23,7 @@ from inerjax import robot as hybrid
 from inerjax import runs as checkpoint
 from inerjax.cli import main
 from inerjax.design import _optimise as opt
+from inerjax.results import Result
 from inerjax.robot._params import PARAM_FIELDS, Params
 from inerjax.robot._simulate import step_trajectory
 from inerjax.runs import _budget as budget
@@ -32,15 +33,17 @@ GAIT_FILES = ["config.json", "trajectory.png", "animation.gif", "floquet.png"]
 # steps, no grid and no map: the optimiser's part of the run stays short.
 OPTIMISE_ARGS = [
     "optimise",
-    "--K-range",
+    "--range",
+    "K",
     "1500",
     "1550",
-    "--B-range",
+    "--range",
+    "B",
     "0.001",
     "0.004",
-    "--K0",
+    "--K",
     "1500",
-    "--B0",
+    "--B",
     "0.001",
     "--iterations",
     "6",
@@ -150,7 +153,7 @@ def test_the_drawn_step_closes_the_gait(paper_gait):
     # are the gait's step time and step length.
     p, g = Params(), paper_gait
     traj = step_trajectory(g.z, p)
-    assert int(traj.status) == hybrid.OK and bool(traj.stance[0]) and not bool(traj.stance[-1])
+    assert int(traj.status) == Result.OK and bool(traj.stance[0]) and not bool(traj.stance[-1])
     q, qd = traj.q[-1], traj.qdot[-1]
     qd_plus, _ = hybrid.impact_map(q, qd, p)
     end = jnp.concatenate([q[:3], qd_plus[:3]])

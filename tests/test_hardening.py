@@ -25,6 +25,7 @@ from inerjax import sweep as sweep_pkg
 from inerjax.cli import main
 from inerjax.design import _optimise as opt
 from inerjax.gait import _xla_cache as xla_cache
+from inerjax.results import Result
 from inerjax.runs import _budget as budget
 from inerjax.runs import _rundir as rundir
 from inerjax.sweep import _files as sweep_files
@@ -66,15 +67,15 @@ def _bowl_probe(theta, guess, fresh):
     z[:, 0], z[:, 1] = K / 1000, B * 100
     dz = np.zeros((n, 6, 2))
     dz[:, 0, 0], dz[:, 1, 1] = 1e-3, 100.0
-    status = np.full(n, gait_mod.CONVERGED)
+    status = np.full(n, Result.CONVERGED)
     return inerjax.design.Probe(
         status, [gait_mod.status_name(s) for s in status], values, jac, z, dz, {}
     )
 
 
 def test_one_start_is_the_given_start_and_optimises():
-    problem = opt.DesignProblem(K_range=(1400.0, 1800.0), B_range=(0.0, 0.006))
-    starts = inerjax.design.default_starts(problem, 1, 1500.0, 0.001)
+    problem = opt.DesignProblem(ranges={"K": (1400.0, 1800.0), "B": (0.0, 0.006)})
+    starts = inerjax.design.default_starts(problem, 1, start={"K": 1500.0, "B": 0.001})
     assert starts.shape == (1, 2) and tuple(starts[0]) == (1500.0, 0.001)
     result = opt.optimise(problem, starts, opt.OptimiserSettings(steps=60), probe=_bowl_probe)
     assert result.best.K == pytest.approx(1600.0, abs=0.5)
@@ -636,8 +637,8 @@ def test_negative_numbers_parse_as_values():
     assert args.K == -np.inf and args.B == -1e-3 and np.isnan(args.slope)
     args = parser.parse_args(["sweep", "--K", "1500", "-inf", "-1e3", "--B", "0"])
     assert args.K == ["1500", "-inf", "-1e3"]
-    args = parser.parse_args(["optimise", "--K-range", "-inf", "-.5e2"])
-    assert args.K_range == [-np.inf, -50.0]
+    args = parser.parse_args(["optimise", "--range", "K", "-inf", "-.5e2"])
+    assert args.range == [["K", "-inf", "-.5e2"]]
     with pytest.raises(SystemExit):  # an option is still an option
         parser.parse_args(["gait", "--K", "--B"])
 
@@ -648,7 +649,7 @@ def test_negative_numbers_parse_as_values():
         (["simulate", "--no-write", "--K", "-inf"], "K must be finite, got -inf"),
         (["simulate", "--no-write", "--B", "-1e-3"], "B must be >= 0, got -0.001"),
         (["sweep", "--no-write", "--K", "1500", "-inf", "--B", "0"], "K must be finite"),
-        (["optimise", "--no-write", "--K-range", "-inf", "1500"], "--K-range must be finite"),
+        (["optimise", "--no-write", "--range", "K", "-inf", "1500"], "--range K must be finite"),
     ],
 )
 def test_negative_infinity_is_refused_as_a_bad_value(argv, message, capsys):

@@ -16,6 +16,7 @@ import pytest
 
 from conftest import ROOT, TraceCounter, load_module, run_batch
 from conftest import STEP_BATCH as BATCH
+from inerjax.results import Result
 from inerjax.robot import _control as control
 from inerjax.robot import _hybrid as hybrid
 from inerjax.robot import _model as model
@@ -68,7 +69,7 @@ def burned_in(batched_step):
     z = hybrid.initial_state()
     for _ in range(BURN_IN_STEPS):
         (z_next, info) = run_batch(batched_step, [z], [DESIGN])
-        assert info.status[0] == hybrid.OK
+        assert info.status[0] == Result.OK
         z = z_next[0]
     return jnp.asarray(z)
 
@@ -100,7 +101,7 @@ def central_differences(batched_step, z, p):
     out = np.concatenate(
         [z_next, np.stack([info.stance_time, info.flight_time, info.step_length], 1)], 1
     )
-    assert np.all(info.status == hybrid.OK)
+    assert np.all(info.status == Result.OK)
     return (out[0::2] - out[1::2]) / (2.0 * np.asarray(steps)[:, None])
 
 
@@ -165,7 +166,7 @@ def test_vmap_over_designs_equals_single_designs(
     design_sweep, batched_step, step_jacobian, burned_in
 ):
     designs, z_next, info = design_sweep
-    assert np.all(info.status == hybrid.OK)
+    assert np.all(info.status == Result.OK)
     assert np.all(np.isfinite(z_next))
     # The designs differ: K and B change the step (the paper's Figs 7-15).
     assert np.ptp(info.stance_time) > 1e-3 and np.ptp(info.step_length) > 1e-3
@@ -226,7 +227,7 @@ def test_step_energy_balance_without_input(batched_step, burned_in):
         for s in (0.0, 0.008, 0.05)
     ]
     z_next, info = run_batch(batched_step, [burned_in] * len(designs), designs)
-    assert np.all(info.status == hybrid.OK)
+    assert np.all(info.status == Result.OK)
     for i, p in enumerate(designs):
         e0, e1 = float(_step_energy(burned_in, p)), float(_step_energy(z_next[i], p))
         descent = float((p.m1 + p.m2) * p.g * jnp.sin(p.slope)) * info.step_length[i]
@@ -252,7 +253,7 @@ def test_step_matches_independent_scipy_reference(batched_step, burned_in):
     designs = [Params(), DESIGN]
     cases = [(z, p) for z in starts for p in designs]
     z_next, info = run_batch(batched_step, [z for z, _ in cases], [p for _, p in cases])
-    assert np.all(info.status == hybrid.OK)
+    assert np.all(info.status == Result.OK)
     for i, (z, p) in enumerate(cases):
         zr, ir = ref.step_map(z, ref.params(K=float(p.K), B=float(p.B)), rtol=1e-12, atol=1e-14)
         assert ir["status"] == "ok"
@@ -417,11 +418,11 @@ STANDING = [0.0, 0.0, 0.8 - 5.0 * 9.8 / 1500.0, 0.0, 0.0, 0.0]
 
 #: (name, post-impact state, design changes, expected status)
 FAILURES = [
-    ("soft spring: the body sinks to the ground", None, {"K": 100.0}, hybrid.FALL),
-    ("short natural length: the leg is pulled shut", None, {"l0": 0.2}, hybrid.COLLAPSE),
-    ("soft spring: the foot drags below the ground", None, {"K": 400.0}, hybrid.SCUFF),
-    ("long natural length: launched for over 3 s", None, {"l0": 2.0}, hybrid.NO_TOUCHDOWN),
-    ("standing still at equilibrium", STANDING, {"slope": 0.0}, hybrid.NO_LIFTOFF),
+    ("soft spring: the body sinks to the ground", None, {"K": 100.0}, Result.FALL),
+    ("short natural length: the leg is pulled shut", None, {"l0": 0.2}, Result.COLLAPSE),
+    ("soft spring: the foot drags below the ground", None, {"K": 400.0}, Result.SCUFF),
+    ("long natural length: launched for over 3 s", None, {"l0": 2.0}, Result.NO_TOUCHDOWN),
+    ("standing still at equilibrium", STANDING, {"slope": 0.0}, Result.NO_LIFTOFF),
     # A leg touching down stretched (0.8 m, l0 = 0.5 m) 1.3 rad behind the hip. The
     # ground first has to pull (F_z < 0, the guard is not armed), then carries the
     # body over the foot; c of eq (20) is 1.02 m > 2 l0. A random search over 2048
@@ -430,7 +431,7 @@ FAILURES = [
         "stretched leg far behind: c > 2 l0",
         [-1.3, 0.0, 0.8, 4.0, 0.0, -4.0],
         {"l0": 0.5},
-        hybrid.ALPHA_DOMAIN,
+        Result.ALPHA_DOMAIN,
     ),
 ]
 
@@ -446,16 +447,16 @@ def failure_batch(batched_step, burned_in):
         expected.append(status)
         zs.append(np.asarray(burned_in))
         ps.append(good[i % len(good)])
-        expected.append(hybrid.OK)
+        expected.append(Result.OK)
     z_next, info = run_batch(batched_step, zs, ps)
     return zs, ps, np.asarray(expected), z_next, info
 
 
 def test_failure_statuses(failure_batch):
     _, _, expected, z_next, info = failure_batch
-    names = [hybrid.STATUS_NAMES[int(s)] for s in info.status]
+    names = [Result.message_of(s) for s in info.status]
     assert list(info.status) == list(expected), names
-    failed = expected != hybrid.OK
+    failed = expected != Result.OK
     # A failed step reports NaN, never a number that could be mistaken for a result.
     assert np.all(np.isnan(z_next[failed]))
     for field in ("stance_time", "flight_time", "step_time", "speed", "impact_loss"):
@@ -470,20 +471,20 @@ def test_failure_diagnostics_explain_the_status(failure_batch):
     settings = Settings()
     for i, status in enumerate(expected):
         p = ps[i]
-        if status == hybrid.SCUFF:  # the stance ended; the foot dipped too deep
+        if status == Result.SCUFF:  # the stance ended; the foot dipped too deep
             assert info.dip_depth[i] > settings.scuff_depth
-        if status == hybrid.ALPHA_DOMAIN:  # |c / 2L| > 1 in eq (21), re-derived
+        if status == Result.ALPHA_DOMAIN:  # |c / 2L| > 1 in eq (21), re-derived
             z = jnp.asarray(zs[i])
             t_lo = liftoff_by_bisection(z, p, 0.1, 0.2)  # F_z > 0 at 0.1 s, < 0 at 0.2 s
             y_lo = np.asarray(_stance_flow_jit(z, p, t_lo))
             c = zs[i][2] * np.sin(-zs[i][0]) + y_lo[2] * np.sin(y_lo[0])
             assert abs(c) > 2 * float(p.l0)
-        if status == hybrid.NO_TOUCHDOWN:  # a proper lift-off, then no landing
+        if status == Result.NO_TOUCHDOWN:  # a proper lift-off, then no landing
             assert np.isfinite(info.theta_lo[i]) and info.l_lo[i] > float(p.l0) - 0.01
-        if status == hybrid.NO_LIFTOFF:  # it carries its weight, F_z = (m1 + m2) g
+        if status == Result.NO_LIFTOFF:  # it carries its weight, F_z = (m1 + m2) g
             f_z = _liftoff_event(jnp.asarray(zs[i]), p)
             np.testing.assert_allclose(f_z, float((p.m1 + p.m2) * p.g), rtol=1e-12)
-        if status in (hybrid.FALL, hybrid.COLLAPSE, hybrid.NO_LIFTOFF):
+        if status in (Result.FALL, Result.COLLAPSE, Result.NO_LIFTOFF):
             assert np.isnan(info.theta_lo[i])  # the stance never ended
 
 

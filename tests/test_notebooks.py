@@ -152,7 +152,7 @@ def test_branch_surface_puts_the_boundary_halfway_without_a_slope():
 
 
 def test_step_events_name_the_bound_and_the_restoration():
-    problem = opt.DesignProblem(K_range=(1500.0, 1550.0), B_range=(0.001, 0.004))
+    problem = opt.DesignProblem(ranges={"K": (1500.0, 1550.0), "B": (0.001, 0.004)})
     row = lambda K, B, feasible: SimpleNamespace(K=K, B=B, feasible=feasible)
     path = [
         row(1510.0, 0.002, True),

@@ -26,8 +26,8 @@ from conftest import assert_figure
 from inerjax.cli import main
 from inerjax.design import _optimise as opt
 from inerjax.gait import _engine as engine
-from inerjax.gait import _gait as gait
 from inerjax.plots.run_figures import optimisation_figures
+from inerjax.results import Result
 from inerjax.runs import _checkpoint as checkpoint
 
 BATCH = 4  # the CLI's default --starts: one batch size, one compiled program
@@ -35,7 +35,7 @@ BATCH = 4  # the CLI's default --starts: one batch size, one compiled program
 # A box on the fast branch where the stability margin runs through it: speed rises
 # along the margin line with K, so the optimum is K at its upper bound and B on the
 # margin (B free).
-SMALL = dict(K_range=(1500.0, 1550.0), B_range=(0.001, 0.004))
+SMALL = dict(ranges={"K": (1500.0, 1550.0), "B": (0.001, 0.004)})
 SMALL_START = (1500.0, 0.001)
 
 
@@ -60,7 +60,7 @@ def _smooth_probe(theta, guess, fresh):
     dz[:, 0, 0], dz[:, 1, 1] = 1e-3, 100.0
     none = floquet >= 1.0
     values[none], jac[none], z[none] = np.nan, np.nan, np.nan
-    status = np.where(none, inerjax.gait.NO_GAIT, gait.CONVERGED)
+    status = np.where(none, inerjax.Result.NO_GAIT, Result.CONVERGED)
     return inerjax.design.Probe(
         status, [inerjax.gait.status_name(s) for s in status], values, jac, z, dz, {}
     )
@@ -76,8 +76,8 @@ def _smooth_optimum(K_max):
 
 @pytest.mark.parametrize("K_max", [1800.0, 1620.0], ids=["on-margin", "on-margin-and-bound"])
 def test_smooth_problem_reaches_the_known_optimum(K_max):
-    problem = opt.DesignProblem(K_range=(1400.0, K_max), B_range=(0.0, 0.006))
-    starts = inerjax.design.default_starts(problem, 4, 1500.0, 0.0)
+    problem = opt.DesignProblem(ranges={"K": (1400.0, K_max), "B": (0.0, 0.006)})
+    starts = inerjax.design.default_starts(problem, 4, start={"K": 1500.0, "B": 0.0})
     starts = np.concatenate([starts, [[1450.0, 0.006]]])  # no "gait" there
     result = opt.optimise(problem, starts, opt.OptimiserSettings(steps=80), probe=_smooth_probe)
     K, B, speed = _smooth_optimum(K_max)
@@ -106,7 +106,7 @@ def test_the_branch_map_does_not_depend_on_its_batch_size():
     # solves the same nodes from the same guesses, once each (no node queued again
     # while its own solve is in the batch), and gives the same map. The box has a
     # region without "gait" (floquet_max >= 1) for the queue to go around.
-    problem = opt.DesignProblem(K_range=(1550.0, 1650.0), B_range=(0.0, 0.006))
+    problem = opt.DesignProblem(ranges={"K": (1550.0, 1650.0), "B": (0.0, 0.006)})
     at = np.array([1600.0, 0.001])
     z = _smooth_probe(at[None], None, None).z[0]
     maps, solved = {}, {}
@@ -152,7 +152,7 @@ def test_reachable_trials_are_solved_fresh_and_keep_the_followed_gait():
     # peak; reachable ones are all solved fresh, those past 1620 are branch jumps (a
     # boundary the optimiser does not know: it halves its steps toward it and stalls),
     # and no accepted design is past it.
-    problem = opt.DesignProblem(K_range=(1400.0, 1800.0), B_range=(0.0, 0.006))
+    problem = opt.DesignProblem(ranges={"K": (1400.0, 1800.0), "B": (0.0, 0.006)})
     start = [[1600.0, 0.001]]
     runs = {}
     for reachable in (False, True):
@@ -163,10 +163,10 @@ def test_reachable_trials_are_solved_fresh_and_keep_the_followed_gait():
     speed = _smooth_optimum(1800.0)[2]
     assert runs[False].best.speed == pytest.approx(speed, abs=1e-6) and runs[False].best.K > 1620
     reach = runs[True]
-    jumps = [r for r in reach.history if r.reason.startswith(inerjax.design.BRANCH_JUMP)]
+    jumps = [r for r in reach.history if r.reason.startswith(Result.BRANCH_JUMP.message)]
     assert jumps and all(r.K > 1620.0 for r in jumps)
     assert all(r.K <= 1620.0 and r.z[2] == 0.0 for r in reach.history if r.accepted)
-    assert reach.best.K > 1619.9 and reach.per_start[0].status == "stalled"
+    assert reach.best.K > 1619.9 and reach.per_start[0].status == Result.STALLED
     assert reach.best.speed <= _smooth_optimum(1620.0)[2] + 1e-12 < runs[False].best.speed
 
 
@@ -176,7 +176,7 @@ def test_a_best_that_is_not_reached_is_not_the_headline(capsys):
     # iterate that is (K <= 1620); the faster one is reported on its own line.
     from inerjax.cli.optimise import _print_optimise
 
-    problem = opt.DesignProblem(K_range=(1400.0, 1800.0), B_range=(0.0, 0.006))
+    problem = opt.DesignProblem(ranges={"K": (1400.0, 1800.0), "B": (0.0, 0.006)})
     two_gaits = _two_gait_probe([])
     probe = lambda *args: _with_gait_extras(two_gaits(*args))
     settings = opt.OptimiserSettings(steps=80)
@@ -213,9 +213,12 @@ def _state_arrays(state):
 
 def test_stepping_by_hand_is_the_driver():
     # init/step are pure: the state in, a new state out; the driver only loops them.
-    problem = opt.DesignProblem(K_range=(1400.0, 1620.0), B_range=(0.0, 0.006))
+    problem = opt.DesignProblem(ranges={"K": (1400.0, 1620.0), "B": (0.0, 0.006)})
     starts = np.concatenate(
-        [inerjax.design.default_starts(problem, 4, 1500.0, 0.0), [[1450.0, 0.006]]]
+        [
+            inerjax.design.default_starts(problem, 4, start={"K": 1500.0, "B": 0.0}),
+            [[1450.0, 0.006]],
+        ]
     )
     settings = opt.OptimiserSettings(steps=80)
     called = []
@@ -228,7 +231,7 @@ def test_stepping_by_hand_is_the_driver():
     )
     state = inerjax.design.init(problem, starts, settings, _smooth_probe)
     assert state.iteration == 0 and state.history == () and state.best is None
-    assert list(state.status) == ["running"] * 5 and np.all(state.trials.fresh)
+    assert list(state.status) == [Result.RUNNING] * 5 and np.all(state.trials.fresh)
     stepped = []
     while not inerjax.design.finished(state):
         before = _state_arrays(state)
@@ -270,8 +273,10 @@ def _with_gait_extras(pr):
 
 
 def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
-    problem = opt.DesignProblem(K_range=(1400.0, 1620.0), B_range=(0.0, 0.006))
-    starts = inerjax.design.default_starts(problem, 3, 1600.0, 0.001)  # a "gait" at the first
+    problem = opt.DesignProblem(ranges={"K": (1400.0, 1620.0), "B": (0.0, 0.006)})
+    starts = inerjax.design.default_starts(
+        problem, 3, start={"K": 1600.0, "B": 0.001}
+    )  # a "gait" at the first
     settings = opt.OptimiserSettings(steps=40)
     probe = _smooth_probe_with_gaits
     seen = []
@@ -357,14 +362,14 @@ def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
 
 
 def test_problem_validation_and_starts():
-    with pytest.raises(ValueError, match="K_range"):
-        opt.DesignProblem(K_range=(1800.0, 1400.0))
+    with pytest.raises(ValueError, match="range of K"):
+        opt.DesignProblem(ranges={"K": (1800.0, 1400.0)})
     with pytest.raises(ValueError, match="margin"):
         opt.DesignProblem(margin=1.5)
     problem = opt.DesignProblem()
     with pytest.raises(ValueError, match="outside"):
-        inerjax.design.default_starts(problem, 4, 1300.0, 0.0)
-    starts = inerjax.design.default_starts(problem, 6, 1500.0, 0.0)
+        inerjax.design.default_starts(problem, 4, start={"K": 1300.0, "B": 0.0})
+    starts = inerjax.design.default_starts(problem, 6, start={"K": 1500.0, "B": 0.0})
     assert starts.shape == (6, 2) and np.all(problem.contains(starts))
     assert tuple(starts[0]) == (1500.0, 0.0) and len(np.unique(starts, axis=0)) == 6
 
@@ -384,7 +389,7 @@ def probe(small_problem):
 
 @pytest.fixture(scope="module")
 def small_result(small_problem, probe):
-    starts = inerjax.design.default_starts(small_problem, BATCH, *SMALL_START)
+    starts = inerjax.design.default_starts(small_problem, BATCH, start=SMALL_START)
     return opt.optimise(small_problem, starts, opt.OptimiserSettings(steps=30), probe=probe)
 
 
@@ -394,7 +399,7 @@ def _margin_root(problem, probe, K, B, z=None, iterations=8):
     fresh = np.array([z is None])
     for _ in range(iterations):
         pr = probe(np.array([[K, B]]), guess, fresh)
-        assert pr.status[0] == gait.CONVERGED
+        assert pr.status[0] == Result.CONVERGED
         step = (pr.values[0, 1] - problem.margin) / pr.jac[0, 1, 1]
         B, guess, fresh = B - step, pr.z + pr.dz[:, :, 1] * -step, np.array([False])
         if abs(step) < 1e-13:
@@ -406,8 +411,8 @@ def test_real_model_optimum_is_on_the_bound_and_the_margin(small_problem, probe,
     best, plan = small_result.best, small_result.best_plan
     assert best is not None and best.feasible
     # K on its upper bound, B where floquet_max = margin (an independent root-find).
-    assert best.K == small_problem.K_range[1]
-    B_star = _margin_root(small_problem, probe, best.K, 0.5 * sum(SMALL["B_range"]))
+    assert best.K == small_problem.ranges["K"][1]
+    B_star = _margin_root(small_problem, probe, best.K, 0.5 * sum(SMALL["ranges"]["B"]))
     assert best.B == pytest.approx(B_star, abs=1e-8)
     assert 0 <= small_problem.margin - best.floquet_max < 1e-4
     assert inerjax.design.active_constraints(small_problem, best, plan) == ["stability", "K max"]
@@ -417,7 +422,7 @@ def test_real_model_optimum_is_on_the_bound_and_the_margin(small_problem, probe,
     assert np.linalg.norm(plan.projected_gradient) < 1e-8
     lam = best.dspeed_dB / best.dfloquet_dB  # stationarity in B alone
     assert lam > 0 and best.dspeed_dK - lam * best.dfloquet_dK > 0  # K pushes on its bound
-    converged = [s for s in small_result.per_start if s.status == "converged"]
+    converged = [s for s in small_result.per_start if s.status == Result.CONVERGED]
     assert len(converged) >= 2
 
 
@@ -441,7 +446,7 @@ def test_real_model_optimum_beats_a_coarse_grid(small_problem, probe, small_resu
     # Each infeasible point is explained: no gait (its status says why), or a gait that
     # breaks the margin or the compression limit.
     for i, j in zip(*np.nonzero(~grid.feasible)):
-        if grid.status[i, j] == gait.CONVERGED:
+        if grid.status[i, j] == Result.CONVERGED:
             assert (
                 grid.floquet_max[i, j] > small_problem.margin
                 or grid.max_compression[i, j] > small_problem.max_compression
@@ -470,9 +475,9 @@ def test_history_follows_the_branch(small_result):
 
 CLI_ARGS = [
     "optimise",
-    "--K-range", "1500", "1550",
-    "--B-range", "0.001", "0.004",
-    "--K0", "1500", "--B0", "0.001",
+    "--range", "K", "1500", "1550",
+    "--range", "B", "0.001", "0.004",
+    "--K", "1500", "--B", "0.001",
     "--iterations", "6", "--grid", "2", "--map", "3",
 ]  # fmt: skip
 
@@ -584,7 +589,10 @@ def test_cli_writes_the_run_folder(cli_run):
         "z5",
     } <= set(rows[0])
     config = json.loads((cli_run / "config.json").read_text())
-    assert config["command"] == "optimise" and config["K_range"] == [1500.0, 1550.0]
+    assert config["command"] == "optimise" and config["range"] == [
+        ["K", "1500", "1550"],
+        ["B", "0.001", "0.004"],
+    ]
     # Every engine call was computed and kept in the folder (state/calls), none reused.
     assert summary["calls"]["from_run_folder"] == 0 and summary["calls"]["computed"] > 0
     kept = list((cli_run / checkpoint.CALLS_FOLDER).glob("solve-*.pkl"))
@@ -664,14 +672,13 @@ def test_cli_with_other_starts_reuses_the_one_program(small_result, capsys):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--K-range", "1600", "1500"], "--K-range must be finite with min <= max"),
+        (["--range", "K", "1600", "1500"], "--range K must be finite with min <= max"),
         (["--margin", "1.2"], "--margin must be in (0, 1]"),
-        (["--K0", "1300"], "the start (--K0 or --K): K = 1300 N/m is outside"),
+        (["--K", "1300"], "the start (--K): K = 1300 N/m is outside"),
         (["--vars", "K", "KP9"], "--vars: variable 'KP9' is not a float Params leaf"),
         (["--vars", "KP1", "--range", "KP1", "2", "1"], "--range KP1 must be finite"),
         (["--vars", "m2"], "give --range m2 LO HI"),
         (["--grid", "1"], "--grid"),
-        (["--K-range", "1500", "1550", "--range", "K", "1400", "1600"], "are both given"),
         (["--range", "B", "0", "0.001", "--range", "B", "0", "0.002"], "--range B is given twice"),
     ],
 )

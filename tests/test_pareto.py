@@ -28,6 +28,7 @@ from inerjax.design import _pareto as pareto
 from inerjax.design import _problem as design
 from inerjax.design._active_set import plan_step
 from inerjax.design._gradient_projection import final_result, finished, init, step
+from inerjax.results import Result
 
 RANGES = {"K": (1400.0, 1800.0), "B": (0.0, 0.006)}
 #: The stored co-design front (a seed front that varies the gains).
@@ -47,7 +48,7 @@ def interior(problem):
     """An interior design and its gait (fresh solve)."""
     theta = np.array([1600.0, 0.003])
     g = gait.find_gait(design.design_params(problem, theta))
-    assert int(g.status) == gait.CONVERGED
+    assert int(g.status) == Result.CONVERGED
     return theta, np.asarray(g.z, float)
 
 
@@ -338,7 +339,7 @@ def test_a_front_killed_two_thirds_through_resumes_to_the_same_file(front_run, t
         (["--vars", "K", "nope"], "--vars"),
         (["--step-down-max", "0"], "--step-down-max"),
         # the start outside its box is refused, as optimise refuses it (it was clipped)
-        (["--K", "1700", "--range", "K", "1400", "1600"], "the start (--K0 or --K): K = 1700"),
+        (["--K", "1700", "--range", "K", "1400", "1600"], "the start (--K): K = 1700"),
         (["--range", "K", "1400", "1600", "--range", "K", "1450", "1700"], "given twice"),
         (["--seed-front", "no/such.csv"], "--seed-front no/such.csv cannot be read"),
         (["--seed-front", str(COUPLED_FRONT)], "varies KP1, not a variable"),

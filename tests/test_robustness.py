@@ -28,6 +28,7 @@ from inerjax import gait
 from inerjax import robot as hybrid
 from inerjax.gait import _batches as batches
 from inerjax.gait import _robustness as robustness
+from inerjax.results import Result
 from inerjax.robot._params import Params, batch_params
 
 #: The paper's design and a stable one with an inerter (Floquet max 0.942 measured),
@@ -80,7 +81,7 @@ def gaits():
     K = [1500.0, GRAD_K, UNSTABLE_K, GRAD_K + EPS_K, GRAD_K - EPS_K, GRAD_K, GRAD_K]
     B = [0.0, GRAD_B, UNSTABLE_B, GRAD_B, GRAD_B, GRAD_B + EPS_B, GRAD_B - EPS_B]
     g = gait.find_gait(batch_params(K=np.array(K), B=np.array(B)))
-    assert np.all(np.asarray(g.status) == gait.CONVERGED)
+    assert np.all(np.asarray(g.status) == Result.CONVERGED)
     return [(Params(K=k, B=b), np.asarray(g.z[i]), g, i) for i, (k, b) in enumerate(zip(K, B))]
 
 
@@ -135,7 +136,7 @@ def test_dP_dw_matches_finite_differences(gaits, step_w, paper_sensitivity):
         e[j] = eps
         zp, ip = step_w(z, p, jnp.asarray(e))
         zm, im = step_w(z, p, jnp.asarray(-e))
-        assert int(ip.status) == int(im.status) == hybrid.OK
+        assert int(ip.status) == int(im.status) == Result.OK
         fd_p = (np.asarray(zp) - np.asarray(zm)) / (2 * eps)
         fd_y = np.array([ip.step_length - im.step_length, ip.step_time - im.step_time]) / (2 * eps)
         b, d = np.asarray(lin.b[:, j]), np.asarray(lin.D[:, j])
@@ -148,7 +149,7 @@ def test_dP_dw_matches_finite_differences(gaits, step_w, paper_sensitivity):
 
 def test_closed_form_matches_the_linear_response_summed(paper_sensitivity):
     s = paper_sensitivity
-    assert int(s.status) == robustness.OK
+    assert int(s.status) == Result.OK
     a, b, c, d = (np.asarray(x) for x in s.linearisation[2:])
     for j in range(2):
         x = b[:, j].copy()
@@ -192,7 +193,7 @@ def test_closed_form_matches_small_nonlinear_disturbances(gaits, paper_sensitivi
     ws = np.zeros((MEMBERS, 2))
     ws[1:5] = [[SMALL, 0.0], [-SMALL, 0.0], [0.0, SMALL], [0.0, -SMALL]]
     r = robustness.rollouts(p, z, ws, steps=ROLLOUT_STEPS)
-    assert np.all(np.asarray(r.outcome[1:5]) != robustness.STEP_FAILED)
+    assert np.all(np.asarray(r.outcome[1:5]) != Result.STEP_FAILURE)
     y = np.asarray(r.indicators)
     sums = np.sum((y[1:5] - y[0]) ** 2, axis=1) / SMALL**2  # (4, indicators)
     s = paper_sensitivity
@@ -206,11 +207,11 @@ def test_closed_form_matches_small_nonlinear_disturbances(gaits, paper_sensitivi
 def test_gradients_match_finite_differences(gaits):
     p, z, _, _ = gaits[1]
     sens, grads = robustness.sensitivity_gradients(p, z, ("K", "B"))
-    assert int(sens.status) == robustness.OK
+    assert int(sens.status) == Result.OK
     values = []
     for q, zq, _, _ in gaits[3:7]:
         s = robustness.gait_sensitivity(q, zq)
-        assert int(s.status) == robustness.OK
+        assert int(s.status) == Result.OK
         values.append(np.concatenate([np.asarray(s.gsn), np.asarray(s.parts).reshape(-1)]))
     values = np.array(values)
     fd = {"K": (values[0] - values[1]) / (2 * EPS_K), "B": (values[2] - values[3]) / (2 * EPS_B)}
@@ -230,7 +231,7 @@ def test_gradients_by_differences_are_the_exact_ones_to_their_bound(gaits):
     for p, z, _, _ in gaits[:2]:
         _, default = robustness.sensitivity_gradients(p, z, ("K", "B"))
         sens, exact = robustness.sensitivity_gradients(p, z, ("K", "B"), method="exact")
-        assert int(sens.status) == robustness.OK
+        assert int(sens.status) == Result.OK
         for out in robustness.SENSITIVITY_OUTPUTS:
             for name in ("K", "B"):
                 np.testing.assert_allclose(
@@ -249,7 +250,7 @@ def test_tolerance_agrees_with_independent_rollouts(gaits, step, step_w):
     # survived and 38 mm is not (not recovered); here the grid has MEMBERS - 1 sizes.
     p, z, _, _ = gaits[0]
     t = robustness.tolerance(p, z, "step_up", step=0.006, max_size=0.042, steps=ROLLOUT_STEPS)
-    assert t.status == robustness.OK
+    assert t.status == Result.OK
     assert len(t.sizes) == MEMBERS
     assert t.first_failure is not None and t.tolerance < t.first_failure
     assert t.tolerance > 0.0
@@ -257,12 +258,12 @@ def test_tolerance_agrees_with_independent_rollouts(gaits, step, step_w):
     def survives(size):
         # One rollout, step by step, the undisturbed steps through the w = None map.
         z1, info = step_w(jnp.asarray(z), p, jnp.asarray([-size, 0.0]))
-        if int(info.status) != hybrid.OK:
+        if int(info.status) != Result.OK:
             return False
         zk = z1
         for _ in range(ROLLOUT_STEPS):
             zk, info = step(zk, p)
-            if int(info.status) != hybrid.OK:
+            if int(info.status) != Result.OK:
                 return False
         return np.linalg.norm(np.asarray(zk) - z) < np.linalg.norm(np.asarray(z1) - z)
 
@@ -276,15 +277,15 @@ def test_statuses_instead_of_nan(gaits, paper_sensitivity):
     with TraceCounter() as traces:
         s = robustness.gait_sensitivity(p, z)  # the paper's program, new values
     assert traces.count("_sensitivity") == 0
-    assert int(s.status) == robustness.UNSTABLE
+    assert int(s.status) == Result.NORM_DIVERGES
     assert float(s.floquet_max) > 1.0 and np.all(np.isinf(np.asarray(s.gsn)))
     # Not a fixed point: the paper's z* for another design.
     s = robustness.gait_sensitivity(p, gaits[0][1])
-    assert int(s.status) == robustness.NO_GAIT and np.all(np.isnan(np.asarray(s.gsn)))
+    assert int(s.status) == Result.NOT_A_FIXED_POINT and np.all(np.isnan(np.asarray(s.gsn)))
     s = robustness.gait_sensitivity(p, np.full(6, np.nan))
-    assert int(s.status) == robustness.STEP_FAILURE
+    assert int(s.status) == Result.FAILS_AT_FIXED_POINT
     t = robustness.tolerance(p, np.full(6, np.nan), "push")
-    assert t.status == robustness.NO_GAIT and t.tolerance is None
+    assert t.status == Result.NOT_A_FIXED_POINT and t.tolerance is None
 
 
 @pytest.mark.slow

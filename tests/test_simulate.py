@@ -18,7 +18,6 @@ from PIL import Image
 
 from conftest import TraceCounter
 from inerjax import (
-    NOT_RUN,
     Params,
     batch_params,
     initial_state,
@@ -28,7 +27,7 @@ from inerjax import (
     step_trajectory,
 )
 from inerjax.cli import main
-from inerjax.robot._hybrid import OK, SCUFF, STATUS_NAMES
+from inerjax.results import Result
 from inerjax.robot._model import hip_position
 from inerjax.robot._params import Settings
 from inerjax.robot._simulate import SCAN_STEPS
@@ -109,8 +108,8 @@ def test_rollout_equals_step_map_iterated(rollout, params):
 def test_rollout_of_the_paper_design_runs(rollout):
     assert rollout.states.shape == (STEPS + 1, 6)
     assert rollout.info.speed.shape == (STEPS,)
-    assert int(rollout.completed) == STEPS and int(rollout.status) == OK
-    assert np.all(np.asarray(rollout.info.status) == OK)
+    assert int(rollout.completed) == STEPS and int(rollout.status) == Result.OK
+    assert np.all(np.asarray(rollout.info.status) == Result.OK)
     assert np.all(np.isfinite(rollout.states))
     i = rollout.info
     np.testing.assert_allclose(i.speed, i.step_length / i.step_time, rtol=1e-14)
@@ -125,9 +124,9 @@ def test_rollout_of_the_paper_design_runs(rollout):
 def test_a_failure_ends_the_rollout_and_keeps_the_steps_before(failed):
     k = FAILING_STEP - 1  # 0-based index of the failed step
     status = np.asarray(failed.info.status)
-    assert int(failed.status) == SCUFF and int(failed.completed) == k
-    assert np.all(status[:k] == OK) and status[k] == SCUFF
-    assert np.all(status[k + 1 :] == NOT_RUN)
+    assert int(failed.status) == Result.SCUFF and int(failed.completed) == k
+    assert np.all(status[:k] == Result.OK) and status[k] == Result.SCUFF
+    assert np.all(status[k + 1 :] == Result.NOT_RUN)
     assert np.all(np.isfinite(failed.states[: k + 1]))
     assert np.all(np.isnan(failed.states[k + 1 :]))
     assert np.all(np.isfinite(failed.info.speed[:k]))
@@ -145,7 +144,7 @@ def test_new_values_do_not_recompile(rollout, params):
     # small operations that join its chunks).
     with TraceCounter() as traces:
         longer = simulate(params, steps=2 * SCAN_STEPS + 3)
-    assert traces.count("_scan_steps") == 0 and traces.names
+    assert traces.count("scan_steps") == 0 and traces.names
     np.testing.assert_array_equal(longer.states[: STEPS + 1], rollout.states)
     assert float(r.info.speed[0]) != float(rollout.info.speed[0])
 
@@ -216,7 +215,7 @@ def test_step_trajectory_alone_runs_the_step_map(rollout, params, last_steps):
     z = rollout.states[STEPS - 1]
     x0, t0 = float(last_steps.q[-1, 0, 3]), float(last_steps.t[-1, 0])
     one = step_trajectory(z, params, samples=200, x0=x0, t0=t0)
-    assert int(one.status) == OK
+    assert int(one.status) == Result.OK
     for name in ("t", "q", "qdot", "F_z", "hip_height"):
         np.testing.assert_allclose(
             getattr(one, name), getattr(last_steps, name)[-1], atol=1e-9, err_msg=name
@@ -264,7 +263,7 @@ def test_a_failed_run_is_reported_with_the_steps_before(tmp_path, capsys):
     argv = ["simulate", "--steps", str(STEPS), "--K", str(FAILING_K), "--out", str(out)]
     assert main([*argv, "--json"]) == 0  # a failed gait is a result, not an error
     result = _one_json(capsys)
-    assert result["status"] == STATUS_NAMES[SCUFF]
+    assert result["status"] == Result.SCUFF.message
     assert result["failed_at_step"] == FAILING_STEP
     assert result["steps_completed"] == FAILING_STEP - 1
     assert result["last_step"] is not None

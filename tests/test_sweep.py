@@ -21,6 +21,7 @@ import pytest
 from conftest import MAIN_K, assert_figure, assert_notebook_is_fresh
 from inerjax import cli, gait, sweep
 from inerjax.cli import sweep as sweep_cli
+from inerjax.results import Result
 from inerjax.robot._params import Params
 from inerjax.sweep._spec import spec_from_record
 
@@ -92,7 +93,7 @@ def test_rows_equal_find_gait(main_run):
         # From a perturbed guess Newton returns to the same fixed point.
         guess = _z(row) + 1e-3 * rng.standard_normal(6)
         g = gait.find_gait(Params(K=K, B=B), guess)
-        assert int(g.status) == gait.CONVERGED
+        assert int(g.status) == Result.CONVERGED
         np.testing.assert_allclose(np.asarray(g.z), _z(row), rtol=0, atol=1e-9)
         for name in gait.GAIT_OUTPUTS + ("floquet_max",):
             np.testing.assert_allclose(float(getattr(g, name)), float(row[name]), rtol=1e-9)
@@ -141,7 +142,7 @@ def test_speed_rises_with_B_and_branch_fold_is_reported(main_result):
     assert np.all(np.isnan(r.values["speed"][0, 2:]))
     # The fold's last gait: stable, a multiplier near +1, the speed very sensitive to B.
     g = gait.find_gait(Params(K=1500.0, B=fold["branch_end_B"]), np.array(fold["z_at_boundary"]))
-    assert int(g.status) == gait.CONVERGED and bool(g.stable)
+    assert int(g.status) == Result.CONVERGED and bool(g.stable)
     assert np.min(np.abs(np.asarray(g.floquet) - 1.0)) < 0.02
     # K = 1550 stays stable over the grid.
     assert r.boundary[2]["boundary_kind"] == "none in the grid"
@@ -160,7 +161,7 @@ def test_boundary_matches_bisection_on_floquet_max(main_result):
 
     def f(B):
         g = gait.find_gait(Params(K=1525.0, B=B), z)
-        assert int(g.status) == gait.CONVERGED
+        assert int(g.status) == Result.CONVERGED
         return float(g.floquet_max) - 1.0
 
     lo, hi = b_star - 2e-5, b_star + 2e-5

@@ -8,6 +8,8 @@ subpackages hold the rest:
   stability, continuation, robustness);
 - :mod:`inerjax.sweep`: K x B sweeps and the stability boundary;
 - :mod:`inerjax.design`: the design problem, the optimiser, maps and the Pareto front;
+- :mod:`inerjax.results`: the one vocabulary of outcomes (:class:`Result`: a code and a
+  message each), from a step's status to an optimiser start's;
 - :mod:`inerjax.runs`: run folders, kept calls and job estimates;
 - :mod:`inerjax.cli` and :mod:`inerjax.plots`: the command line and the figures.
 
@@ -17,11 +19,10 @@ inerjax does not switch JAX to float64 on import; call
 
 from inerjax.design import DesignProblem
 from inerjax.gait import Gait, find_gait, gait_gradients, solve_gait, status_name
+from inerjax.results import Result
 from inerjax.robot import (
-    NOT_RUN,
     PAPER_B1_SWEEP,
     PAPER_CONDITIONS,
-    STATUS_NAMES,
     ConditionResult,
     Params,
     Rollout,
@@ -50,6 +51,7 @@ from inerjax.sweep import SweepSpec, load_sweep, run_sweep
 __all__ = [
     "DesignProblem",
     "Gait",
+    "Result",
     "SweepSpec",
     "find_gait",
     "gait_gradients",
@@ -57,10 +59,8 @@ __all__ = [
     "run_sweep",
     "solve_gait",
     "status_name",
-    "NOT_RUN",
     "PAPER_B1_SWEEP",
     "PAPER_CONDITIONS",
-    "STATUS_NAMES",
     "ConditionResult",
     "Params",
     "Rollout",

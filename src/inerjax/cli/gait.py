@@ -12,6 +12,7 @@ import numpy as np
 
 from inerjax import gait, robot, runs
 from inerjax.cli import common
+from inerjax.results import Result
 from inerjax.robot import PARAM_FIELDS, UNITS, Settings
 
 #: What ``--out DIR`` writes: config.json and, where the gait exists, the figures.
@@ -87,7 +88,7 @@ def add_parser(subparsers) -> None:
 
 
 def gait_record(g, grads) -> dict[str, Any]:
-    ok = int(g.status) == gait.CONVERGED
+    ok = int(g.status) == Result.CONVERGED
     value = lambda x: float(x) if ok else None
     floquet = np.asarray(g.floquet)
     return {

@@ -11,6 +11,7 @@ from typing import Any
 from inerjax import design, runs
 from inerjax.cli import common
 from inerjax.cli import problem as problem_options
+from inerjax.results import Result
 from inerjax.robot import UNITS
 
 
@@ -25,9 +26,10 @@ def add_parser(subparsers) -> None:
         help="maximise the periodic gait's speed over K, B (or any Params leaves) under the robot's limits",
         description=(
             "Maximise the speed of the periodic gait over the spring constant K and the "
-            "inertance B, within --K-range x --B-range, subject to a stable gait with margin "
+            "inertance B (or any Params leaves, --vars), each within its box (--range NAME LO "
+            "HI; default K 1400-1800 N/m, B 0-0.006 kg), subject to a stable gait with margin "
             "(floquet_max <= --margin) and the leg's maximum compression <= "
-            "--max-compression. --starts designs (the start --K0/--B0 and a Halton set in "
+            "--max-compression. --starts designs (the start, --K and --B, and a Halton set in "
             "the box) are optimised at once with vmap: bounds by projection, the stability "
             "and compression constraints by gradient projection with Gauss-Newton "
             "restoration, steps by optax (Rprop) on the projected gradient of the implicit "
@@ -59,36 +61,6 @@ def add_parser(subparsers) -> None:
     common.add_output_options(parser, "runs/optimise")
     common.add_force_option(parser)
     problem_options.add_design_options(parser)
-    parser.add_argument(
-        "--K0",
-        type=float,
-        default=None,
-        metavar="K",
-        help="start: spring constant [N/m] (default: --K, 1500)",
-    )
-    parser.add_argument(
-        "--B0",
-        type=float,
-        default=None,
-        metavar="B",
-        help="start: inertance [kg] (default: --B, 0)",
-    )
-    parser.add_argument(
-        "--K-range",
-        type=float,
-        nargs=2,
-        default=None,
-        metavar=("MIN", "MAX"),
-        help="K bounds [N/m], the same as --range K MIN MAX (default: 1400 1800)",
-    )
-    parser.add_argument(
-        "--B-range",
-        type=float,
-        nargs=2,
-        default=None,
-        metavar=("MIN", "MAX"),
-        help="B bounds [kg], the same as --range B MIN MAX (default: 0 0.006)",
-    )
     parser.add_argument(
         "--max-gsn",
         type=float,
@@ -234,7 +206,7 @@ def _print_optimise(summary: dict[str, Any], written: list[str], out: Path) -> N
         kkt = summary["kkt"]
         print(f"  relative projected gradient {kkt['relative_projected_gradient']:.1e}")
         stopped = summary["iterations"]["per_start"][b["start"]]["status"]
-        if stopped != "converged":
+        if stopped != Result.CONVERGED.message:
             print(f"  its start {b['start']}: {stopped}, so not a converged optimum")
         re = summary.get("reevaluation")
         if re is not None:
@@ -275,8 +247,6 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--grid and --map need at least 2 points per axis (or 0 for none)")
     problem = problem_options.design_problem(
         args,
-        K_range=None if args.K_range is None else tuple(args.K_range),
-        B_range=None if args.B_range is None else tuple(args.B_range),
         max_gsn=args.max_gsn,
         min_step_down=args.min_step_down,
     )
@@ -286,7 +256,7 @@ def run(args: argparse.Namespace) -> int:
     )
     runs.check("optimise", estimate, args.force, quiet=True)
     with problem_options.named_options():
-        starts = design.default_starts(problem, args.starts, args.K0, args.B0)
+        starts = design.default_starts(problem, args.starts)
     runs.check("optimise", estimate, args.force)
     # checked before computing
     folder = common.run_folder(args, (*design.RUN_FILES, *design.GAIT_FIGURES))

@@ -65,19 +65,17 @@ def option_text(field: str) -> tuple[str, str]:
     """The one table of the design problem's fields (``FieldError.fields``) and the
     options that set them: (what the library's message says, what the command line
     says)."""
-    found = re.fullmatch(r"start:(\w+)|range of (\w+)|ranges\['(\w+)'\]|(\w+)_range", field)
+    found = re.fullmatch(r"start:(\w+)|range of (\w+)|ranges\['(\w+)'\]", field)
     name = next((g for g in found.groups() if g), "") if found else ""
-    start = f"--{name}0 or --{name}" if name in ("K", "B") else f"--{name}"
     table = {
         "variables": ("", "--vars: "),
         "margin": ("margin", "--margin"),
         "max_compression": ("max_compression", "--max-compression"),
         "max_gsn": ("max_gsn", "--max-gsn"),
         "min_step_down": ("min_step_down", "--min-step-down"),
-        f"{name}_range": (f"{name}_range", f"--{name}-range"),
         f"range of {name}": (f"range of {name}", f"--range {name}"),
         f"ranges[{name!r}]": (f"ranges[{name!r}]", f"--range {name} LO HI"),
-        f"start:{name}": (f"the start: {name} =", f"the start ({start}): {name} ="),
+        f"start:{name}": (f"the start: {name} =", f"the start (--{name}): {name} ="),
     }
     return table[field]
 

@@ -11,7 +11,8 @@ from typing import Any
 
 from inerjax import robot, runs
 from inerjax.cli import common
-from inerjax.robot import OK, PARAM_FIELDS, UNITS, Params, Settings
+from inerjax.results import Result
+from inerjax.robot import PARAM_FIELDS, UNITS, Params, Settings
 
 _LAST_STEP_FIELDS = ("speed", "step_length", "step_time", "stance_time", "flight_time")
 
@@ -150,10 +151,10 @@ def run(args: argparse.Namespace) -> int:
     rollout = robot.simulate(params, steps=n, settings=settings, progress=progress)
     completed = int(rollout.completed)
     status = int(rollout.status)
-    failed = status != OK
+    failed = status != Result.OK
     rows = robot.step_rows(rollout.info, completed + 1 if failed else completed)
     summary = {
-        "status": robot.STEP_STATUS_NAMES[status],
+        "status": Result.message_of(status),
         "steps_completed": completed,
         "steps_requested": n,
         "failed_at_step": completed + 1 if failed else None,

@@ -47,10 +47,7 @@ from inerjax.design._pareto import (
     summary,
 )
 from inerjax.design._problem import (
-    ACCEPTED,
-    BRANCH_JUMP,
     CONSTRAINTS,
-    UNSTABLE,
     VARIABLES,
     DesignProblem,
     OptimiserSettings,
@@ -71,9 +68,7 @@ from inerjax.design._result import (
 )
 
 __all__ = [
-    "ACCEPTED",
     "ANIMATION_STEPS",
-    "BRANCH_JUMP",
     "CONSTRAINTS",
     "DEFAULT_RANGES",
     "DesignProblem",
@@ -93,7 +88,6 @@ __all__ = [
     "ROBUSTNESS_MEASURES",
     "RUN_FILES",
     "StartResult",
-    "UNSTABLE",
     "VARIABLES",
     "active_constraints",
     "branch_map",

@@ -1,5 +1,5 @@
 """The design problem's fields checked: its variables, their ranges (the default boxes,
-``ranges``, the legacy ``K_range`` / ``B_range``) and the GSN limit, each error a
+``ranges``) and the GSN limit, each error a
 :class:`FieldError` that names the field at fault."""
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ DEFAULT_RANGES: dict[str, tuple[float, float]] = {
 
 class FieldError(ValueError):
     """A ``ValueError`` about fields of the design problem, named in ``fields`` as the
-    message names them (``margin``, ``max_gsn``, ``K_range``, ``range of KP1``,
+    message names them (``margin``, ``max_gsn``, ``range of KP1``,
     ``ranges['KP1']``, ``variables``, ``start:K``), so that a caller can say the same in
     its own names (the command line's options: ``inerjax.cli.problem``)."""
 
@@ -76,7 +76,7 @@ def check_variables(variables: Sequence[str]) -> tuple[str, ...]:
 def check_range(problem_base: Params, name: str, box, label: str) -> tuple[float, float]:
     """The range ``box`` of variable ``name`` as floats: finite, ``min <= max`` and both
     ends valid values of the Params leaf (e.g. K > 0, B >= 0), else a ``ValueError``
-    that starts with ``label`` (``"range of KP1"`` or, given as a keyword, ``"K_range"``)."""
+    that starts with ``label`` (``"range of KP1"``)."""
     try:
         lo, hi = (float(v) for v in box)
     except (TypeError, ValueError):
@@ -91,8 +91,8 @@ def check_range(problem_base: Params, name: str, box, label: str) -> tuple[float
     return lo, hi
 
 
-def merged_ranges(variables, ranges, legacy) -> dict[str, tuple[Any, str]]:
-    # name -> (box, label in messages): the defaults, then ``ranges``, then K_range= ...
+def merged_ranges(variables, ranges) -> dict[str, tuple[Any, str]]:
+    # name -> (box, label in messages): the defaults, then ``ranges``.
     given = dict(ranges or {})
     for name in given:
         if name not in variables:
@@ -109,20 +109,6 @@ def merged_ranges(variables, ranges, legacy) -> dict[str, tuple[Any, str]]:
                 "variables",
                 f"ranges[{name!r}]",
             )
-    for name, box in legacy.items():
-        if box is None:
-            continue
-        if name not in variables:
-            raise FieldError(
-                f"{name}_range is given but {name} is not a variable {variables}", f"{name}_range"
-            )
-        if name in given and tuple(map(float, given[name])) != tuple(map(float, box)):
-            raise FieldError(
-                f"{name}_range and a range of {name} are both given, and differ",
-                f"{name}_range",
-                f"range of {name}",
-            )
-        boxes[name] = (box, f"{name}_range")
     return boxes
 
 

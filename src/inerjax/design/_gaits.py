@@ -10,6 +10,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from inerjax import gait
+from inerjax.results import Result
 from inerjax.robot import PAPER_VALUES, PARAM_FIELDS, Params, batch_params, step_trajectory
 
 from ._problem import VARIABLES, DesignProblem
@@ -43,7 +44,7 @@ class DesignGait(NamedTuple):
 
 def gait_record(g: gait.Gait) -> dict[str, Any]:
     """A gait of one design as result.json records it (None where there is none)."""
-    ok = int(g.status) == gait.CONVERGED
+    ok = int(g.status) == Result.CONVERGED
     num = lambda a: float(a) if ok else None
     return {
         "status": gait.status_name(g.status, g.step_status),
@@ -100,7 +101,7 @@ def design_gaits(
         design = {k: float(v) for k, v in designs[name][0].items()}
         record = {"K": float(theta[i, 0]), "B": float(theta[i, 1]), **design, **gait_record(g)}
         traj = None
-        if trajectories and int(g.status) == gait.CONVERGED:
+        if trajectories and int(g.status) == Result.CONVERGED:
             traj = step_trajectory(g.z, params, problem.settings)
         out[name] = DesignGait(params, g, record, traj)
     return out

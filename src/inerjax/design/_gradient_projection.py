@@ -57,7 +57,7 @@ Each start's first evaluation is ``find_gait``'s own: a rollout, then Newton.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -65,10 +65,10 @@ import numpy as np
 import optax
 
 from inerjax import gait
+from inerjax.results import Result
 
 from ._active_set import StepPlan, plan_step
 from ._problem import (
-    ACCEPTED,
     DEFAULT_SETTINGS,
     DesignProblem,
     OptimiserSettings,
@@ -79,6 +79,7 @@ from ._problem import (
     trial_verdict,
 )
 from ._result import Iterate, OptimisationResult, StartResult, iterate_row, verify_step_down
+from ._state import Donors, Iterates, OptimiserState, Setup, Trials
 
 
 def default_optimizer(settings: OptimiserSettings) -> optax.GradientTransformation:
@@ -92,84 +93,6 @@ def default_optimizer(settings: OptimiserSettings) -> optax.GradientTransformati
         min_step_size=1e-12,
         max_step_size=settings.max_step,
     )
-
-
-# -- the state --------------------------------------------------------------------------
-
-
-class Setup(NamedTuple):
-    """What a run of the optimiser does not change."""
-
-    problem: DesignProblem
-    settings: OptimiserSettings
-    starts: np.ndarray  # (n, d) [SI]
-    probe: ProbeFn
-    update: Callable  # the optax update of all starts (see _optimizer_update)
-
-
-class Iterates(NamedTuple):
-    """Per start: the accepted iterate (box units), its gait, the step proposed there
-    and the optax state (arrays (n, ...); NaN until a start has an accepted iterate)."""
-
-    x: np.ndarray  # (n, d)
-    has: np.ndarray  # (n,) bool: the start has an accepted iterate
-    z: np.ndarray  # (n, 6) its fixed point
-    dz_dx: np.ndarray  # (n, 6, d) and its tangent in box units
-    floquet: np.ndarray  # (n,) its floquet_max
-    dfloquet_dx: np.ndarray  # (n, d) and d floquet_max / dx
-    fold: np.ndarray  # (n,) its fold indicator det(I - P_z)
-    step: np.ndarray  # (n, d) the step proposed there (box units)
-    optax: Any  # the optax state, batched over the starts
-
-
-class Trials(NamedTuple):
-    """Per start: the design evaluated next, its warm start and its step halvings."""
-
-    x: np.ndarray  # (n, d) box units
-    guess: np.ndarray  # (n, 6) fixed point predicted there
-    fresh: np.ndarray  # (n,) bool: solved as find_gait does (the starts themselves)
-    fraction: np.ndarray  # (n,) fraction of the proposed step (halved on rejection)
-    halvings: np.ndarray  # (n,) consecutive rejections
-    small: np.ndarray  # (n,) consecutive accepted steps below xtol
-
-
-class Donors(NamedTuple):
-    """Per start without a gait: the start it continues from (-1: none yet) and that
-    start's accepted iterate at the time."""
-
-    index: np.ndarray  # (n,)
-    x: np.ndarray  # (n, d)
-    z: np.ndarray  # (n, 6)
-    dz_dx: np.ndarray  # (n, 6, d)
-    fold: np.ndarray  # (n,)
-
-
-class OptimiserState(NamedTuple):
-    """The whole state of a run: ``step`` takes it to the next iteration."""
-
-    setup: Setup
-    iteration: int  # the iteration the next step evaluates (0: the starts)
-    status: np.ndarray  # (n,) "running", "converged", "stalled", "no gait"
-    iterates: Iterates
-    trials: Trials
-    donors: Donors
-    counts: np.ndarray  # (n, 3) evaluations, accepted, rejected
-    log: tuple  # (rows, the log before them), () at the start: appended without a copy
-    rows: tuple[Iterate, ...]  # those of the last iteration
-    best_rows: tuple[Iterate | None, ...]  # best feasible accepted iterate of each start
-    last_rows: tuple[Iterate | None, ...]  # last accepted iterate of each start
-    best: Iterate | None  # best feasible accepted iterate over all starts
-    best_start: int | None
-    best_plan: StepPlan | None
-
-    @property
-    def history(self) -> tuple[Iterate, ...]:
-        """Every evaluated design so far, in order (the log flattened)."""
-        chunks, log = [], self.log
-        while log:
-            chunks.append(log[0])
-            log = log[1]
-        return tuple(row for chunk in reversed(chunks) for row in chunk)
 
 
 def _optimizer_update(optimizer: optax.GradientTransformation) -> Callable:
@@ -223,7 +146,7 @@ def init(
     return OptimiserState(
         setup=Setup(problem, settings, starts, probe, _optimizer_update(optimizer)),
         iteration=0,
-        status=np.array(["running"] * n, dtype=object),
+        status=np.full(n, Result.RUNNING),
         iterates=iterates,
         trials=trials,
         donors=Donors(np.full(n, -1), nan(d), nan(6), nan(6, d), nan()),
@@ -246,7 +169,7 @@ class Evaluation(NamedTuple):
 
     theta: np.ndarray  # (n, d) [SI]
     probe: Probe
-    reasons: list[str]  # ACCEPTED or why not
+    reasons: list[str]  # history.csv's reason: Result.ACCEPTED's message or why not
     accepted: np.ndarray  # (n,) bool (running starts only)
     g: np.ndarray  # (n, m) normalised constraints (problem.constraint_names)
     branch_error: np.ndarray  # (n,) max |z* - predicted z*|
@@ -255,7 +178,7 @@ class Evaluation(NamedTuple):
 
 
 def judge_trials(state: OptimiserState, pr: Probe):
-    """The rejection test of every trial: its verdict (``ACCEPTED`` or why not), the
+    """The rejection test of every trial: its verdict (``Result.ACCEPTED`` or why not), the
     branch error and the floquet error. A warm-started trial is a jump to another
     branch if its fixed point, or its floquet_max, is far from the linear prediction from
     the accepted iterate (or from the donor start), or a fold lies between them."""
@@ -283,8 +206,8 @@ def judge_trials(state: OptimiserState, pr: Probe):
         np.where(fresh | ~it.has, np.nan, f_pred),
     )
     jump = ~same
-    reasons = [trial_verdict(pr, i, stable[i], finite[i], jump[i], why[i]) for i in range(n)]
-    return reasons, err, ferr, det
+    verdicts = [trial_verdict(pr, i, stable[i], finite[i], jump[i], why[i]) for i in range(n)]
+    return verdicts, err, ferr, det
 
 
 def evaluate_trials(state: OptimiserState) -> Evaluation:
@@ -293,8 +216,10 @@ def evaluate_trials(state: OptimiserState) -> Evaluation:
     tr = state.trials
     theta = problem.from_box(tr.x)
     pr = state.setup.probe(theta, tr.guess, tr.fresh | state.setup.settings.reachable)
-    reasons, err, ferr, det = judge_trials(state, pr)
-    ok = np.array([r == ACCEPTED for r in reasons]) & (state.status == "running")
+    verdicts, err, ferr, det = judge_trials(state, pr)
+    accepted = np.array([v.result == Result.ACCEPTED for v in verdicts])
+    ok = accepted & (state.status == Result.RUNNING)
+    reasons = [v.reason for v in verdicts]
     return Evaluation(theta, pr, reasons, ok, problem.constraints(pr.values), err, ferr, det)
 
 
@@ -353,7 +278,7 @@ def record(state: OptimiserState, ev: Evaluation, plans) -> OptimiserState:
     best_rows, last_rows = list(state.best_rows), list(state.last_rows)
     best, best_start, best_plan = state.best, state.best_start, state.best_plan
     rows = []
-    for i in np.flatnonzero(state.status == "running"):
+    for i in np.flatnonzero(state.status == Result.RUNNING):
         ok = ev.accepted[i]
         errors = (state.trials.fraction[i], ev.branch_error[i], ev.floquet_error[i])
         args = (ev.reasons[i], ev.theta[i], ev.probe, i, ev.g[i], plans[i], *errors)
@@ -418,11 +343,11 @@ def next_trials(state: OptimiserState, iterates: Iterates, accepted: np.ndarray)
     x, guess, fraction = tr.x.copy(), tr.guess.copy(), tr.fraction.copy()
     halvings, small, status = tr.halvings.copy(), tr.small.copy(), state.status.copy()
     donors = Donors(*(a.copy() for a in state.donors))
-    for i in np.flatnonzero(state.status == "running"):
+    for i in np.flatnonzero(state.status == Result.RUNNING):
         if not iterates.has[i]:
             nxt = continue_from_donor(state, iterates, i, donors, halvings)
             if nxt is None:
-                status[i] = "no gait"
+                status[i] = Result.NO_GAIT
             else:
                 x[i], guess[i] = nxt
             continue
@@ -431,9 +356,9 @@ def next_trials(state: OptimiserState, iterates: Iterates, accepted: np.ndarray)
         moved = float(np.max(np.abs(target - iterates.x[i])))
         small[i] = small[i] + 1 if (accepted[i] and moved < settings.xtol) else 0
         if small[i] >= settings.patience:
-            status[i] = "converged"
+            status[i] = Result.CONVERGED
         elif halvings[i] > settings.max_halvings:
-            status[i] = "stalled"
+            status[i] = Result.STALLED
         x[i] = target
         guess[i] = iterates.z[i] + iterates.dz_dx[i] @ (target - iterates.x[i])
     trials = Trials(x, guess, np.zeros(len(x), bool), fraction, halvings, small)
@@ -461,19 +386,21 @@ def step(state: OptimiserState) -> OptimiserState:
 
 def finished(state: OptimiserState) -> bool:
     """Every start has stopped, or ``settings.steps`` iterations after the starts'."""
-    return state.iteration > state.setup.settings.steps or not np.any(state.status == "running")
+    return state.iteration > state.setup.settings.steps or not np.any(
+        state.status == Result.RUNNING
+    )
 
 
 def final_result(state: OptimiserState) -> OptimisationResult:
     """The result of a run stopped at ``state`` (starts still running: steps exhausted)."""
     setup = state.setup
-    status = np.where(state.status == "running", "steps exhausted", state.status)
+    status = np.where(state.status == Result.RUNNING, Result.STEPS_EXHAUSTED, state.status)
     per_start = [
         StartResult(
             start=i,
             variables=setup.problem.variables,
             theta0=tuple(float(v) for v in setup.starts[i]),
-            status=str(status[i]),
+            status=Result(int(status[i])),
             evaluations=int(state.counts[i, 0]),
             accepted=int(state.counts[i, 1]),
             rejected=int(state.counts[i, 2]),

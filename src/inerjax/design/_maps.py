@@ -19,11 +19,10 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from inerjax import gait
+from inerjax.results import Result
 
 from ._problem import (
-    ACCEPTED,
     DEFAULT_SETTINGS,
-    UNSTABLE,
     DesignProblem,
     OptimiserSettings,
     Probe,
@@ -163,7 +162,8 @@ class _Nodes(NamedTuple):
     """The grid's nodes as the continuation reaches them (filled in place)."""
 
     status: np.ndarray  # (n0, n1), -1 where not solved
-    reason: np.ndarray  # (n0, n1) object
+    verdict: np.ndarray  # (n0, n1) Result of the optimiser's verdict, NOT_REACHED
+    reason: np.ndarray  # (n0, n1) object: its reason (history.csv's)
     values: np.ndarray  # (n0, n1, 3)
     z: np.ndarray  # (n0, n1, 6)
     on_branch: np.ndarray  # (n0, n1) bool
@@ -172,7 +172,8 @@ class _Nodes(NamedTuple):
 def _empty_nodes(shape: tuple[int, int]) -> _Nodes:
     return _Nodes(
         status=np.full(shape, -1),
-        reason=np.full(shape, "not reached", dtype=object),
+        verdict=np.full(shape, Result.NOT_REACHED),
+        reason=np.full(shape, Result.NOT_REACHED.message, dtype=object),
         values=np.full(shape + (3,), np.nan),
         z=np.full(shape + (6,), np.nan),
         on_branch=np.zeros(shape, bool),
@@ -234,10 +235,11 @@ def _record_node(nodes: _Nodes, node, pr: Probe, m: int, jump: bool, why: str) -
     nodes.z[node] = pr.z[m]
     stable = bool(pr.values[m, 1] < 1.0)
     verdict = trial_verdict(pr, m, stable, bool(np.all(np.isfinite(pr.jac[m]))), jump, why)
-    if verdict != ACCEPTED:
-        nodes.reason[node] = verdict
+    nodes.verdict[node] = verdict.result
+    if verdict.result != Result.ACCEPTED:
+        nodes.reason[node] = verdict.reason
         return False
-    nodes.reason[node] = "converged"
+    nodes.reason[node] = Result.CONVERGED.message
     nodes.on_branch[node] = True
     return True
 
@@ -255,7 +257,7 @@ def _continuations(problem, plane, nodes: _Nodes, node, pr: Probe, m: int, det, 
         inside = 0 <= a < shape[0] and 0 <= b < shape[1]
         if not inside or nodes.on_branch[a, b] or (a, b) in pending:
             continue
-        if nodes.reason[a, b] == UNSTABLE or ((a, b), (i, j)) in tried:
+        if nodes.verdict[a, b] == Result.UNSTABLE or ((a, b), (i, j)) in tried:
             continue
         tried.add(((a, b), (i, j)))
         pending.add((a, b))

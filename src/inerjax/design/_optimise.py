@@ -32,6 +32,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from inerjax import gait, runs
+from inerjax.results import Result
 from inerjax.robot import PARAM_FIELDS, UNITS
 
 from ._gaits import (
@@ -83,7 +84,7 @@ def reevaluate(problem: DesignProblem, probe: ProbeFn, theta, z) -> dict[str, An
     out = {}
     for m, name in enumerate(("fresh", "warm")):
         v = pr.values[m]
-        ok = pr.status[m] == gait.CONVERGED
+        ok = pr.status[m] == Result.CONVERGED
         out[name] = {
             "status": pr.reason[m],
             "speed": float(v[0]) if ok else None,
@@ -142,7 +143,9 @@ def verified_best(
         checked += n
         ok = feasible(problem, pr.status, pr.values)
         for m, r in enumerate(chunk):
-            same = pr.status[m] == gait.CONVERGED and np.max(np.abs(pr.z[m] - r.z)) < SAME_GAIT_TOL
+            same = (
+                pr.status[m] == Result.CONVERGED and np.max(np.abs(pr.z[m] - r.z)) < SAME_GAIT_TOL
+            )
             if same and ok[m]:
                 return {"found": True, "same_as_best": False, "checked": checked, **_row_design(r)}
     return {"found": False, "same_as_best": False, "checked": checked}

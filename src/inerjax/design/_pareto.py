@@ -76,9 +76,8 @@ import numpy as np
 
 from inerjax import gait
 from inerjax import runs as runs_pkg
-from inerjax.robot import PAPER_VALUES
+from inerjax.results import Result
 
-from ._active_set import at_bounds
 from ._fronts import Seed, in_front, is_verified, mark_non_dominated, seed_starts, seeded_levels
 from ._gradient_projection import final_result, finished, init, optimise, step
 from ._problem import (
@@ -86,11 +85,11 @@ from ._problem import (
     OptimiserSettings,
     ProbeFn,
     default_starts,
-    design_params,
     gsn_columns,
     model_probe,
 )
-from ._result import SAME_GAIT_TOL, Iterate, OptimisationResult, start_status
+from ._records import design_record, references
+from ._result import Iterate, OptimisationResult, start_status
 
 #: The robustness measures a front is drawn against.
 ROBUSTNESS_MEASURES = ("gsn", "step-down")
@@ -159,7 +158,7 @@ def gsn_levels(g_fast: float, g_low: float, points: int) -> np.ndarray:
 def row_gsn(problem: DesignProblem, rows: list[Iterate]) -> np.ndarray:
     """The GSN of a step down of history rows (the probe's compiled program)."""
     theta = np.array([r.theta for r in rows])
-    status = np.full(len(rows), gait.CONVERGED)
+    status = np.full(len(rows), Result.CONVERGED)
     return gsn_columns(problem, theta, status, np.array([r.z for r in rows]))[0]
 
 
@@ -234,7 +233,7 @@ def run_levels(
     state, t0 = init(constrained, starts, settings, guesses=guesses), time.perf_counter()
     while not finished(state):
         state = step(state)
-        k, running = state.iteration - 1, int(np.sum(state.status == "running"))
+        k, running = state.iteration - 1, int(np.sum(state.status == Result.RUNNING))
         pace = (time.perf_counter() - t0) / max(k, 1)  # the most left: every start runs on
         left = runs_pkg.format_duration(pace * (settings.steps - k))
         say(f"constrained run: iteration {k}, {running} running, at most about {left} more")
@@ -250,27 +249,6 @@ def level_design(problem: DesignProblem, history: list[Iterate], limit: float):
         if ok and (best is None or r.speed > best.speed):
             best = r
     return best
-
-
-def check_design(problem: DesignProblem, theta, z, max_size: float) -> dict[str, Any]:
-    """The fresh re-solve of ``theta`` from the paper's initial state and the step-down
-    tolerance at ``z``."""
-    p = design_params(problem, theta)
-    g = gait.find_gait(p, settings=problem.settings, options=problem.newton)
-    ok = int(g.status) == gait.CONVERGED
-    z_fresh = np.asarray(g.z, float)
-    distance = float(np.max(np.abs(z_fresh - np.asarray(z)))) if ok else None
-    tol = gait.tolerance(p, np.asarray(z), "step_down", max_size=max_size)
-    return {
-        "resolve_status": gait.status_name(int(g.status), int(g.step_status)),
-        "resolve_speed": float(g.speed) if ok else None,
-        "resolve_distance": distance,
-        "same_gait": bool(distance is not None and distance < SAME_GAIT_TOL),
-        "step_down_status": tol.reason,
-        "step_down_tolerance": tol.tolerance,
-        "step_down_first_failure": tol.first_failure,
-        "step_down_failure": tol.failure_reason,
-    }
 
 
 def level_records(problem, levels, run: OptimisationResult, ends, checks, refined, say):
@@ -312,81 +290,6 @@ def refine(problem, fast: Iterate, records, rows, points: int, settings, checks,
     run = run_levels(problem, refined, [fast, rows[k]], settings, say)
     more, _ = level_records(problem, refined, run, ("fast", "verified"), checks, True, say)
     return sorted(records + more, key=lambda r: -r["max_gsn"]), run
-
-
-def design_record(problem, limit, row: Iterate | None, end, refined, max_size, min_step):
-    """One row of pareto.csv (every key present, None where no design was found;
-    ``level`` is numbered once the runs' records are merged)."""
-    out: dict[str, Any] = {"level": None, "max_gsn": float(limit), "refined": bool(refined)}
-    out["found"] = row is not None
-    out["source_start"] = None if row is None else row.start
-    out["source_end"] = end
-    out["source_iteration"] = None if row is None else row.iteration
-    out.update({n: None if row is None else row.value(n) for n in problem.variables})
-    keys = ("speed", "floquet_max", "max_compression", "gsn_step_down")
-    out.update({k: None if row is None else getattr(row, k) for k in keys})
-    out["stability_slack"] = None if row is None else problem.margin - row.floquet_max
-    out["gsn_slack"] = None if row is None else float(limit) - row.gsn_step_down
-    out["at_bounds"] = None if row is None else at_bounds(problem, row.theta)
-    checks = check_design(problem, row.theta, row.z, max_size) if row is not None else {}
-    out.update({k: checks.get(k) for k in CHECK_KEYS})
-    tol = checks.get("step_down_tolerance")
-    out["passes_step_down"] = bool(tol is not None and tol >= min_step - 1e-12)
-    out["non_dominated"] = False
-    out.update({f"z{i}": None if row is None else row.z[i] for i in range(6)})
-    return out
-
-
-#: The keys of :func:`check_design` in a record.
-CHECK_KEYS = (
-    "resolve_status",
-    "resolve_speed",
-    "resolve_distance",
-    "same_gait",
-    "step_down_status",
-    "step_down_tolerance",
-    "step_down_first_failure",
-    "step_down_failure",
-)
-
-
-def reference(problem: DesignProblem, theta, z, max_size: float, checked=()) -> dict[str, Any]:
-    """Speed, GSN and step-down tolerance of a design at its fixed point ``z``. The
-    tolerance of a design that is one of the ``checked`` records (the same variables and
-    fixed point, to the bit) is that record's: the same rollouts, not run again."""
-    gsn = float(gsn_columns(problem, np.asarray([theta]), [gait.CONVERGED], np.asarray([z]))[0][0])
-    key = [float(v) for v in (*theta, *z)]
-    names = [*problem.variables, *(f"z{i}" for i in range(6))]
-    same = [r for r in checked if r["found"] and [r[n] for n in names] == key]
-    if same:
-        tolerance = same[0]["step_down_tolerance"]
-    else:
-        p = design_params(problem, theta)
-        tol = gait.tolerance(p, np.asarray(z), "step_down", max_size=max_size)
-        tolerance = tol.tolerance
-    return {
-        "theta": [float(v) for v in theta],
-        "gsn_step_down": gsn,
-        "step_down_tolerance": tolerance,
-    }
-
-
-def references(problem, fast: Iterate, robust: Iterate | None, max_size: float, checked=()):
-    """The paper's design (its values of the variables, solved fresh), the fast
-    optimum and the robust end (when there is one), scored like the front (a design
-    among the ``checked`` records keeps its record's tolerance: :func:`reference`)."""
-    paper_theta = [PAPER_VALUES.get(n, float(getattr(problem.base, n))) for n in problem.variables]
-    g = gait.find_gait(design_params(problem, paper_theta), settings=problem.settings)
-    out = {}
-    if int(g.status) == gait.CONVERGED:
-        paper = reference(problem, paper_theta, np.asarray(g.z), max_size)
-        out["paper_design"] = {"speed": float(g.speed), **paper}
-    ends = {"fast_optimum": fast, "robust_end": robust}
-    for name, row in ends.items():
-        if row is not None:
-            ref = reference(problem, row.theta, row.z, max_size, checked)
-            out[name] = {"speed": row.speed, **ref}
-    return out
 
 
 def pareto_front(

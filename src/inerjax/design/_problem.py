@@ -14,7 +14,7 @@
   stand in.
 - :class:`OptimiserSettings`: how the optimiser steps and when it rejects a trial.
 - :func:`trial_verdict` and :func:`branch_test`: whether an evaluated design is a usable
-  gait on the branch followed (``ACCEPTED``) or why not; shared by the optimiser
+  gait on the branch followed (``Result.ACCEPTED``) or why not; shared by the optimiser
   (``_gradient_projection``) and the branch map (``_maps``).
 """
 
@@ -28,6 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from inerjax import gait
+from inerjax.results import Result
 from inerjax.robot import UNITS, Params, Settings, batch_params
 
 from ._fields import (
@@ -56,12 +57,6 @@ GSN_SCALE = 1.0
 #: The default variables.
 VARIABLES = ("K", "B")
 
-# Why a trial was rejected (or "accepted"), as written to history.csv.
-ACCEPTED = "accepted"
-UNSTABLE = "unstable (floquet_max >= 1)"
-BRANCH_JUMP = "branch jump"
-NO_GRADIENT = "gradient not finite"
-
 
 #: ``DesignProblem.constraints``'s default ``max_gsn``: the problem's own limit.
 _OWN_LIMIT = object()
@@ -77,11 +72,8 @@ class DesignProblem:
     ``max_compression <= max_compression`` [m]; every other Params field from ``base``.
 
     ``ranges`` maps a variable to its ``(min, max)`` in SI units (``params.UNITS``);
-    a variable not in it gets its :data:`DEFAULT_RANGES` box. ``K_range=`` and
-    ``B_range=`` are the older keywords for the ranges of K and B (they win over
-    ``ranges``). After construction ``variables`` is a tuple, ``ranges`` a dict in the
-    variables' order, and ``K_range`` / ``B_range`` the ranges of K and B (None where
-    not a variable). Validated: a ``ValueError`` names the variable at fault.
+    a variable not in it gets its :data:`DEFAULT_RANGES` box. After construction
+    ``variables`` is a tuple and ``ranges`` a dict in the variables' order. Validated: a ``ValueError`` names the variable at fault.
 
     ``max_gsn`` [m/m] (keyword): a third smooth constraint ``gsn_step_down <= max_gsn``
     (:func:`inerjax.gait.sensitivity_gradients` gives its implicit gradient); a
@@ -101,15 +93,12 @@ class DesignProblem:
     base: Params = dataclasses.field(default_factory=Params)
     settings: Settings = Settings()
     newton: gait.NewtonOptions = gait.NewtonOptions()
-    K_range: tuple[float, float] | None = dataclasses.field(default=None, kw_only=True)
-    B_range: tuple[float, float] | None = dataclasses.field(default=None, kw_only=True)
     max_gsn: float | tuple[float, ...] | None = dataclasses.field(default=None, kw_only=True)
     min_step_down: float | None = dataclasses.field(default=None, kw_only=True)
 
     def __post_init__(self):
         variables = check_variables(self.variables)
-        legacy = {"K": self.K_range, "B": self.B_range}
-        boxes = merged_ranges(variables, self.ranges, legacy)
+        boxes = merged_ranges(variables, self.ranges)
         ranges = {n: check_range(self.base, n, *boxes[n]) for n in variables}
         if not (0 < self.margin <= 1):
             raise FieldError(f"margin must be in (0, 1], got {self.margin:g}", "margin")
@@ -119,8 +108,6 @@ class DesignProblem:
             )
         object.__setattr__(self, "variables", variables)
         object.__setattr__(self, "ranges", ranges)
-        object.__setattr__(self, "K_range", ranges.get("K"))
-        object.__setattr__(self, "B_range", ranges.get("B"))
         object.__setattr__(self, "max_gsn", check_max_gsn(self.max_gsn))
         if self.min_step_down is not None:
             value, top = float(self.min_step_down), gait.MAX_STEP_DOWN
@@ -227,7 +214,7 @@ def feasible(problem: DesignProblem, status, values) -> np.ndarray:
     gsn = isinstance(problem.max_gsn, float) and values.shape[-1] > 3
     g = problem.constraints(values[..., : 4 if gsn else 3], problem.max_gsn if gsn else None)
     with np.errstate(invalid="ignore"):
-        return (status == gait.CONVERGED) & np.all(g <= 0.0, axis=-1)
+        return (status == Result.CONVERGED) & np.all(g <= 0.0, axis=-1)
 
 
 def primes(d: int) -> tuple[int, ...]:
@@ -257,10 +244,9 @@ def halton(n: int, bases: Sequence[int] = (2, 3), skip: int = 1) -> np.ndarray:
     return np.array(points, float).reshape(n, len(bases))
 
 
-def start_design(problem: DesignProblem, start=None, K0=None, B0=None) -> np.ndarray:
+def start_design(problem: DesignProblem, start=None) -> np.ndarray:
     """The start (d,): ``start`` (a mapping name -> value, or d values in the
-    variables' order; missing names from ``problem.base``), then ``K0`` / ``B0`` for K
-    and B (the older form). ``ValueError`` for an unknown name or a value outside the box."""
+    variables' order; missing names from ``problem.base``). ``ValueError`` for an unknown name or a value outside the box."""
     theta = dict(zip(problem.variables, problem.base_theta()))
     if start is not None:
         if not isinstance(start, Mapping):
@@ -272,9 +258,6 @@ def start_design(problem: DesignProblem, start=None, K0=None, B0=None) -> np.nda
                 )
             start = dict(zip(problem.variables, values))
         theta.update(start)
-    for name, value in (("K", K0), ("B", B0)):
-        if value is not None:
-            theta[name] = value
     unknown = [n for n in theta if n not in problem.variables]
     if unknown:
         raise ValueError(
@@ -285,13 +268,13 @@ def start_design(problem: DesignProblem, start=None, K0=None, B0=None) -> np.nda
     return out
 
 
-def default_starts(problem: DesignProblem, n: int, K0=None, B0=None, *, start=None) -> np.ndarray:
-    """The start (:func:`start_design`: by default the base design's values; the older
-    call ``default_starts(problem, n, K0, B0)`` sets K and B) and ``n - 1`` points of the
+def default_starts(problem: DesignProblem, n: int, *, start=None) -> np.ndarray:
+    """The start (:func:`start_design`: by default the base design's values) and
+    ``n - 1`` points of the
     Halton sequence (bases 2, 3, 5, 7, ...: one a variable) in the box, shape (n, d) [SI]."""
     if n < 1:
         raise ValueError(f"the number of starts must be >= 1, got {n}")
-    first = start_design(problem, start, K0, B0)
+    first = start_design(problem, start)
     d = len(first)
     others = problem.from_box(halton(n - 1, primes(d)) * problem.free)
     return np.concatenate([first[None], others])[:n]
@@ -303,7 +286,7 @@ def default_starts(problem: DesignProblem, n: int, K0=None, B0=None, *, start=No
 class Probe(NamedTuple):
     """One batch of evaluated designs, host-side (NumPy), SI units; ``d`` variables."""
 
-    status: np.ndarray  # (n,) gait status code (gait.CONVERGED, ...)
+    status: np.ndarray  # (n,) gait status code (Result.CONVERGED, ...)
     reason: list[str]  # (n,) readable status
     values: np.ndarray  # (n, 3) OBJECTIVE_OUTPUTS (n, 4): + GSN_OUTPUT with max_gsn
     jac: np.ndarray  # (n, 3 or 4, d) d values / d variables
@@ -378,7 +361,7 @@ def gsn_columns(problem: DesignProblem, theta, status, z) -> tuple[np.ndarray, n
     gsn = np.full(len(theta), np.nan)
     jac = np.full(theta.shape, np.nan)
     column = gait.DISTURBANCES.index("step_down")
-    for i in np.flatnonzero(np.asarray(status) == gait.CONVERGED):
+    for i in np.flatnonzero(np.asarray(status) == Result.CONVERGED):
         sens, grads = gait.sensitivity_gradients(
             design_params(problem, theta[i]), z[i], problem.variables, problem.settings
         )
@@ -418,16 +401,25 @@ def branch_test(settings: OptimiserSettings) -> gait.BranchTest:
     return gait.BranchTest(settings.jump_tolerance, settings.floquet_tolerance)
 
 
-def trial_verdict(probe: Probe, i: int, stable, finite, jump, why: str = "") -> str:
-    """``ACCEPTED``, or why design ``i`` of ``probe`` is not a usable gait: its status
-    (no gait, a failing step ...), ``UNSTABLE``, ``NO_GRADIENT`` or ``BRANCH_JUMP`` (with
-    the branch test's reason ``why``), in that order of precedence."""
-    if probe.status[i] != gait.CONVERGED:
-        return probe.reason[i]
+class Verdict(NamedTuple):
+    """A trial's verdict: its Result and the reason history.csv writes (the Result's
+    message, with the failing step's or the branch test's detail)."""
+
+    result: Result
+    reason: str
+
+
+def trial_verdict(probe: Probe, i: int, stable, finite, jump, why: str = "") -> Verdict:
+    """``Result.ACCEPTED``, or why design ``i`` of ``probe`` is not a usable gait: its
+    gait status (no gait, a failing step ...), ``UNSTABLE``, ``NO_GRADIENT`` or
+    ``BRANCH_JUMP`` (with the branch test's reason ``why``), in that order of precedence."""
+    if probe.status[i] != Result.CONVERGED:
+        return Verdict(Result(int(probe.status[i])), probe.reason[i])
     if not stable:
-        return UNSTABLE
+        return Verdict(Result.UNSTABLE, Result.UNSTABLE.message)
     if not finite:
-        return NO_GRADIENT
+        return Verdict(Result.NO_GRADIENT, Result.NO_GRADIENT.message)
     if jump:
-        return f"{BRANCH_JUMP}: {why}" if why else BRANCH_JUMP
-    return ACCEPTED
+        jump_reason = Result.BRANCH_JUMP.message
+        return Verdict(Result.BRANCH_JUMP, f"{jump_reason}: {why}" if why else jump_reason)
+    return Verdict(Result.ACCEPTED, Result.ACCEPTED.message)

@@ -15,6 +15,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from inerjax import gait
+from inerjax.results import Result
 from inerjax.robot import UNITS
 
 from ._active_set import StepPlan, plan_constraints, plan_step
@@ -104,7 +105,7 @@ class StartResult(NamedTuple):
     start: int
     variables: tuple[str, ...]
     theta0: tuple[float, ...]  # the start's design [SI]
-    status: str  # "converged", "steps exhausted", "stalled", "no gait"
+    status: Result  # CONVERGED, STEPS_EXHAUSTED, STALLED or NO_GAIT
     evaluations: int
     accepted: int
     rejected: int
@@ -312,7 +313,7 @@ def _start_summary(s: StartResult) -> dict[str, Any]:
     out.update({start_key(v): x for v, x in zip(s.variables, s.theta0)})
     out.update(
         {
-            "status": s.status,
+            "status": s.status.message,
             "evaluations": s.evaluations,
             "accepted": s.accepted,
             "rejected": s.rejected,
@@ -472,4 +473,4 @@ def row_plan(problem: DesignProblem, settings: OptimiserSettings, row: Iterate) 
 
 def start_status(result: OptimisationResult) -> dict[str, int]:
     """How many starts of a run ended how ("converged", "steps exhausted", ...)."""
-    return dict(collections.Counter(s.status for s in result.per_start))
+    return dict(collections.Counter(s.status.message for s in result.per_start))

@@ -28,6 +28,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from inerjax.results import Result
+
 from . import _fixed_point as fixed_point
 
 #: A branch end whose last gait has a Floquet multiplier this close to +1 is a fold.
@@ -75,7 +77,7 @@ def same_branch(
     ``det_before``: the fold indicator of the gait predicted from (NaN: no check);
     ``floquet_predicted``: NaN where there is no prediction."""
     n = status.shape[0]
-    converged = status == fixed_point.CONVERGED
+    converged = status == Result.CONVERGED
     with np.errstate(invalid="ignore"):
         jump = np.max(np.abs(z - guess), axis=1)
         ferr = np.zeros(n)
@@ -266,7 +268,7 @@ def locate_crossings(
         sol = solve(x, guess)
         fx = sol["floquet_max"] - 1.0
         dfx = sol["dfloquet_dt"]
-        good = ~done & (sol["status"] == fixed_point.CONVERGED) & np.isfinite(fx)
+        good = ~done & (sol["status"] == Result.CONVERGED) & np.isfinite(fx)
         # The trial replaces the bracket end on its own side.
         side = np.where(np.sign(fx) == np.sign(f[:, 0]), 0, 1)
         for s in (0, 1):

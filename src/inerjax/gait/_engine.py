@@ -345,7 +345,7 @@ def solve_vectors(
     """:func:`solve` for designs given as rows of an (n, 12) matrix of the ``Params``
     fields in ``PARAM_FIELDS`` order (sampled designs, say). Rows are not validated on
     the host: a row outside the model's domain (``valid_params``: NaN, a negative mass)
-    gets the status ``INVALID``, and its neighbours are solved as usual."""
+    gets the status ``Result.INVALID_PARAMETER``, and its neighbours are solved as usual."""
     require_float64()
     names = check_names(names)
     check_method(floquet_method)

@@ -16,7 +16,10 @@ gives the Floquet multipliers and, with its ``theta`` columns, the implicit tang
 ``dz*/dtheta = (I - P_z)^-1 P_theta`` at no extra cost. In the first iteration the
 search is the default guess's rollout (``NewtonOptions.warmup_steps`` steps from the
 paper's initial state) for the members marked ``fresh``: the rollout and the search are
-one call site of the map, the evaluation the one call site of its Jacobian. A member of
+one call site of the map, the evaluation the one call site of its Jacobian. (So this
+warm-up is the one rollout that is not :func:`inerjax.robot.scan_steps`, the rollout
+primitive of ``simulate`` and the tolerances: a second call site would put a second
+copy of the step map's integrator into the engine's compiled program.) A member of
 a ``vmap`` batch that has converged or failed is frozen and reports its own status.
 
 The derivative of ``floquet_max`` is ``_floquet``'s.
@@ -31,16 +34,8 @@ import jax
 import jax.numpy as jnp
 
 from inerjax import robot
+from inerjax.results import Result
 from inerjax.robot import PAPER_VALUES, PARAM_FIELDS, Params, Settings, follow
-
-CONVERGED, NOT_CONVERGED, NO_GAIT, STEP_FAILURE, INVALID = range(5)
-GAIT_STATUS_NAMES = {
-    CONVERGED: "converged",
-    NOT_CONVERGED: "not converged",
-    NO_GAIT: "no gait",
-    STEP_FAILURE: "step failure",
-    INVALID: "invalid parameter",
-}
 
 #: Step outputs that a gait reports and differentiates, in this order.
 GAIT_OUTPUTS = (
@@ -75,9 +70,10 @@ class NewtonOptions(NamedTuple):
 class Gait(NamedTuple):
     """A periodic gait (or why there is none), for one design or a batch.
 
-    ``status`` is a code of ``GAIT_STATUS_NAMES``; for ``STEP_FAILURE`` the step's
-    own reason is ``step_status`` (``hybrid.STATUS_NAMES``). Where the gait did not
-    converge the numbers are NaN, and so are their gradients: "not available".
+    ``status`` is a :class:`~inerjax.results.Result` of the gait solve (``CONVERGED``,
+    ``NOT_CONVERGED``, ``NO_GAIT``, ``STEP_FAILURE``, ``INVALID_PARAMETER``); for
+    ``STEP_FAILURE`` the step's own reason is ``step_status`` (the step map's Result).
+    Where the gait did not converge the numbers are NaN, and so are their gradients: "not available".
     Units: m/s, m, s, m; ``z`` as in :mod:`inerjax.robot`.
     """
 
@@ -99,14 +95,14 @@ class Gait(NamedTuple):
 
     @property
     def converged(self) -> jax.Array:
-        return self.status == CONVERGED
+        return self.status == Result.CONVERGED
 
 
-def status_name(status, step_status=robot.OK) -> str:
+def status_name(status, step_status=Result.OK) -> str:
     """A readable status, e.g. ``"converged"`` or ``"step failure: fall"``."""
-    name = GAIT_STATUS_NAMES[int(status)]
-    if int(status) == STEP_FAILURE:
-        name += ": " + robot.STATUS_NAMES.get(int(step_status), "unknown")
+    name = Result.message_of(status)
+    if int(status) == Result.STEP_FAILURE:
+        name += ": " + Result.message_of(step_status)
     return name
 
 
@@ -184,7 +180,7 @@ def evaluate(z, p: Params, names, settings: Settings) -> _Eval:
 
 def _usable(ev: _Eval) -> jax.Array:
     return (
-        (ev.info.status == robot.OK) & jnp.all(jnp.isfinite(ev.r)) & jnp.all(jnp.isfinite(ev.jac))
+        (ev.info.status == Result.OK) & jnp.all(jnp.isfinite(ev.r)) & jnp.all(jnp.isfinite(ev.jac))
     )
 
 
@@ -259,7 +255,7 @@ def _search(ev: _Eval, z0, dz0, p, settings: Settings, opts: NewtonOptions, acti
         z_next, info = robot.step_map(z_try, p, settings)
         r = z_next - z_try
         norm = jnp.linalg.norm(r)
-        ok = (info.status == robot.OK) & jnp.all(jnp.isfinite(r))
+        ok = (info.status == Result.OK) & jnp.all(jnp.isfinite(r))
         newton = c.steps == 0  # still on the Newton direction of the fresh Jacobian
         bound = jnp.where(newton, 1.0 - 1e-4 * c.frac, opts.chord_contraction)
         good = ~rollout & ok & (norm <= bound * c.norm)
@@ -331,7 +327,7 @@ def _newton(z0, p: Params, fresh, names, settings: Settings, opts: NewtonOptions
         it=const(jnp.zeros((), jnp.int32)),
         evaluations=const(jnp.zeros((), jnp.int32)),
         done=const(jnp.zeros((), bool)),
-        status=const(jnp.full((), -1, jnp.int32)),
+        status=const(jnp.full((), Result.RUNNING, jnp.int32)),
         step_status=const(jnp.zeros((), jnp.int32)),
     )
 
@@ -354,14 +350,14 @@ def _newton(z0, p: Params, fresh, names, settings: Settings, opts: NewtonOptions
         it = s.it + jnp.where(stop, 0, 1)
         status = jnp.where(
             converged,
-            CONVERGED,
+            Result.CONVERGED,
             jnp.where(
                 failed | unusable,
-                STEP_FAILURE,
+                Result.STEP_FAILURE,
                 jnp.where(
                     stuck | bad_dir,
-                    NO_GAIT,
-                    jnp.where(it >= opts.max_iterations, NOT_CONVERGED, -1),
+                    Result.NO_GAIT,
+                    jnp.where(it >= opts.max_iterations, Result.NOT_CONVERGED, Result.RUNNING),
                 ),
             ),
         ).astype(jnp.int32)
@@ -374,7 +370,7 @@ def _newton(z0, p: Params, fresh, names, settings: Settings, opts: NewtonOptions
             dz=dz,
             it=it,
             evaluations=s.evaluations + jnp.where(first, 0, search.n) + (~stop),
-            done=status >= 0,
+            done=status != Result.RUNNING,
             status=status,
             step_status=step_status.astype(jnp.int32),
         )
@@ -410,7 +406,7 @@ def _gait(sol: _Newton, ok) -> Gait:
     rho = mask(jnp.max(jnp.abs(floquet)))
     return Gait(
         status=sol.status,
-        step_status=jnp.where(sol.status == STEP_FAILURE, sol.step_status, robot.OK),
+        step_status=jnp.where(sol.status == Result.STEP_FAILURE, sol.step_status, Result.OK),
         z=mask(z),
         residual=jnp.max(jnp.abs(sol.ev.r)),
         iterations=sol.it,
@@ -439,33 +435,31 @@ def solve_design(
     """The gait of one design from ``guess`` (or, where ``fresh``, from the rollout of
     the paper's initial state), with the implicit tangents in the leaves ``names``.
     Pure and un-jitted; no derivative passes through the iterations (the tangents come
-    from the implicit rule). Invalid parameters (``valid_params``) give ``INVALID``."""
+    from the implicit rule). Invalid parameters (``valid_params``) give
+    ``Result.INVALID_PARAMETER``."""
     p = jax.lax.stop_gradient(p)
     valid = valid_params(p)
     # An invalid member solves the paper's design instead (a bounded cost: NaN or a
-    # negative mass could otherwise run every phase to its time-out) and reports INVALID.
+    # negative mass could otherwise run every phase to its time-out) and reports
+    # INVALID_PARAMETER.
     p = jax.tree_util.tree_map(
         lambda a, d: jnp.where(valid, a, jnp.asarray(d, a.dtype)), p, _paper_leaves(p)
     )
     z0 = jnp.where(fresh, robot.initial_state(guess.dtype), guess)
     sol = _newton(jax.lax.stop_gradient(z0), p, fresh, names, settings, options)
-    sol = sol._replace(status=jnp.where(valid, sol.status, INVALID).astype(jnp.int32))
-    ok = sol.status == CONVERGED
+    sol = sol._replace(
+        status=jnp.where(valid, sol.status, Result.INVALID_PARAMETER).astype(jnp.int32)
+    )
+    ok = sol.status == Result.CONVERGED
     nan = jnp.where(ok, 1.0, jnp.nan)  # "not available" where there is no gait
     dz, dout = implicit_tangents(sol.ev.jac, sol.ev.jp, sol.ev.jout, sol.ev.joutp)
     return DesignSolution(_gait(sol, ok), sol.ev.jac, dz * nan, dout * nan)
 
 
 __all__ = [
-    "CONVERGED",
     "DEFAULT_NAMES",
     "DERIVATIVE_OUTPUTS",
     "GAIT_OUTPUTS",
-    "GAIT_STATUS_NAMES",
-    "INVALID",
-    "NO_GAIT",
-    "NOT_CONVERGED",
-    "STEP_FAILURE",
     "DesignSolution",
     "Gait",
     "NewtonOptions",

@@ -32,12 +32,12 @@ import numpy as np
 from jax.custom_derivatives import SymbolicZero
 
 from inerjax import robot
+from inerjax.results import Result
 from inerjax.robot import PARAM_FIELDS, Params, Settings, require_float64
 
 from . import _engine as engine
 from . import _fixed_point as fixed_point
 from ._fixed_point import (
-    CONVERGED,
     GAIT_OUTPUTS,
     Gait,
     NewtonOptions,
@@ -91,7 +91,7 @@ def _make_values_fn(settings: Settings, floquet_method: str):
             drho = _floquet_differences(g, jac, dz, p, names, settings)
         # NaN coefficients where there is no gait: the tangent (jvp) and the cotangent
         # (grad, the transpose) are then both NaN, "not available", for that design.
-        nan_mask = jnp.where(g.status == CONVERGED, 1.0, jnp.nan)
+        nan_mask = jnp.where(g.status == Result.CONVERGED, 1.0, jnp.nan)
         t = jnp.stack([jnp.asarray(getattr(dp, n), g.z.dtype) for n in names]) * nan_mask
         tout = dout @ t
         return out, (dz @ t, *[tout[i] for i in range(len(GAIT_OUTPUTS))], drho @ t)

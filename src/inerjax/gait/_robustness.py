@@ -37,7 +37,7 @@ steps. Survived: no step fails and ``|z - z*|`` (2-norm) after the last step is
 smaller than right after the disturbed step. Survival need not be monotonic in ``h``.
 
 Statuses, not NaN: a design whose ``z*`` is not a fixed point, whose step fails there,
-or (for the norm) whose gait is unstable reports why (``STATUS_NAMES``).
+or (for the norm) whose gait is unstable reports why (its :class:`~inerjax.results.Result`).
 """
 
 from __future__ import annotations
@@ -51,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from inerjax import robot, runs
+from inerjax.results import Result
 from inerjax.robot import Params, Settings, require_float64, require_one_design
 
 from . import _batches as batches
@@ -77,16 +78,6 @@ TOLERANCE_KINDS = {
 #: check rolls out more than 500 sizes of the 2 mm grid (about 10 minutes a design on
 #: this machine) for a drop longer than the leg (l0 = 0.8 m).
 MAX_STEP_DOWN = 1.0
-
-OK, NO_GAIT, STEP_FAILURE, UNSTABLE = range(4)
-STATUS_NAMES = {
-    OK: "ok",
-    NO_GAIT: "no gait: z_star is not a fixed point of the step map",
-    STEP_FAILURE: "step failure at z_star",
-    UNSTABLE: "unstable gait: the norm's sum diverges",
-}
-SURVIVED, STEP_FAILED, NOT_RECOVERED = range(3)
-OUTCOME_NAMES = {SURVIVED: "survived", STEP_FAILED: "step failure", NOT_RECOVERED: "not recovered"}
 
 
 def _indicators(info: robot.StepInfo) -> jax.Array:
@@ -148,8 +139,8 @@ class GaitSensitivity(NamedTuple):
     """The gait sensitivity norm of one design (SI units, see the module docstring).
 
     ``gsn[j]`` for ``DISTURBANCES[j]``; ``parts[j, i]`` its part in ``INDICATORS[i]``
-    (``gsn^2 = sum_i parts^2``). NaN where ``status`` is not OK (``inf`` where the gait
-    is unstable); the reason is ``STATUS_NAMES[status]``."""
+    (``gsn^2 = sum_i parts^2``). NaN where ``status`` is not Result.OK (``inf`` where the gait
+    is unstable); the reason is ``Result(status).message``."""
 
     status: jax.Array
     step_status: jax.Array  # the step map's status at z*
@@ -165,9 +156,13 @@ def _status(lin: Linearisation, z_star, tol: float):
     # No derivative through the eigensolver: the spectral radius only decides the status.
     rho = jnp.max(jnp.abs(jnp.linalg.eigvals(jnp.nan_to_num(jax.lax.stop_gradient(lin.A)))))
     status = jnp.where(
-        lin.step_status != robot.OK,
-        STEP_FAILURE,
-        jnp.where(~(residual <= tol), NO_GAIT, jnp.where(rho >= 1.0, UNSTABLE, OK)),
+        lin.step_status != Result.OK,
+        Result.FAILS_AT_FIXED_POINT,
+        jnp.where(
+            ~(residual <= tol),
+            Result.NOT_A_FIXED_POINT,
+            jnp.where(rho >= 1.0, Result.NORM_DIVERGES, Result.OK),
+        ),
     )
     return status.astype(jnp.int32), residual, rho
 
@@ -175,8 +170,8 @@ def _status(lin: Linearisation, z_star, tol: float):
 def _from_linearisation(lin: Linearisation, z_star, tol: float) -> GaitSensitivity:
     status, residual, rho = _status(lin, z_star, tol)
     sq = _squared_parts(lin)
-    bad = jnp.where(status == UNSTABLE, jnp.inf, jnp.nan)
-    mask = lambda x: jnp.where(status == OK, x, bad)
+    bad = jnp.where(status == Result.NORM_DIVERGES, jnp.inf, jnp.nan)
+    mask = lambda x: jnp.where(status == Result.OK, x, bad)
     return GaitSensitivity(
         status=status,
         step_status=lin.step_status,
@@ -231,7 +226,7 @@ def _sensitivity_gradients(p: Params, z_star, names, settings: Settings, tol: fl
     dz = jnp.linalg.solve(jnp.eye(nz, dtype=z_star.dtype) - jp[:, :nz], jp[:, nz:])
     total = jg[:, nz:] + jg[:, :nz] @ dz  # (outputs, names)
     sens = _from_linearisation(lin, z_star, tol)
-    return sens, jnp.where(sens.status == OK, total, jnp.nan)
+    return sens, jnp.where(sens.status == Result.OK, total, jnp.nan)
 
 
 def _sensitivity_differences(p: Params, z_star, names, settings: Settings, tol: float):
@@ -247,7 +242,7 @@ def _sensitivity_differences(p: Params, z_star, names, settings: Settings, tol: 
     total = ((norms[1 : n + 1] - norms[n + 1 :]) / (2 * h[:, None])).T  # (outputs, names)
     lin = jax.tree_util.tree_map(lambda a: a[0], lins)
     sens = _from_linearisation(lin, z_star, tol)
-    return sens, jnp.where(sens.status == OK, total, jnp.nan)
+    return sens, jnp.where(sens.status == Result.OK, total, jnp.nan)
 
 
 _gradients_jit = {
@@ -269,7 +264,7 @@ def sensitivity_gradients(
     """The norm of :func:`gait_sensitivity` and the total (implicit) derivatives of
     its ``SENSITIVITY_OUTPUTS`` with respect to the ``Params`` leaves ``names``:
     ``grads["gsn_step_down"]["K"]`` in the norm's units per N/m. NaN where the status
-    is not OK. ``method`` (``"differences"`` or ``"exact"``, see the module docstring):
+    is not Result.OK. ``method`` (``"differences"`` or ``"exact"``, see the module docstring):
     how the derivatives are taken. One compiled program per ``(names, settings,
     method)``."""
     require_float64()
@@ -291,43 +286,34 @@ class Rollouts(NamedTuple):
     """Nonlinear rollouts from ``z*``, one a disturbance ``ws[m]``: the disturbed step
     (index 0) and ``steps`` undisturbed ones. Leading axis: the disturbances."""
 
-    outcome: jax.Array  # OUTCOME_NAMES
-    step_status: jax.Array  # the first failed step's status (hybrid.STATUS_NAMES), or OK
+    outcome: jax.Array  # Result.SURVIVED, STEP_FAILURE or NOT_RECOVERED
+    step_status: jax.Array  # the first failed step's status (a step map Result), or OK
     failed_step: jax.Array  # its index (0 the disturbed step), -1 if none failed
     distance: jax.Array  # (steps + 1,) |z - z*| after each step (NaN after a failure)
     indicators: jax.Array  # (steps + 1, 2) INDICATORS of each step (NaN after a failure)
 
 
 def _rollout(p: Params, z_star, w, steps: int, settings: Settings):
-    """One disturbed rollout: one call site of the step map in a scan (the steps after
-    the first get w = 0, which is the undisturbed map to round-off)."""
-
-    def body(carry, k):
-        z, alive = carry
-        wk = jnp.where(k == 0, w, jnp.zeros_like(w))
-        # A failed member is fed z* (a bounded cost under vmap) and its results dropped.
-        z_next, info = robot.step_map(jnp.where(alive, z, z_star), p, settings, w=wk)
-        ok = alive & (info.status == robot.OK)
-        status = jnp.where(alive, info.status, robot.OK)
-        nan = jnp.asarray(jnp.nan, z.dtype)
-        dist = jnp.where(ok, jnp.linalg.norm(z_next - z_star), nan)
-        return (jnp.where(ok, z_next, nan), ok), (
-            status,
-            dist,
-            jnp.where(ok, _indicators(info), nan),
-        )
-
-    init = (z_star, jnp.ones((), bool))
-    _, (status, dist, ind) = jax.lax.scan(body, init, jnp.arange(steps + 1))
-    failed = status != robot.OK
+    """One disturbed rollout from ``z*``: the robot's rollout primitive with ``w`` on
+    its first step (the later steps get w = 0, the undisturbed map to round-off)."""
+    alive = jnp.ones((), bool)
+    z_last, _, states, info = robot.scan_steps(z_star, alive, z_star, p, steps + 1, settings, w)
+    ok = info.status == Result.OK  # a skipped step is NOT_RUN
+    nan = jnp.asarray(jnp.nan, z_star.dtype)
+    z_next = jnp.concatenate([states[1:], z_last[None]])
+    dist = jnp.where(ok, jnp.linalg.norm(z_next - z_star, axis=-1), nan)
+    ind = jnp.where(ok[:, None], jax.vmap(_indicators)(info), nan)
+    failed = ~ok
     first = jnp.argmax(failed)
     any_failed = jnp.any(failed)
     outcome = jnp.where(
-        any_failed, STEP_FAILED, jnp.where(dist[-1] < dist[0], SURVIVED, NOT_RECOVERED)
+        any_failed,
+        Result.STEP_FAILURE,
+        jnp.where(dist[-1] < dist[0], Result.SURVIVED, Result.NOT_RECOVERED),
     )
     return Rollouts(
         outcome=outcome.astype(jnp.int32),
-        step_status=jnp.where(any_failed, status[first], robot.OK).astype(jnp.int32),
+        step_status=jnp.where(any_failed, info.status[first], Result.OK).astype(jnp.int32),
         failed_step=jnp.where(any_failed, first, -1).astype(jnp.int32),
         distance=dist,
         indicators=ind,
@@ -376,29 +362,33 @@ class Tolerance(NamedTuple):
     """The disturbance tolerance of one design for one kind (``TOLERANCE_KINDS``).
 
     ``tolerance`` is the largest grid size up to which every size is survived (0.0 if
-    the smallest is not; ``None`` where ``status`` is not OK); ``first_failure`` the
+    the smallest is not; ``None`` where ``status`` is not Result.OK); ``first_failure`` the
     smallest size not survived (``None`` if every size up to ``max_size`` is) and
     ``failure_reason`` why. ``sizes`` and ``rollouts`` hold the whole grid (size 0,
     the undisturbed rollout, first)."""
 
     kind: str
-    status: int
-    reason: str
+    status: Result
     tolerance: float | None
     first_failure: float | None
     failure_reason: str | None
     sizes: np.ndarray
     rollouts: Rollouts
 
+    @property
+    def reason(self) -> str:
+        """The status's message (``"ok"``, or why there is no tolerance)."""
+        return self.status.message
+
 
 def _outcome_name(r: Rollouts, m: int) -> str:
     outcome = int(r.outcome[m])
-    if outcome == STEP_FAILED:
+    if outcome == Result.STEP_FAILURE:
         return (
-            f"step failure ({robot.STATUS_NAMES[int(r.step_status[m])]}) "
+            f"step failure ({Result.message_of(r.step_status[m])}) "
             f"at step {int(r.failed_step[m])} (0: the disturbed step)"
         )
-    return OUTCOME_NAMES[outcome]
+    return Result.message_of(outcome)
 
 
 def tolerance(
@@ -416,8 +406,9 @@ def tolerance(
     ("step_down", "step_up" [m] or "push" [m/s], forward), on the grid ``step, 2 step,
     ..., max_size`` (default spacing: 2 mm, 0.02 m/s). Every size is rolled out
     (survival need not be monotonic); see the module docstring for "survived". The
-    status is NO_GAIT where ``z_star`` is not finite or ``|P(z*) - z*| > tol`` (2-norm,
-    from the undisturbed member), STEP_FAILURE where the step from it fails; an
+    status is ``Result.NOT_A_FIXED_POINT`` where ``z_star`` is not finite or
+    ``|P(z*) - z*| > tol`` (2-norm, from the undisturbed member),
+    ``Result.FAILS_AT_FIXED_POINT`` where the step from it fails; an
     unstable gait is rolled out as any other (its small disturbances do not recover).
     One compiled program per ``(steps, settings)``, shared by the kinds and grids. Raises
     ``ValueError`` for ``steps < 1`` (no recovery can be seen in no steps) and for a
@@ -441,23 +432,22 @@ def tolerance(
     z = np.asarray(z_star, float)
     if z.shape != (6,) or not np.all(np.isfinite(z)):
         empty = Rollouts(*(np.zeros(0),) * 5)
-        return Tolerance(kind, NO_GAIT, STATUS_NAMES[NO_GAIT], None, None, None, sizes, empty)
+        return Tolerance(kind, Result.NOT_A_FIXED_POINT, None, None, None, sizes, empty)
     r = jax.tree.map(
         np.asarray, rollouts(params, z, sizes[:, None] * np.asarray(direction), steps, settings)
     )
     # Member 0 is undisturbed: its first step checks z_star (residual and status).
     if int(r.failed_step[0]) == 0:
-        return Tolerance(kind, STEP_FAILURE, STATUS_NAMES[STEP_FAILURE], None, None, None, sizes, r)
+        return Tolerance(kind, Result.FAILS_AT_FIXED_POINT, None, None, None, sizes, r)
     if not float(r.distance[0, 0]) <= tol:
-        return Tolerance(kind, NO_GAIT, STATUS_NAMES[NO_GAIT], None, None, None, sizes, r)
-    survived = r.outcome[1:] == SURVIVED
+        return Tolerance(kind, Result.NOT_A_FIXED_POINT, None, None, None, sizes, r)
+    survived = r.outcome[1:] == Result.SURVIVED
     if survived.all():
-        return Tolerance(kind, OK, STATUS_NAMES[OK], float(sizes[-1]), None, None, sizes, r)
+        return Tolerance(kind, Result.OK, float(sizes[-1]), None, None, sizes, r)
     m = int(np.argmin(survived)) + 1
     return Tolerance(
         kind,
-        OK,
-        STATUS_NAMES[OK],
+        Result.OK,
         float(sizes[m - 1]),
         float(sizes[m]),
         _outcome_name(r, m),
@@ -489,7 +479,7 @@ def report(
     of all of them in ``names``, and the step-down, step-up and push tolerances with the
     first size not survived (``REPORT_MAX_SIZES``, default grids)."""
     sens, grads = sensitivity_gradients(params, z_star, names, settings)
-    gsn: dict = {"status": STATUS_NAMES[int(sens.status)]}
+    gsn: dict = {"status": Result.message_of(sens.status)}
     for j, d in enumerate(DISTURBANCES):
         gsn[d] = {
             "norm": _number(sens.gsn[j]),

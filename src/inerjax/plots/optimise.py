@@ -330,7 +330,7 @@ def _draw_path(ax, s, rows) -> Line2D:
         color=color,
         marker="o",
         markersize=3,
-        label=f"start {s.start} ({s.status}, {s.evaluations} evaluations)",
+        label=f"start {s.start} ({s.status.message}, {s.evaluations} evaluations)",
     )
 
 
@@ -356,10 +356,11 @@ def _draw_best(ax, best) -> list:
 
 def _set_design_axes(ax, pb) -> None:
     """The problem's box of ``(K, B)`` with 2% padding, and the axis labels."""
-    pad_K = 0.02 * max(pb.K_range[1] - pb.K_range[0], 1.0)
-    pad_B = 0.02 * max(pb.B_range[1] - pb.B_range[0], 1e-6) * figure.GRAMS
-    ax.set_xlim(pb.K_range[0] - pad_K, pb.K_range[1] + pad_K)
-    ax.set_ylim(pb.B_range[0] * figure.GRAMS - pad_B, pb.B_range[1] * figure.GRAMS + pad_B)
+    (K_lo, K_hi), (B_lo, B_hi) = pb.ranges["K"], pb.ranges["B"]
+    pad_K = 0.02 * max(K_hi - K_lo, 1.0)
+    pad_B = 0.02 * max(B_hi - B_lo, 1e-6) * figure.GRAMS
+    ax.set_xlim(K_lo - pad_K, K_hi + pad_K)
+    ax.set_ylim(B_lo * figure.GRAMS - pad_B, B_hi * figure.GRAMS + pad_B)
     ax.set_xlabel("spring constant $K$ [N/m]")
     ax.set_ylabel(figure.B_LABEL)
 

@@ -11,6 +11,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from inerjax.plots import figure
+from inerjax.results import Result
 
 #: Axis labels of the swept quantities (sweep.csv columns, SI units).
 SWEEP_LABELS = {
@@ -51,7 +52,7 @@ def _draw_sweep_line(
 ):
     B = np.asarray(result.B) * figure.GRAMS
     y = np.asarray(result.values[quantity][i], float)
-    on = np.asarray(result.status[i] == "converged")
+    on = np.asarray(result.status[i] == Result.CONVERGED.message)
     stable = np.asarray(result.values["stable"][i], bool)
     row = result.boundary[i] if i < len(result.boundary) else {}
     b_star = _boundary_value(row, "B_boundary") * figure.GRAMS
@@ -147,7 +148,7 @@ def plot_sweep_quantity(
     any_boundary = any_end = False
     for n, i in enumerate(lines):
         _draw_sweep_line(ax, result, i, quantity, f"C{n % 10}", f"$K$ = {result.K[i]:g} N/m")
-        on = result.status[i] == "converged"
+        on = result.status[i] == Result.CONVERGED.message
         fold = str(result.boundary[i].get("boundary_kind", "")).startswith("fold")
         any_end |= bool(on.any() and not on[-1] and not fold)
         any_boundary |= np.isfinite(_boundary_value(result.boundary[i], "B_boundary"))
@@ -234,7 +235,7 @@ def plot_sweep_map(
     order = np.argsort(K)
     K = K[order]
     B = np.asarray(result.B, float) * figure.GRAMS
-    on = np.asarray(result.status == "converged")[order]
+    on = np.asarray(result.status == Result.CONVERGED.message)[order]
     v = np.where(on, np.asarray(result.values[quantity], float)[order], np.nan)
     unstable = on & ~np.asarray(result.values["stable"], bool)[order]
     fig = figure.new_figure((7.0, 5.0))

@@ -2,8 +2,6 @@
 (stance, lift-off, flight, touch-down) and rollouts of it, and Section IV's translational spring-damper-inerter (22)-(27)."""
 
 from inerjax.robot._hybrid import (
-    OK,
-    STATUS_NAMES,
     StepInfo,
     impact_map,
     initial_state,
@@ -24,13 +22,12 @@ from inerjax.robot._params import (
     require_one_design,
 )
 from inerjax.robot._simulate import (
-    NOT_RUN,
     PROGRESS_CHUNK,
     STEP_COLUMNS,
-    STEP_STATUS_NAMES,
     Rollout,
     StepTrajectory,
     rollout_trajectory,
+    scan_steps,
     simulate,
     step_rows,
     step_trajectory,
@@ -58,8 +55,6 @@ from inerjax.robot._translational import (
 __all__ = [
     "ConditionResult",
     "DESCRIPTIONS",
-    "NOT_RUN",
-    "OK",
     "PAPER_B1_SWEEP",
     "PAPER_CONDITIONS",
     "PAPER_VALUES",
@@ -67,9 +62,7 @@ __all__ = [
     "PROGRESS_CHUNK",
     "Params",
     "Rollout",
-    "STATUS_NAMES",
     "STEP_COLUMNS",
-    "STEP_STATUS_NAMES",
     "Settings",
     "StepInfo",
     "StepTrajectory",
@@ -90,6 +83,7 @@ __all__ = [
     "require_float64",
     "require_one_design",
     "rollout_trajectory",
+    "scan_steps",
     "simulate",
     "step_map",
     "step_rows",

@@ -23,6 +23,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from inerjax.results import Result
+
 from ._integrate import VectorField, follow, rk_step
 
 ScalarFn = Callable[[jax.Array, Any], jax.Array]
@@ -169,8 +171,8 @@ def integrate_to_event(
         e_new, d_new = event(y_new, args), d_fn(y_new, args)
         crossed = c.armed & (e_new <= 0)
         pre_arm_min = jnp.where(c.armed, c.pre_arm_min, jnp.minimum(c.pre_arm_min, e_new))
-        status = jnp.where(crossed, 0, failure(y_new, pre_arm_min, args)).astype(jnp.int32)
-        timeout = (status == 0) & ~crossed & (c.k + 1 >= max_steps)
+        status = jnp.where(crossed, Result.OK, failure(y_new, pre_arm_min, args)).astype(jnp.int32)
+        timeout = (status == Result.OK) & ~crossed & (c.k + 1 >= max_steps)
         status = jnp.where(timeout, timeout_status, status).astype(jnp.int32)
         turn = (c.d > 0) & (d_new <= 0) & ~crossed
         val = jnp.minimum(s_fn(c.y, args), s_fn(y_new, args))
@@ -183,7 +185,7 @@ def integrate_to_event(
             d=keep_old(c.d, d_new),
             k=keep_old(c.k, c.k + 1),
             armed=c.armed | (e_new > arm_threshold),
-            done=crossed | (status != 0),
+            done=crossed | (status != Result.OK),
             crossed=crossed,
             status=status,
             e_after=e_new,

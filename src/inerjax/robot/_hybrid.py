@@ -29,7 +29,7 @@ Integration: both phases run in one fixed-step 8th-order Runge-Kutta loop
 (``Settings.h``, default 2 ms), and each event is located inside its last step by a
 safeguarded Newton iteration with an implicit-function derivative (``events``).
 
-Failures are status codes (``STATUS_NAMES``), never exceptions in traced code.
+Failures are status codes (:class:`inerjax.results.Result`), never exceptions in traced code.
 """
 
 from __future__ import annotations
@@ -39,23 +39,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from inerjax.results import Result
+
 from . import _control as control
 from . import _model as model
 from ._events import integrate_to_event, locate_crossing
 from ._integrate import follow, rk_step
 from ._params import Params, Settings
-
-OK, FALL, COLLAPSE, NO_LIFTOFF, NO_TOUCHDOWN, ALPHA_DOMAIN, SCUFF, INVALID_STATE = range(8)
-STATUS_NAMES = {
-    OK: "ok",
-    FALL: "fall",
-    COLLAPSE: "leg collapse",
-    NO_LIFTOFF: "no lift-off",
-    NO_TOUCHDOWN: "no touch-down",
-    ALPHA_DOMAIN: "alpha out of domain",
-    SCUFF: "scuff",
-    INVALID_STATE: "non-finite state",
-}
 
 #: The paper's initial state (Section V): at rest in stance, th1 = 0.30, l1 = 0.65.
 PAPER_INITIAL_STATE = (0.30, 0.0, 0.65, 0.0, 0.0, 0.0)
@@ -188,9 +178,9 @@ def _failure(settings: Settings, dh: jax.Array | None = None):
         if dh is not None:
             hip = hip + jnp.where(args.phase == FLIGHT, dh, 0.0)
         scuff = (args.phase == FLIGHT) & (pre_arm_min < scuff_level)
-        code = jnp.where(scuff, SCUFF, OK)
-        code = jnp.where(y[2] < settings.collapse_length * args.p.l0, COLLAPSE, code)
-        return jnp.where(hip < settings.fall_height * args.p.l0, FALL, code)
+        code = jnp.where(scuff, Result.SCUFF, Result.OK)
+        code = jnp.where(y[2] < settings.collapse_length * args.p.l0, Result.COLLAPSE, code)
+        return jnp.where(hip < settings.fall_height * args.p.l0, Result.FALL, code)
 
     return failure
 
@@ -240,10 +230,10 @@ def _run_phase(i, c: _Cycle, z, p: Params, settings: Settings, w=None) -> _Cycle
         event=event,
         arm_threshold=jnp.where(stance, 0.0, settings.arm_height),
         failure=_failure(settings, None if w is None else w[0]),
-        timeout_status=jnp.where(stance, NO_LIFTOFF, NO_TOUCHDOWN),
+        timeout_status=jnp.where(stance, Result.NO_LIFTOFF, Result.NO_TOUCHDOWN),
         h=h,
         max_steps=settings.max_steps,
-        active=c.status == OK,
+        active=c.status == Result.OK,
         extremum=(_extremum_value, _extremum_event),
     )
 
@@ -261,12 +251,12 @@ def _run_phase(i, c: _Cycle, z, p: Params, settings: Settings, w=None) -> _Cycle
     y_event = y_at[0]
     extremum = jnp.where(res.extremum_found, _extremum_value(y_at[1], args), jnp.nan)
 
-    status = jnp.where(c.status == OK, res.status, c.status)
+    status = jnp.where(c.status == Result.OK, res.status, c.status)
     phase_status = status  # before the alpha check: the phase itself completed or not
     # Eqs (20)-(21) at lift-off: alpha from this stance's touch-down and lift-off postures.
     alpha_new, alpha_ok = control.desired_leg_angle(z[0], z[2], y_event[0], y_event[2], p)
     alpha = jnp.where(stance, alpha_new, c.alpha)
-    status = jnp.where(stance & (status == OK) & ~alpha_ok, ALPHA_DOMAIN, status)
+    status = jnp.where(stance & (status == Result.OK) & ~alpha_ok, Result.ALPHA_DOMAIN, status)
     return _Cycle(
         y=y_event,
         status=status.astype(jnp.int32),
@@ -284,7 +274,7 @@ def step_map(
 ) -> tuple[jax.Array, StepInfo]:
     """One running step from a post-impact state ``z`` to the next one.
 
-    Returns ``(z_next, info)``. Where ``info.status`` is not ``OK`` the numbers in
+    Returns ``(z_next, info)``. Where ``info.status`` is not ``Result.OK`` the numbers in
     ``z_next`` and ``info`` are NaN (the failure is reported by the status).
     Pure and jit-able; ``vmap`` over ``z``, ``p`` and ``w`` and ``jacfwd`` work. The
     two phases run in one ``fori_loop`` over the same compiled phase integrator.
@@ -336,7 +326,7 @@ def step_map(
     # Constant fields start as dependent on z (``follow``): one tracing pass of the loop.
     cycle0 = _Cycle(
         y=_full_state(z),
-        status=jnp.where(finite, OK, INVALID_STATE).astype(jnp.int32),
+        status=jnp.where(finite, Result.OK, Result.INVALID_STATE).astype(jnp.int32),
         alpha=follow(jnp.zeros((), dtype), z),
         times=follow(jnp.zeros(2, dtype), z),
         extremum=follow(nan2, z),
@@ -365,8 +355,8 @@ def step_map(
     stance_time, flight_time = c.times[0], c.times[1]
     step_time = stance_time + flight_time
     step_length = q_td[3]
-    ok = status == OK
-    stance_ok = c.phase_status[0] == OK
+    ok = status == Result.OK
+    stance_ok = c.phase_status[0] == Result.OK
     nan = jnp.asarray(jnp.nan, dtype)
     # The ground left at lift-off, seen from the flight's event: the dip is measured from it.
     ground = 0.0 if w is None else jnp.minimum(w[0], 0.0)

@@ -24,9 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from inerjax.results import Result
+
 from ._hybrid import (
-    OK,
-    STATUS_NAMES,
     StepInfo,
     flight_field,
     ground_force,
@@ -39,23 +39,13 @@ from ._model import hip_position
 from ._params import Params, Settings, require_float64
 
 __all__ = [
-    "NOT_RUN",
     "Rollout",
     "StepTrajectory",
     "rollout_trajectory",
+    "scan_steps",
     "simulate",
-    "STEP_STATUS_NAMES",
     "step_trajectory",
 ]
-
-#: Status of the steps of a rollout after its first failure: they were not run.
-NOT_RUN = -1
-
-
-#: The name of each step status of a rollout: the step map's (``hybrid.STATUS_NAMES``)
-#: and ``"not run"`` for a step after a failure (:data:`NOT_RUN`). Gait statuses are
-#: named by :func:`inerjax.gait.status_name`.
-STEP_STATUS_NAMES = {**STATUS_NAMES, NOT_RUN: "not run"}
 
 
 class Rollout(NamedTuple):
@@ -64,62 +54,67 @@ class Rollout(NamedTuple):
     ``states[k]`` is the post-impact state z before step ``k`` (0-based) and
     ``states[steps]`` the state after the last; ``info`` is :class:`StepInfo` stacked
     over the steps. A failed step has NaN numbers and its failure code in
-    ``info.status``; the steps after it have status :data:`NOT_RUN` and NaN states.
+    ``info.status``; the steps after it have status ``Result.NOT_RUN`` and NaN states.
     """
 
     states: jax.Array  # (steps + 1, 6)
     info: StepInfo  # each field (steps, ...)
-    completed: jax.Array  # number of OK steps (the steps before the first failure)
-    status: jax.Array  # the first failure's code, or OK
+    completed: jax.Array  # number of steps that ended OK (the steps before the first failure)
+    status: jax.Array  # the first failure's code, or Result.OK
 
 
 def _not_run_info(info_shape: StepInfo) -> StepInfo:
     def fill(s):
         if jnp.issubdtype(s.dtype, jnp.integer):
-            return jnp.full(s.shape, NOT_RUN, s.dtype)
+            return jnp.full(s.shape, Result.NOT_RUN, s.dtype)
         return jnp.full(s.shape, jnp.nan, s.dtype)
 
     return jax.tree.map(fill, info_shape)
 
 
-def _scan_steps(z_start, alive, z_ref, p: Params, steps: int, settings: Settings):
-    """``steps`` steps of the step map from ``z_start`` (``alive``: no step has failed
-    yet); ``z_ref`` is a good state fed to the skipped steps of a failed member. Returns
-    the last state and ``alive``, and per step the state before it and its StepInfo."""
+def scan_steps(z_start, alive, z_ref, p: Params, steps: int, settings: Settings, w=None):
+    """The rollout primitive: ``steps`` steps of the step map in one ``lax.scan``, from
+    ``z_start`` (``alive``: no step has failed yet). After a failure the steps are
+    skipped (status ``Result.NOT_RUN``, NaN states); ``z_ref`` is a good state fed to
+    a skipped step (under ``vmap`` ``lax.cond`` runs both branches, and a step from
+    NaN would integrate to the phase timeout). ``w``: the disturbance ``[dh, dv]`` of
+    the first step (``step_map``'s), the later steps get ``w = 0``; ``None`` is the
+    undisturbed program. Returns the last state and ``alive``, and per step the state
+    before it and its StepInfo. :func:`simulate` and the disturbance tolerances
+    (:func:`inerjax.gait.rollouts`) both run it."""
     info_shape = jax.eval_shape(lambda z: step_map(z, p, settings)[1], z_ref)
 
-    def run(z):
-        return step_map(z, p, settings)
-
-    def skip(z):
+    def skip(z, k):
         return jnp.full_like(z, jnp.nan), _not_run_info(info_shape)
 
-    def body(carry, _):
-        z, alive = carry
-        # Under vmap lax.cond becomes a select that runs both branches: a member that
-        # has failed is fed z_ref, so its discarded step costs what a live one does
-        # rather than integrating NaN up to the phase timeout.
-        z_in = jnp.where(alive, z, z_ref)
-        z_next, info = jax.lax.cond(alive, run, skip, z_in)
-        return (z_next, alive & (info.status == OK)), (z, info)
+    def run(z, k):
+        if w is None:
+            return step_map(z, p, settings)
+        return step_map(z, p, settings, w=jnp.where(k == 0, w, jnp.zeros_like(w)))
 
-    (z_last, alive), (states, info) = jax.lax.scan(body, (z_start, alive), None, length=steps)
+    def body(carry, k):
+        z, alive = carry
+        z_in = jnp.where(alive, z, z_ref)
+        z_next, info = jax.lax.cond(alive, run, skip, z_in, k)
+        return (z_next, alive & (info.status == Result.OK)), (z, info)
+
+    (z_last, alive), (states, info) = jax.lax.scan(body, (z_start, alive), jnp.arange(steps))
     return z_last, alive, states, info
 
 
 def _as_rollout(states: jax.Array, info: StepInfo) -> Rollout:
     """The Rollout of the states ``(steps + 1, 6)`` and the StepInfo of the steps."""
-    failed = info.status != OK
+    failed = info.status != Result.OK
     first = jnp.argmax(failed)
     return Rollout(
         states=states,
         info=info,
-        completed=jnp.sum(info.status == OK),
-        status=jnp.where(jnp.any(failed), info.status[first], OK).astype(info.status.dtype),
+        completed=jnp.sum(info.status == Result.OK),
+        status=jnp.where(jnp.any(failed), info.status[first], Result.OK).astype(info.status.dtype),
     )
 
 
-_simulate_chunk = jax.jit(_scan_steps, static_argnames=("steps", "settings"))
+_simulate_chunk = jax.jit(scan_steps, static_argnames=("steps", "settings"))
 
 #: Steps of the one compiled rollout program (a ``lax.scan``): a rollout of any length
 #: runs as calls of it, the steps past the requested number dropped (a step costs about
@@ -178,7 +173,7 @@ def simulate(
 
     Calls of one jitted ``lax.scan`` of ``SCAN_STEPS`` steps, compiled once per
     ``settings``: other lengths, parameter values or initial states do not recompile.
-    After the first failed step the rest are skipped (status :data:`NOT_RUN`). For a
+    After the first failed step the rest are skipped (status ``Result.NOT_RUN``). For a
     batch of designs ``jax.vmap(lambda p: simulate(p, steps))``. Differentiable in
     forward mode (``jax.jacfwd``; its compilation takes minutes on a CPU).
 
@@ -223,7 +218,7 @@ class StepTrajectory(NamedTuple):
     F_z: jax.Array  # (N,) normal ground force on the foot, eq (13) [N]; 0 in flight
     hip_height: jax.Array  # (N,) hip height above the ground (along the normal) [m]
     stance: jax.Array  # (N,) True in stance, False in flight
-    status: jax.Array  # the step's status (the arrays are NaN unless OK)
+    status: jax.Array  # the step's status (the arrays are NaN unless it is Result.OK)
 
 
 def _sample(f, y0, t1, samples, args):
@@ -370,7 +365,7 @@ def step_rows(info, count: int) -> list[dict[str, Any]]:
     return [
         {
             "step": k + 1,
-            "status": STEP_STATUS_NAMES[int(status[k])],
+            "status": Result.message_of(status[k]),
             **{name: float(values[k]) for name, values in columns.items()},
         }
         for k in range(count)

@@ -14,8 +14,9 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from inerjax import gait, runs
+from inerjax.results import Result
 
-from ._lines import CONVERGED, GRID_FIELDS, PENDING, Chunk
+from ._lines import GRID_FIELDS, Chunk
 from ._spec import SweepSpec
 
 __all__ = [
@@ -121,7 +122,7 @@ def _boundary_rows(c: Chunk, spec: SweepSpec) -> list[dict[str, Any]]:
     a = c.a
     rows = []
     for i in range(c.n):
-        on_branch = a["grid_status"][i] == CONVERGED
+        on_branch = a["grid_status"][i] == Result.CONVERGED.message
         row: dict[str, Any] = dict.fromkeys(_complex_merged(BOUNDARY_COLUMNS), "")
         row["K"] = float(a["line_K"][i])
         row["crossings"] = int(a["cross_n"][i])
@@ -175,7 +176,7 @@ def assemble(spec: SweepSpec, chunks: list[Chunk | None], anchor, complete, stat
     """The SweepResult of the chunks' states (a chunk not started yet is None: its
     designs are pending), with the anchor's record, ``complete`` and ``stats``."""
     nK, nB = len(spec.K), len(spec.B)
-    status = np.full((nK, nB), PENDING, dtype=object)
+    status = np.full((nK, nB), Result.PENDING.message, dtype=object)
     shapes = {name: shape for name, (shape, _) in GRID_FIELDS.items()}
     grid = {
         name: np.full(
@@ -195,7 +196,7 @@ def assemble(spec: SweepSpec, chunks: list[Chunk | None], anchor, complete, stat
         boundary.extend(
             _boundary_rows(c, spec) if c.boundary_done else [{"K": float(k)} for k in c.a["line_K"]]
         )
-    on = status == CONVERGED
+    on = status == Result.CONVERGED.message
     values = {
         "speed": grid["speed"],
         "step_length": grid["step_length"],
@@ -268,7 +269,7 @@ def write_sweep_csv(result: SweepResult, path: str | Path) -> Path:
         for i, K in enumerate(result.K):
             for j, B in enumerate(result.B):
                 status = result.status[i, j]
-                if status == PENDING:
+                if status == Result.PENDING.message:
                     continue
                 dominant = complex(v["floquet_dominant"][i, j])
                 it = v["iterations"][i, j]

@@ -21,15 +21,14 @@ import jax
 import numpy as np
 
 from inerjax import gait, runs
+from inerjax.results import Result
 from inerjax.robot import batch_params
 
 from ._spec import SweepSpec
 
 __all__ = [
-    "CONVERGED",
     "CUR_FIELDS",
     "GRID_FIELDS",
-    "PENDING",
     "Chunk",
     "Solver",
     "grid_column",
@@ -38,11 +37,10 @@ __all__ = [
     "start_lines",
 ]
 
-#: The status of a design on the grid not computed yet, and of a converged one.
-PENDING = "pending"
-CONVERGED = "converged"
 _MAX_CROSSINGS = 4  # crossings of floquet_max = 1 recorded per line
-_STATE_VERSION = 1  # of a chunk's state file: a file of another version is refused
+# Of a chunk's state file: a file of another version is refused. 2: the gait statuses
+# are Result codes (inerjax.results).
+_STATE_VERSION = 2
 
 
 # -- the solve: the engine's program, with the tangents in (K, B) ----------------------
@@ -131,7 +129,7 @@ class Chunk:
         for name, (shape, dtype) in GRID_FIELDS.items():
             fill = 0 if np.dtype(dtype).kind == "i" else np.nan
             a["grid_" + name] = np.full((n, nB, *shape), fill, dtype)
-        a["grid_status"] = np.full((n, nB), PENDING, dtype="<U400")
+        a["grid_status"] = np.full((n, nB), Result.PENDING.message, dtype="<U400")
         m = _MAX_CROSSINGS
         a["cross_n"] = np.zeros(n, np.int32)
         a["cross_B"] = np.full((n, m, 2), np.nan)  # bracket ends
@@ -263,14 +261,14 @@ def _record_column(c: Chunk, col: int) -> None:
             np.nan if a["grid_" + name].dtype.kind in "fc" else 0,
         )
     ended = np.char.add("branch ended: ", a["reason"])
-    a["grid_status"][:, col] = np.where(alive, CONVERGED, ended)
+    a["grid_status"][:, col] = np.where(alive, Result.CONVERGED.message, ended)
 
 
 def start_lines(solve: Solver, c: Chunk, anchor: dict[str, np.ndarray], spec: SweepSpec):
     """From the anchor gait to each line's (K, B[0]): continuation in K at B = 0,
     then in B up to the grid's first value."""
     a = c.a
-    if int(anchor["status"]) != gait.CONVERGED:
+    if int(anchor["status"]) != Result.CONVERGED:
         reason = (
             f"no branch: the anchor design (K = {spec.anchor_K:g}, B = 0) has no gait "
             f"({gait.status_name(anchor['status'], anchor['step_status'])})"
@@ -306,10 +304,10 @@ def start_lines(solve: Solver, c: Chunk, anchor: dict[str, np.ndarray], spec: Sw
             a["reason"],
         )
     _record_column(c, 0)
-    a["grid_status"][:, 0] = np.where(a["alive"], CONVERGED, a["reason"])
+    a["grid_status"][:, 0] = np.where(a["alive"], Result.CONVERGED.message, a["reason"])
     # Lines that never reached the grid keep their "no branch" reason on every row.
     for col in range(1, len(spec.B)):
-        a["grid_status"][:, col] = np.where(a["alive"], PENDING, a["reason"])
+        a["grid_status"][:, col] = np.where(a["alive"], Result.PENDING.message, a["reason"])
     c.next_col = 1
 
 

@@ -52,6 +52,7 @@ import jax
 import numpy as np
 
 from inerjax import runs
+from inerjax.results import Result
 from inerjax.robot import require_float64
 
 from ._files import (
@@ -225,7 +226,7 @@ class _Run:
 def summary(result: SweepResult) -> dict[str, Any]:
     """The sweep's result in brief: designs, converged and stable counts, the anchor,
     the boundary rows and the run's statistics."""
-    on = result.status == "converged"
+    on = result.status == Result.CONVERGED.message
     return {
         "designs": int(result.status.size),
         "converged": int(on.sum()),
