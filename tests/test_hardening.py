@@ -766,10 +766,10 @@ def test_a_folder_that_holds_another_kind_of_run_is_refused(tmp_path, capsys):
 def test_tolerance_refuses_a_grid_or_a_rollout_it_cannot_judge(kwargs, message):
     """Refused before anything is rolled out: no recovery can be seen in 0 steps, and a
     grid to NaN or infinity has no sizes."""
-    from inerjax.gait import _robustness as robustness
+    from inerjax import gait
 
     with pytest.raises(ValueError, match=message):
-        robustness.tolerance(Params(), np.zeros(6), "step_down", **kwargs)
+        gait.tolerance(Params(), np.zeros(6), "step_down", **kwargs)
 
 
 def test_library_entry_points_refuse_bad_arguments_naming_them():
@@ -806,8 +806,8 @@ def test_library_entry_points_refuse_bad_arguments_naming_them():
     for call in (
         lambda: robustness.gait_sensitivity(batch, np.zeros(6)),
         lambda: robustness.sensitivity_gradients(batch, np.zeros(6)),
-        lambda: robustness.tolerance(batch, np.zeros(6), "step_down"),
-        lambda: robustness.rollouts(batch, np.zeros(6), np.zeros((1, 2))),
+        lambda: inerjax.gait.tolerance(batch, np.zeros(6), "step_down"),
+        lambda: inerjax.gait.rollouts(batch, np.zeros(6), np.zeros((1, 2))),
     ):
         with pytest.raises(ValueError, match=r"params must be one design .* K of shape \(2,\)"):
             call()

@@ -480,6 +480,8 @@ CLI_ARGS = [
     "--K", "1500", "--B", "0.001",
     "--iterations", "6", "--grid", "2", "--map", "3",
 ]  # fmt: skip
+#: CLI_ARGS's problem and start, without the run's length.
+CLI_PROBLEM = CLI_ARGS[: CLI_ARGS.index("--iterations")]
 
 
 def test_kept_calls_are_keyed_on_every_argument_and_survive_torn_files(tmp_path):
@@ -664,7 +666,7 @@ def test_cli_with_other_starts_reuses_the_one_program(small_result, capsys):
     # not build them again (one program for every batch of starts).
     before = engine.builds()
     args = ["--starts", "2", "--iterations", "1", "--grid", "0", "--map", "0"]
-    assert main([*CLI_ARGS[:11], *args, "--no-write", "--json"]) == 0
+    assert main([*CLI_PROBLEM, *args, "--no-write", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["found"]
     assert engine.builds() == before
 

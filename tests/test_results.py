@@ -26,6 +26,9 @@ def test_the_files_write_the_words_they_wrote_before():
     assert inerjax.status_name(Result.STEP_FAILURE, Result.SCUFF) == "step failure: scuff"
     assert Result.UNSTABLE.message == "unstable (floquet_max >= 1)"
     assert Result.message_of(999) == "unknown"
+    # Printed, a member is its message (an optimiser start's status in a notebook).
+    assert f"{Result.STALLED}" == str(Result.STALLED) == "stalled"
+    assert f"{Result.NO_GAIT:d}" == str(int(Result.NO_GAIT))
 
 
 def test_no_module_keeps_a_status_table_of_its_own():

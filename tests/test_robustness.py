@@ -174,8 +174,8 @@ def test_rollouts_on_two_threads_are_one_thread_s_to_the_bit(gaits, monkeypatch)
     runs = {}
     for threads in (1, 2):
         monkeypatch.setattr(batches, "THREADS", threads)
-        runs[threads] = robustness.rollouts(p, z, ws, steps=ROLLOUT_STEPS)
-    for field in robustness.Rollouts._fields:
+        runs[threads] = gait.rollouts(p, z, ws, steps=ROLLOUT_STEPS)
+    for field in gait.Rollouts._fields:
         np.testing.assert_array_equal(getattr(runs[1], field), getattr(runs[2], field))
     assert np.asarray(runs[1].distance).shape == (9, ROLLOUT_STEPS + 1)
 
@@ -192,7 +192,7 @@ def test_closed_form_matches_small_nonlinear_disturbances(gaits, paper_sensitivi
     p, z, _, _ = gaits[0]
     ws = np.zeros((MEMBERS, 2))
     ws[1:5] = [[SMALL, 0.0], [-SMALL, 0.0], [0.0, SMALL], [0.0, -SMALL]]
-    r = robustness.rollouts(p, z, ws, steps=ROLLOUT_STEPS)
+    r = gait.rollouts(p, z, ws, steps=ROLLOUT_STEPS)
     assert np.all(np.asarray(r.outcome[1:5]) != Result.STEP_FAILURE)
     y = np.asarray(r.indicators)
     sums = np.sum((y[1:5] - y[0]) ** 2, axis=1) / SMALL**2  # (4, indicators)
@@ -249,7 +249,7 @@ def test_tolerance_agrees_with_independent_rollouts(gaits, step, step_w):
     # Steps up on a 6 mm grid: measured on a 2 mm grid, every size up to 36 mm is
     # survived and 38 mm is not (not recovered); here the grid has MEMBERS - 1 sizes.
     p, z, _, _ = gaits[0]
-    t = robustness.tolerance(p, z, "step_up", step=0.006, max_size=0.042, steps=ROLLOUT_STEPS)
+    t = gait.tolerance(p, z, "step_up", step=0.006, max_size=0.042, steps=ROLLOUT_STEPS)
     assert t.status == Result.OK
     assert len(t.sizes) == MEMBERS
     assert t.first_failure is not None and t.tolerance < t.first_failure
@@ -284,7 +284,7 @@ def test_statuses_instead_of_nan(gaits, paper_sensitivity):
     assert int(s.status) == Result.NOT_A_FIXED_POINT and np.all(np.isnan(np.asarray(s.gsn)))
     s = robustness.gait_sensitivity(p, np.full(6, np.nan))
     assert int(s.status) == Result.FAILS_AT_FIXED_POINT
-    t = robustness.tolerance(p, np.full(6, np.nan), "push")
+    t = gait.tolerance(p, np.full(6, np.nan), "push")
     assert t.status == Result.NOT_A_FIXED_POINT and t.tolerance is None
 
 

@@ -34,7 +34,8 @@ __all__ = ["Result"]
 
 
 class Result(enum.IntEnum):
-    """An outcome: an ``int`` (its code, usable in traced code) with a ``message``."""
+    """An outcome: an ``int`` (its code, usable in traced code) with a ``message``
+    (what ``str()`` and an f-string give)."""
 
     message: str
 
@@ -78,6 +79,13 @@ class Result(enum.IntEnum):
     STALLED = 44, "stalled"
     STEPS_EXHAUSTED = 45, "steps exhausted"
     NOT_REACHED = 46, "not reached"
+
+    def __str__(self) -> str:
+        return self.message
+
+    def __format__(self, spec: str) -> str:
+        # f"{result}" is its message, as str(); a numeric spec formats the code.
+        return self.message if not spec else format(int(self), spec)
 
     @classmethod
     def message_of(cls, code) -> str:

@@ -42,33 +42,73 @@ def _value(text: str) -> Any:
 
 
 def read_front(path: str | Path) -> list[Record]:
-    """The records of a ``pareto.csv`` (one a level), with their types back."""
+    """The records of a ``pareto.csv`` (one a level), with their types back.
+
+    Args:
+        path: the file.
+
+    Returns:
+        One record a row: ``""`` as None, ``true``/``false`` as bools, numbers as int or
+        float (SI units, as :func:`pareto_front` wrote them), other text as it is.
+    """
     with open(path, newline="") as f:
         return [{k: _value(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
 def designs(records: Sequence[Record], verified_only: bool = False) -> list[Record]:
-    """The levels that found a design (with ``verified_only``, the verified ones)."""
+    """The levels that found a design.
+
+    Args:
+        records: a front's records (:func:`read_front`, or :func:`pareto_front`'s).
+        verified_only: keep only the verified ones (:func:`is_verified`).
+
+    Returns:
+        The records kept, in their order.
+    """
     return [r for r in records if (is_verified(r) if verified_only else r["found"])]
 
 
 def is_verified(record: Record) -> bool:
     """A verified design: found, re-solved from the paper's initial state to the same
     gait (``same_gait``) and surviving the step-down test's first step
-    (``passes_step_down``)."""
+    (``passes_step_down``).
+
+    Args:
+        record: one record of a front.
+
+    Returns:
+        Whether it is verified.
+    """
     return bool(record["found"] and record["same_gait"] and record["passes_step_down"])
 
 
 def in_front(record: Record, robustness: str = "gsn") -> bool:
     """A front design: verified, and for ``robustness="step-down"`` not dominated in
-    (speed, step-down tolerance) by another verified design (``non_dominated``)."""
+    (speed, step-down tolerance) by another verified design (``non_dominated``).
+
+    Args:
+        record: one record of a front.
+        robustness: the front's measure, ``"gsn"`` or ``"step-down"``.
+
+    Returns:
+        Whether it is a front design.
+    """
     return is_verified(record) and (robustness != "step-down" or bool(record["non_dominated"]))
 
 
 def fastest_within(
     records: Sequence[Record], gsn: float, verified_only: bool = False
 ) -> Record | None:
-    """The fastest design with ``gsn_step_down <= gsn`` (None if there is none)."""
+    """The fastest design with ``gsn_step_down <= gsn``.
+
+    Args:
+        records: a front's records.
+        gsn: the largest GSN of a step down [m/m].
+        verified_only: read only the verified designs (:func:`is_verified`).
+
+    Returns:
+        The design's record (speed in m/s), or None if there is none.
+    """
     ok = [r for r in designs(records, verified_only) if r["gsn_step_down"] <= gsn]
     return max(ok, key=lambda r: r["speed"], default=None)
 
@@ -88,7 +128,17 @@ def compare(
     """At each design of ``base``'s front: ``other``'s fastest design at most as
     sensitive (its speed and the gain in %) and ``other``'s most robust design at
     least as fast (its GSN, the ratio to base's, and both step-down tolerances).
-    ``verified_only``: only verified designs (:func:`is_verified`) of both fronts."""
+
+    Args:
+        base: the first front's records.
+        other: the second front's records.
+        verified_only: only verified designs (:func:`is_verified`) of both fronts.
+
+    Returns:
+        One record a design of ``base``: its ``level``, ``speed`` [m/s],
+        ``gsn_step_down`` [m/m] and ``step_down_tolerance`` [m], and ``other``'s
+        readings there (None where ``other`` has no such design).
+    """
     out = []
     for r in designs(base, verified_only):
         fast = fastest_within(other, r["gsn_step_down"], verified_only)
@@ -174,8 +224,19 @@ def front_seeds(records: Sequence[Record], variables: Sequence[str], base: dict[
     """A front's verified designs as :class:`Seed` s of a problem over ``variables``,
     fastest first: each record's values of the variables it has, ``base`` (every Params
     field of the problem's base design, e.g. the paper's gains) for the others.
-    ``ValueError`` for a front with no verified design or that varies a field the
-    problem does not."""
+
+    Args:
+        records: the front's records (:func:`read_front`).
+        variables: the problem's variables.
+        base: every Params field of the problem's base design, by name [SI].
+
+    Returns:
+        The :class:`Seed` s (theta [SI], z, GSN [m/m]), fastest first.
+
+    Raises:
+        ValueError: for a front with no verified design, no design variable columns,
+            or that varies a field the problem does not.
+    """
     found = sorted(designs(records, verified_only=True), key=lambda r: -r["speed"])
     if not found:
         raise ValueError("the seed front has no verified design")

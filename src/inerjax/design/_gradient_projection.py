@@ -118,12 +118,28 @@ def init(
     optimizer: optax.GradientTransformation | None = None,
     guesses=None,
 ) -> OptimiserState:
-    """The state before the first iteration, whose trials are the ``starts`` (n, d)
-    [SI, the problem's variables in order] themselves, solved as ``find_gait`` solves
-    them or, given ``guesses`` (n, 6), by Newton warm from those fixed points (a jump
-    of more than ``jump_tolerance`` from them rejects the start's trial). ``probe``
-    defaults to the running model (:func:`inerjax.design.model_probe`), ``optimizer``
-    to :func:`default_optimizer`. With one ``max_gsn`` a start, n must match it."""
+    """The state before the first iteration, whose trials are the ``starts``
+    themselves, solved as ``find_gait`` solves them or, given ``guesses``, by Newton
+    warm from those fixed points (a jump of more than ``jump_tolerance`` from them
+    rejects the start's trial).
+
+    Args:
+        problem: the design problem.
+        starts: the starts (n, d) [SI, the problem's variables in order]; with one
+            ``max_gsn`` a start, n must match it.
+        settings: the optimiser's settings.
+        probe: the evaluation of a batch (:data:`ProbeFn`); by default the running
+            model (:func:`inerjax.design.model_probe`).
+        optimizer: the optax transformation; by default :func:`default_optimizer`.
+        guesses: fixed points (n, 6) or (6,) [rad, m, rad/s, m/s] to start Newton from.
+
+    Returns:
+        The :class:`OptimiserState` (iteration 0, every start running).
+
+    Raises:
+        ValueError: for ``starts`` not of shape (n, d), n not matching one ``max_gsn``
+            a start, or a start outside the box.
+    """
     starts = np.atleast_2d(np.asarray(starts, float))
     n, d = starts.shape[0], len(problem.variables)
     if starts.shape != (n, d):
@@ -367,7 +383,14 @@ def next_trials(state: OptimiserState, iterates: Iterates, accepted: np.ndarray)
 
 def step(state: OptimiserState) -> OptimiserState:
     """One iteration: evaluate every running start's trial in one batched call, accept
-    or reject each, record the rows, and plan the next trials."""
+    or reject each, record the rows, and plan the next trials.
+
+    Args:
+        state: the :class:`OptimiserState` (unchanged: nothing is changed in place).
+
+    Returns:
+        The state after the iteration.
+    """
     ev = evaluate_trials(state)
     iterates, plans = accept_trials(state, ev)
     state = record(state, ev, plans)
@@ -385,14 +408,30 @@ def step(state: OptimiserState) -> OptimiserState:
 
 
 def finished(state: OptimiserState) -> bool:
-    """Every start has stopped, or ``settings.steps`` iterations after the starts'."""
+    """Whether the run is over: every start has stopped, or ``settings.steps``
+    iterations ran after the starts'.
+
+    Args:
+        state: the :class:`OptimiserState`.
+
+    Returns:
+        True when it is over.
+    """
     return state.iteration > state.setup.settings.steps or not np.any(
         state.status == Result.RUNNING
     )
 
 
 def final_result(state: OptimiserState) -> OptimisationResult:
-    """The result of a run stopped at ``state`` (starts still running: steps exhausted)."""
+    """The result of a run stopped at ``state`` (starts still running: steps exhausted).
+
+    Args:
+        state: the :class:`OptimiserState`.
+
+    Returns:
+        The :class:`OptimisationResult` (SI units); with the problem's
+        ``min_step_down``, its best the fastest that passes the step-down check.
+    """
     setup = state.setup
     status = np.where(state.status == Result.RUNNING, Result.STEPS_EXHAUSTED, state.status)
     per_start = [
@@ -430,14 +469,27 @@ def optimise(
     optimizer: optax.GradientTransformation | None = None,
     callback: Callable[[int, list[Iterate], Iterate | None], None] | None = None,
 ) -> OptimisationResult:
-    """Maximise speed from every design of ``starts`` (n, d) [SI] at once.
+    """Maximise speed from every design of ``starts`` at once.
 
-    Every iteration is one batched evaluation (``probe``; default: the running model,
-    :func:`inerjax.design.model_probe`, the gait engine's one compiled program): the
-    starts themselves first, then one trial per start and iteration, for
-    ``settings.steps`` iterations or until every start has converged or stopped.
-    ``callback(iteration, rows, best)`` is called after each iteration with that
-    iteration's history rows and the best feasible iterate so far.
+    Every iteration is one batched evaluation (``probe``): the starts themselves first,
+    then one trial per start and iteration, for ``settings.steps`` iterations or until
+    every start has converged or stopped.
+
+    Args:
+        problem: the design problem.
+        starts: the starts (n, d) [SI].
+        settings: the optimiser's settings.
+        probe: the evaluation of a batch; default: the running model,
+            :func:`inerjax.design.model_probe`, the gait engine's one compiled program.
+        optimizer: the optax transformation; by default :func:`default_optimizer`.
+        callback: called as ``callback(iteration, rows, best)`` after each iteration
+            with that iteration's history rows and the best feasible iterate so far.
+
+    Returns:
+        The :class:`OptimisationResult` (:func:`final_result`).
+
+    Raises:
+        ValueError: as :func:`init`.
     """
     state = init(problem, starts, settings, probe, optimizer)
     while not finished(state):

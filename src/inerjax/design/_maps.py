@@ -133,7 +133,24 @@ def grid_search(
     """Every design of an ``n_K x n_B`` grid over the ``axes`` (default
     :func:`map_axes`: K and B) solved as ``find_gait`` solves it (from the paper's
     initial state, independent of the optimiser): the reference a result must beat.
-    The other variables, if any, are those of ``at`` (d,) (default the base design's)."""
+
+    Args:
+        problem: the design problem (its variables, ranges and constraints, SI units).
+        probe: the evaluation of a batch of designs (:data:`ProbeFn`, e.g.
+            :func:`model_probe`).
+        n_K: the number of values of the first axis (one for a fixed variable).
+        n_B: the number of values of the second axis.
+        axes: the two variables mapped (default :func:`map_axes`: K and B).
+        at: a design (d,) [SI] whose other variables, if any, the map holds (default
+            the base design's).
+
+    Returns:
+        The :class:`GridResult` (``method`` ``"fresh"``).
+
+    Raises:
+        ValueError: for axes that are not two distinct variables (or a problem of one
+            variable), or an ``at`` of the wrong shape or outside the box.
+    """
     axes, idx, (first, second), at = _plane(problem, axes, n_K, n_B, at)
     nodes = [(i, j) for i in range(len(first)) for j in range(len(second))]
     theta = np.array([_node_theta(at, idx, (first, second), n) for n in nodes])
@@ -287,7 +304,27 @@ def branch_map(
     when its gait converges, is stable and passes the optimiser's branch-jump tests;
     only such nodes are continued from, and a node that failed from one neighbour (but
     not as unstable) is tried again from each other neighbour that reaches the branch.
-    The speed map that the optimiser sees."""
+    The speed map that the optimiser sees.
+
+    Args:
+        problem: the design problem (its variables, ranges and constraints, SI units).
+        probe: the evaluation of a batch of designs (:data:`ProbeFn`).
+        seed_theta: the seed design (d,) [SI].
+        seed_z: its fixed point (6,) [rad, m, rad/s, m/s].
+        n_K: the number of values of the first axis (one for a fixed variable).
+        n_B: the number of values of the second axis.
+        batch_size: the queued nodes solved a call.
+        settings: the optimiser's settings (its branch-jump tolerances).
+        axes: the two variables mapped (default :func:`map_axes`: K and B).
+
+    Returns:
+        The :class:`GridResult` (``method`` ``"continuation"``): NaN speed, floquet_max,
+        max_compression and ``z`` off the branch.
+
+    Raises:
+        ValueError: for axes that are not two distinct variables (or a problem of one
+            variable), or a seed of the wrong shape or outside the box.
+    """
     seed_theta = np.asarray(seed_theta, float)
     axes, idx, (first, second), at = _plane(problem, axes, n_K, n_B, seed_theta)
     plane = _Plane(idx, (first, second), seed_theta.copy())

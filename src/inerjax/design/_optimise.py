@@ -73,10 +73,22 @@ RUN_FILES = ("config.json", "result.json", "history.csv", "grid.csv", "branch_ma
 
 
 def reevaluate(problem: DesignProblem, probe: ProbeFn, theta, z) -> dict[str, Any]:
-    """The design ``theta`` (d,), the problem's variables [SI], solved afresh as
-    ``find_gait(p)`` solves it (from the paper's initial state) and, for comparison,
-    warm from the optimiser's fixed point ``z`` (6,): both gaits with their constraint
-    values, and whether they are the same gait."""
+    """The design ``theta`` solved afresh as ``find_gait(p)`` solves it (from the
+    paper's initial state) and, for comparison, warm from the optimiser's fixed point
+    ``z``.
+
+    Args:
+        problem: the design problem (its constraints).
+        probe: the evaluation of a batch (:data:`ProbeFn`).
+        theta: the design (d,), the problem's variables [SI].
+        z: the optimiser's fixed point (6,) [rad, m, rad/s, m/s].
+
+    Returns:
+        ``{"fresh": ..., "warm": ..., "same_gait": bool}``: both gaits with their
+        constraint values (status, residual, feasible, and speed [m/s], floquet_max,
+        max_compression [m], step_length [m], step_time [s] and z, None where not
+        converged), and whether they are the same gait (within ``SAME_GAIT_TOL``).
+    """
     theta = np.asarray(theta, float).reshape(-1)
     theta = np.stack([theta, theta])
     guess = np.stack([np.zeros(6), np.asarray(z, float)])
@@ -254,7 +266,14 @@ def _references(problem, probe, result, settings, grid_points, map_points, repor
 
 def draws_paths(problem: DesignProblem) -> bool:
     """paths.png is drawn over the (K, B) plane: where K and B are the first two
-    variables (the maps' axes); otherwise it is left out (result.json says so)."""
+    variables (the maps' axes); otherwise it is left out (result.json says so).
+
+    Args:
+        problem: the design problem.
+
+    Returns:
+        Whether paths.png is drawn.
+    """
     return tuple(problem.variables[:2]) == ("K", "B")
 
 
@@ -330,24 +349,47 @@ def run_optimisation(
     gaits: bool | None = None,
     figures: FiguresFn | None = None,
 ) -> OptimisationRun:
-    """The whole run of ``inerjax optimise``: :func:`optimise` from ``starts`` (n, 2)
-    [N/m, kg], the fresh re-evaluation of the optimum, a ``grid_points`` x
-    ``grid_points`` :func:`grid_search` and a ``map_points`` x ``map_points``
-    :func:`branch_map` through the optimum (0: none), and :func:`summarise`'s summary
-    with the times (``timing_s``); with ``gaits`` (default: when ``probe`` is the
-    running model, whose designs they are), the optimum's and the paper design's gaits
+    """The whole run of ``inerjax optimise``: :func:`optimise` from ``starts``, the
+    fresh re-evaluation of the optimum, a ``grid_points`` x ``grid_points``
+    :func:`grid_search` and a ``map_points`` x ``map_points`` :func:`branch_map` through
+    the optimum (0: none), and :func:`summarise`'s summary with the times
+    (``timing_s``); with ``gaits``, the optimum's and the paper design's gaits
     (:func:`design_gaits`) as the summary's ``optimum_gait`` and ``paper_design``.
 
-    With ``out`` (a :class:`inerjax.runs.RunFolder` built with :data:`RUN_FILES` and,
-    with ``gaits``, :data:`GAIT_FIGURES`, or a folder, checked before anything is
-    computed) the run writes config.json (``config``, e.g. the parsed command line, with
-    :func:`optimisation_record` and the provenance: :func:`inerjax.runs.run_record`),
+    With ``out`` the run writes config.json (``config``, e.g. the parsed command line,
+    with :func:`optimisation_record` and the provenance: :func:`inerjax.runs.run_record`),
     result.json, history.csv, grid.csv, branch_map.csv and the figures ``figures`` draws
     (:data:`FiguresFn`; the command line's: paths.png, progress.png and, with ``gaits``
     and an optimum, GAIT_FIGURES); a failure to write is returned as ``error`` (the
-    results are returned all the same). ``progress`` (see
-    :data:`ProgressFn`) is called after every iteration and before each map. ``probe``
-    defaults to the running model (:func:`model_probe`).
+    results are returned all the same).
+
+    Args:
+        problem: the design problem.
+        starts: the starts (n, 2) [N/m, kg] (n, d: the problem's variables [SI]).
+        settings: the optimiser's settings.
+        grid_points: the comparison grid's values an axis, 0 (none) or >= 2.
+        map_points: the branch map's values an axis, 0 (none) or >= 2.
+        out: a :class:`inerjax.runs.RunFolder` built with :data:`RUN_FILES` and, with
+            ``gaits``, :data:`GAIT_FIGURES`, or a folder, checked before anything is
+            computed; None: nothing is written.
+        config: JSON-able, written to config.json with the run's record.
+        progress: called after every iteration and before each map (see
+            :data:`ProgressFn`).
+        probe: the evaluation of a batch; defaults to the running model
+            (:func:`model_probe`).
+        gaits: whether to solve the gaits (default: when ``probe`` is the running model,
+            whose designs they are).
+        figures: the figures drawn into ``out`` (:data:`FiguresFn`); None: none.
+
+    Returns:
+        The :class:`OptimisationRun`: the summary (result.json, SI units), the files
+        written, the write error if any, the result, the re-evaluation, the maps and
+        the gaits.
+
+    Raises:
+        ValueError: for a bad ``grid_points`` or ``map_points``, or bad ``starts``
+            (:func:`init`).
+        inerjax.runs.RunFolderError: where ``out`` cannot be used as the run folder.
     """
     _check_points(grid_points=grid_points, map_points=map_points)
     starts = np.atleast_2d(np.asarray(starts, float))

@@ -306,14 +306,31 @@ def pareto_front(
     seeds: Sequence[Seed] = (),
 ) -> ParetoFront:
     """The epsilon-constraint front of speed against the GSN of a step down (see the
-    module docstring): ``points`` levels, one batched optimiser run of ``settings``
-    from both ends. ``problem``'s own ``max_gsn`` and ``min_step_down`` are ignored. A
-    design ``passes_step_down`` where its tolerance is at least ``min_step_down``
-    (default: the first 2 mm step). ``seeds`` (:class:`Seed`, fastest first: another
-    front's designs, :func:`front_seeds`) start the constrained run too, one a level
-    (:func:`run_levels`). ``ValueError`` where the unconstrained problem has
-    no feasible design; a bad ``points``, ``starts``, ``max_size`` or ``lower`` before any
-    work."""
+    module docstring): one batched optimiser run from both ends over the levels.
+
+    Args:
+        problem: the design problem (its own ``max_gsn`` and ``min_step_down`` ignored).
+        points: the number of GSN levels, >= 2.
+        robustness: the measure drawn against, ``"gsn"`` or ``"step-down"``.
+        starts: the optimiser's starts of each end's run.
+        settings: the optimiser's settings (default: every trial from the paper's state).
+        lower: the least GSN level [m/m]; by default the robust end's optimum.
+        max_size: the largest step down of each design's tolerance check [m].
+        min_step_down: a design ``passes_step_down`` where its tolerance is at least this
+            [m] (default: the first 2 mm step).
+        progress: called with one readable line at each stage and level.
+        seeds: :class:`Seed` designs (fastest first: another front's, :func:`front_seeds`)
+            that start the constrained run too, one a level (:func:`run_levels`).
+
+    Returns:
+        The :class:`ParetoFront`: one record a level (``pareto.csv``'s rows: the design,
+        speed [m/s], GSN [m/m], the re-solve and step-down checks), the references and
+        the runs.
+
+    Raises:
+        ValueError: for a bad ``points``, ``starts``, ``max_size`` or ``lower`` (before
+            any work), or where the unconstrained problem has no feasible design.
+    """
     check_measure(robustness)
     check_front_arguments(points, starts, max_size, lower)
     say = progress or (lambda line: None)
@@ -394,7 +411,17 @@ def level_text(r: dict[str, Any]) -> str:
 
 
 def summary(front: ParetoFront) -> dict[str, Any]:
-    """What result.json would say: the levels, the references, counts and timing."""
+    """What result.json would say of a front.
+
+    Args:
+        front: the :func:`pareto_front` result.
+
+    Returns:
+        A JSON-able dict: the measure and variables, the fast optimum's GSN, the lower
+        bound and the levels [m/m], counts (designs found, re-solved, verified, on the
+        front, distinct, seeded, non-dominated), the references, each run's start
+        statuses and the timing [s].
+    """
     found = [r for r in front.records if r["found"]]
     runs = {"unconstrained": front.unconstrained, "constrained": front.constrained}
     runs.update({"robust_end": front.robust} if front.robust is not None else {})

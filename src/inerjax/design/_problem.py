@@ -207,9 +207,19 @@ class DesignProblem:
 
 def feasible(problem: DesignProblem, status, values) -> np.ndarray:
     """Which designs are feasible: a converged gait, stable with the margin, the
-    compression within its limit (``status`` (...), OBJECTIVE_OUTPUTS ``values`` (..., 3))
-    and, with one scalar ``max_gsn`` and values (..., 4), the GSN within it (one limit
-    a start is not checked here: the optimiser's rows are, with their start's limit)."""
+    compression within its limit and, with one scalar ``max_gsn`` and values (..., 4),
+    the GSN within it (one limit a start is not checked here: the optimiser's rows are,
+    with their start's limit).
+
+    Args:
+        problem: the design problem (its margin and limits).
+        status: the gait status codes (...).
+        values: the OBJECTIVE_OUTPUTS (..., 3) (speed [m/s], floquet_max, max_compression
+            [m]), and GSN_OUTPUT [m/m] as a fourth column (..., 4).
+
+    Returns:
+        A bool array (...).
+    """
     values = np.asarray(values, float)
     gsn = isinstance(problem.max_gsn, float) and values.shape[-1] > 3
     g = problem.constraints(values[..., : 4 if gsn else 3], problem.max_gsn if gsn else None)
@@ -229,8 +239,16 @@ def primes(d: int) -> tuple[int, ...]:
 
 
 def halton(n: int, bases: Sequence[int] = (2, 3), skip: int = 1) -> np.ndarray:
-    """The first ``n`` points (after ``skip``) of the Halton sequence in
-    ``[0, 1)^len(bases)``, shape (n, len(bases))."""
+    """The first ``n`` points (after ``skip``) of the Halton sequence.
+
+    Args:
+        n: how many points.
+        bases: one base a dimension (distinct primes: :func:`primes`).
+        skip: the points of the sequence left out first (index 0 is the origin).
+
+    Returns:
+        The points in ``[0, 1)^len(bases)``, shape (n, len(bases)).
+    """
 
     def radical_inverse(i: int, b: int) -> float:
         f, r = 1.0, 0.0
@@ -270,8 +288,22 @@ def start_design(problem: DesignProblem, start=None) -> np.ndarray:
 
 def default_starts(problem: DesignProblem, n: int, *, start=None) -> np.ndarray:
     """The start (:func:`start_design`: by default the base design's values) and
-    ``n - 1`` points of the
-    Halton sequence (bases 2, 3, 5, 7, ...: one a variable) in the box, shape (n, d) [SI]."""
+    ``n - 1`` points of the Halton sequence (bases 2, 3, 5, 7, ...: one a variable) in
+    the box (a fixed variable at its value).
+
+    Args:
+        problem: the design problem (its variables and box).
+        n: the number of starts, >= 1.
+        start: the first start: a mapping name -> value, or d values in the variables'
+            order [SI]; missing names from ``problem.base``.
+
+    Returns:
+        The starts, shape (n, d) [SI].
+
+    Raises:
+        ValueError: for ``n < 1``, or a ``start`` with an unknown name, the wrong number
+            of values or a value outside the box.
+    """
     if n < 1:
         raise ValueError(f"the number of starts must be >= 1, got {n}")
     first = start_design(problem, start)
@@ -303,8 +335,18 @@ def model_probe(problem: DesignProblem, batch_size: int = gait.DEFAULT_BATCH) ->
     """The running model's probe: the gait engine (:func:`inerjax.gait.solve`, the one
     compiled program a set of names that every entry point shares) with the implicit
     derivatives of ``OBJECTIVE_OUTPUTS`` and of the fixed point in the problem's
-    variables (the engine's ``names``), ``batch_size`` designs a device a call (the
-    default is the program every other caller uses)."""
+    variables (the engine's ``names``).
+
+    Args:
+        problem: the design problem (its variables, base design, settings and
+            ``max_gsn``: with it the GSN of each converged design too).
+        batch_size: the designs a device a call (the default is the program every other
+            caller uses).
+
+    Returns:
+        The :data:`ProbeFn`: ``probe(theta (n, d) [SI], guess (n, 6), fresh (n,))``
+        gives the :class:`Probe` of the designs (SI units).
+    """
     rows = [gait.DERIVATIVE_OUTPUTS.index(o) for o in OBJECTIVE_OUTPUTS]
 
     def probe(theta, guess, fresh) -> Probe:

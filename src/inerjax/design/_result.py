@@ -180,7 +180,20 @@ def active_constraints(
     """Names of the constraints active at ``best``: ``stability`` / ``compression``
     where the normalised ``g`` is within ``tol`` of zero (0.01 x tol of floquet_max, of a
     metre) and, given ``plan``, its multiplier is positive; and the bounds it sits on
-    (``"K max"``, ``"KP1 min"``, ...; ``"B fixed"`` for a variable with min == max)."""
+    (``"K max"``, ``"KP1 min"``, ...; ``"B fixed"`` for a variable with min == max).
+
+    Args:
+        problem: the design problem (its constraints, variables and bounds, SI units).
+        best: the history row (:class:`Iterate`) of one of its designs.
+        plan: the multipliers at ``best``; None: no multiplier test.
+        tol: how near zero a normalised ``g`` is active (in the normalised units).
+
+    Returns:
+        The names, the constraints first, then the bounds in the variables' order.
+
+    Raises:
+        ValueError: where a variable of ``problem`` is not one of ``best``.
+    """
     names = []
     g = (best.g_stability, best.g_compression, best.g_robustness)
     for i, name in enumerate(problem.constraint_names):
@@ -211,7 +224,15 @@ def history_records(result: OptimisationResult) -> list[dict[str, Any]]:
     start, iteration, accepted, reason, one a variable (its name, SI units as in
     :func:`history_units`), the gait and the optimiser's numbers, the gradient columns
     (:func:`gradient_columns`) and z0 ... z5. For the default variables (K, B) these
-    are the columns of the (K, B) optimiser."""
+    are the columns of the (K, B) optimiser.
+
+    Args:
+        result: the :class:`OptimisationResult`.
+
+    Returns:
+        One dict a row, column name to value (SI units; the robustness columns only
+        where the problem has ``max_gsn``).
+    """
     rows, robust = [], result.problem.max_gsn is not None
     for it in result.history:
         rec = it._asdict()
@@ -371,9 +392,20 @@ def summarise(
     branch: GridResult | None = None,
 ) -> dict[str, Any]:
     """result.json: the best design, its gait and constraints, how each start fared,
-    the fresh re-evaluation and the comparison with the grids. ``reevaluation`` (from
-    :func:`reevaluate`) is included as it is, with ``fresh_minus_optimiser_speed``
-    added to it."""
+    the fresh re-evaluation and the comparison with the grids.
+
+    Args:
+        result: the :class:`OptimisationResult`.
+        grid: the grid search (:func:`grid_search`) to compare with, or None.
+        reevaluation: from :func:`reevaluate`, included as it is, with
+            ``fresh_minus_optimiser_speed`` [m/s] added to it (the dict itself).
+        branch: the branch map (:func:`branch_map`) to compare with, or None.
+
+    Returns:
+        A JSON-able dict (SI units): ``problem``, ``found``, ``best``, ``constraints``
+        and ``kkt`` (where found), ``iterations``, and ``step_down_check``,
+        ``reevaluation``, ``grid``, ``branch_map`` where there are.
+    """
     best = result.best
     out: dict[str, Any] = {"problem": _problem_summary(result.problem), "found": best is not None}
     if best is not None:
@@ -404,7 +436,7 @@ STEP_DOWN_GRID = 2e-3
 
 def step_down_passes(problem: DesignProblem, row: Iterate) -> dict[str, Any]:
     """The nonlinear step-down test of ``row`` at its fixed point: every step down on
-    the grid up to ``problem.min_step_down`` survived (:func:`robustness.tolerance`)."""
+    the grid up to ``problem.min_step_down`` survived (:func:`inerjax.gait.tolerance`)."""
     limit = problem.min_step_down
     spacing = limit / math.ceil(limit / STEP_DOWN_GRID - 1e-9)
     tol = gait.tolerance(
@@ -448,7 +480,7 @@ def verify_step_down(result: OptimisationResult, max_checks: int = 60) -> Optimi
     verification = {
         "min_step_down": problem.min_step_down,
         "method": "a filter, not a smooth constraint: feasible accepted iterates checked "
-        "in decreasing speed by nonlinear step-down rollouts (robustness.tolerance, grid "
+        "in decreasing speed by nonlinear step-down rollouts (inerjax.gait.tolerance, grid "
         f"spacing <= {STEP_DOWN_GRID} m up to min_step_down) until one passes",
         "optimiser_best_speed": None if result.best is None else result.best.speed,
         "feasible_iterates": len(rows),

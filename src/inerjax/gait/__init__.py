@@ -38,11 +38,16 @@ from inerjax.gait._gait import (
 )
 from inerjax.gait._robustness import (
     DISTURBANCES,
-    MAX_STEP_DOWN,
-    TOLERANCE_KINDS,
     gait_sensitivity,
     report,
     sensitivity_gradients,
+)
+from inerjax.gait._tolerance import (
+    MAX_STEP_DOWN,
+    TOLERANCE_KINDS,
+    Rollouts,
+    Tolerance,
+    rollouts,
     tolerance,
 )
 from inerjax.gait._xla_cache import (
@@ -74,6 +79,9 @@ __all__ = [
     "locate_crossings",
     "programs",
     "report",
+    "rollouts",
+    "Rollouts",
+    "Tolerance",
     "same_branch",
     "sensitivity_gradients",
     "solve",

@@ -45,12 +45,27 @@ def predict(z: np.ndarray, dz: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
 
 def fold_indicator(floquet: np.ndarray) -> np.ndarray:
     """``det(I - P_z) = prod(1 - lambda_i)`` (real) of each design: it changes sign
-    where a multiplier crosses +1, at a fold."""
+    where a multiplier crosses +1, at a fold.
+
+    Args:
+        floquet: the Floquet multipliers, complex, of shape ``(..., 6)``.
+
+    Returns:
+        The real fold indicator of each design, of shape ``(...)`` (NaN where the
+        multipliers are).
+    """
     return np.real(np.prod(1.0 - floquet, axis=-1))
 
 
 def dominant(floquet: np.ndarray) -> np.ndarray:
-    """The multiplier of largest modulus of each design (NaN where there is none)."""
+    """The multiplier of largest modulus of each design (NaN where there is none).
+
+    Args:
+        floquet: the Floquet multipliers, complex, of shape ``(..., 6)``.
+
+    Returns:
+        The dominant multiplier (complex) of each design, of shape ``(...)``.
+    """
     k = np.argmax(np.abs(np.nan_to_num(floquet)), axis=-1)
     return np.take_along_axis(floquet, k[..., None], axis=-1)[..., 0]
 
@@ -73,9 +88,24 @@ def same_branch(
     floquet_predicted: np.ndarray | None = None,
 ) -> tuple[np.ndarray, list[str]]:
     """Which corrected gaits of a batch are on the branch they were predicted from, and
-    why not: ``(ok (n,), reasons)``, each reason ``SAME_BRANCH`` or readable text.
-    ``det_before``: the fold indicator of the gait predicted from (NaN: no check);
-    ``floquet_predicted``: NaN where there is no prediction."""
+    why not.
+
+    Args:
+        test: the tolerances (:class:`BranchTest`).
+        status: the solver's status of each gait (n,) (``Result.CONVERGED`` or not).
+        z: the corrected fixed points (n, 6) [rad, m, rad/s, m/s].
+        guess: the predicted ones (n, 6), the same units.
+        det: the fold indicator of each corrected gait (n,) (:func:`fold_indicator`).
+        det_before: the fold indicator of the gait predicted from (n,) (NaN: no check).
+        floquet_max: the corrected gaits' largest multiplier modulus (n,), or ``None``.
+        floquet_predicted: its linear prediction (n,), NaN where there is none; with
+            ``floquet_max``, or ``None`` (no check).
+
+    Returns:
+        ``(ok, reasons)``: a bool (n,) and one reason a gait, ``SAME_BRANCH`` or
+        readable text (``""`` where it did not converge: the caller names the
+        solver's status).
+    """
     n = status.shape[0]
     converged = status == Result.CONVERGED
     with np.errstate(invalid="ignore"):
@@ -147,10 +177,29 @@ def walk(
     tangent (:func:`predict`), corrected by ``solve`` (only the branches still on their
     way are solved) and accepted by :func:`same_branch`. An accepted step doubles the
     next (up to the first step's length); a rejected one is halved and retried from the
-    last gait. A branch whose rejected step is no longer than ``resolution`` (k,) in
-    every parameter ends there. ``accept(ok (n,), theta_trial, sol)`` is called after
-    every batch of trials (``sol`` scattered to the n branches), ``end(mask, reasons,
-    theta_trial)`` when branches end, with the reason."""
+    last gait. A branch whose rejected step is no longer than ``resolution`` in every
+    parameter ends there.
+
+    Args:
+        solve: the corrector, a :data:`PathSolve` (``theta (m, k)``, guesses ``(m, 6)``).
+        theta: where each branch starts (n, k), in the parameters' units (the sweep's
+            ``(K, B)``: N/m, kg).
+        target: where each branch goes (n, k), the same units.
+        z: the gait at ``theta`` (n, 6) [rad, m, rad/s, m/s].
+        dz: its tangent ``dz*/dtheta`` (n, 6, k).
+        det: its fold indicator (n,) (:func:`fold_indicator`).
+        alive: which branches walk (n,) bool.
+        max_step: the longest step (k,) in each parameter, its units.
+        resolution: the shortest rejected step (k,) that does not end a branch.
+        test: the tolerances of :func:`same_branch`.
+        accept: called as ``accept(ok (n,), theta_trial, sol)`` after every batch of
+            trials (``sol`` scattered to the n branches).
+        end: called as ``end(mask, reasons, theta_trial)`` when branches end, with the
+            reason.
+
+    Returns:
+        None: the results go to ``accept`` and ``end``.
+    """
     theta, z, dz, det = (np.array(a, dtype=float) for a in (theta, z, dz, det))
     start, delta = theta.copy(), np.asarray(target, float) - theta
     n = theta.shape[0]
@@ -198,15 +247,30 @@ def walk(
 
 
 def is_fold(floquet: np.ndarray) -> tuple[bool, complex]:
-    """Whether a branch's last gait (its multipliers) sits at a fold, and the
-    multiplier nearest +1."""
+    """Whether a branch's last gait (its multipliers) sits at a fold.
+
+    Args:
+        floquet: the gait's Floquet multipliers (6,), complex.
+
+    Returns:
+        ``(fold, near1)``: whether the multiplier nearest +1 is within
+        ``FOLD_MULTIPLIER_TOL`` of it, and that multiplier.
+    """
     near1 = complex(floquet[np.argmin(np.abs(floquet - 1.0))])
     return abs(near1 - 1.0) < FOLD_MULTIPLIER_TOL, near1
 
 
 def bifurcation_kind(lam: complex) -> str:
     """The kind of stability change where the dominant multiplier ``lam`` crosses the
-    unit circle."""
+    unit circle.
+
+    Args:
+        lam: the dominant multiplier at the crossing, complex.
+
+    Returns:
+        ``"Neimark-Sacker (complex pair)"``, ``"period doubling (multiplier -1)"``,
+        ``"multiplier +1"``, or ``"unknown"`` where ``lam`` is not finite.
+    """
     if not np.isfinite(lam):
         return "unknown"
     if abs(lam.imag) > 1e-6 * max(1.0, abs(lam)):
@@ -242,10 +306,26 @@ def locate_crossings(
     """Locate the root of ``f(t) = floquet_max - 1`` inside each bracket ``ends`` (m, 2)
     to ``resolution``: Newton's method with the implicit derivative ``df``, from the
     bracket end with the smaller ``|f|``, safeguarded by bisection (when the Newton point
-    leaves the bracket, when ``|f|`` did not halve, or after a failed solve). ``f, df``
-    (m, 2) at the ends, ``z, dz`` (m, 2, 6) the gaits there and their tangents in t.
-    All brackets go in one batch per iteration; each trial gait is warm-started from
-    the nearer bracket end with its tangent."""
+    leaves the bracket, when ``|f|`` did not halve, or after a failed solve). All
+    brackets go in one batch per iteration; each trial gait is warm-started from the
+    nearer bracket end with its tangent.
+
+    Args:
+        solve: the gait solve, a :data:`CrossingSolve` (``t (m,)``, guesses ``(m, 6)``).
+        ends: the brackets (m, 2), in the units of t (the sweep's B: kg).
+        f: ``floquet_max - 1`` at the ends (m, 2).
+        df: its derivative in t at the ends (m, 2), per unit of t.
+        z: the gaits at the ends (m, 2, 6) [rad, m, rad/s, m/s].
+        dz: their tangents in t (m, 2, 6).
+        resolution: the root's tolerance, in the units of t.
+        max_iterations: the most iterations.
+
+    Returns:
+        The :class:`Crossings`, one a bracket: the root, its error bound (units of t),
+        the dominant multiplier, the speed [m/s] and the gait ``z`` there; all NaN
+        where a bracket was not done within ``max_iterations``, the last three where
+        its last trial failed.
+    """
     ends, f, df, z, dz = (np.array(a, float) for a in (ends, f, df, z, dz))
     m = ends.shape[0]
     rows = np.arange(m)

@@ -237,7 +237,17 @@ def programs(
     settings: Settings = Settings(),
     batch: int = DEFAULT_BATCH,
 ) -> _Programs:
-    """The programs of one configuration, shared by every caller in the process."""
+    """The programs of one configuration, shared by every caller in the process.
+
+    Args:
+        names: the Params leaves the programs differentiate in.
+        settings: the step map's integration settings.
+        batch: the designs a device of a call.
+
+    Returns:
+        The configuration's compiled solve and Floquet programs (built on first use;
+        ``size``: the designs a call, ``batch`` times the local devices).
+    """
     devices = tuple(jax.devices())
     key = (names, settings, batch, devices)
     if key not in _PROGRAMS:
@@ -308,15 +318,35 @@ def solve(
 ) -> Solution:
     """Gaits of a batch of designs with their implicit derivatives in ``names``.
 
-    ``p``: Params whose leaves are scalars or arrays of one length n (concrete values).
-    ``guess`` (n, 6) or (6,) are warm starts; members with ``fresh[i]`` are solved from
-    find_gait's default guess instead (default: all of them when ``guess`` is None,
-    none otherwise). ``floquet=False`` skips the Floquet derivative (its row of
-    ``doutputs`` is then NaN); ``floquet_method`` (``FLOQUET_METHODS``) says how it is
-    computed: ``"differences"`` through the solve program (no program of its own),
-    ``"exact"`` by the second-order Floquet program. Calls of any n reuse one compiled
-    program a configuration: the designs are padded to ``batch`` a device, chunked and
-    sharded over the local devices."""
+    Calls of any n reuse one compiled program a configuration: the designs are padded
+    to ``batch`` a device, chunked and sharded over the local devices.
+
+    Args:
+        p: Params whose leaves are scalars or arrays of one length n (concrete values,
+            SI units: K in N/m, B in kg, ...).
+        guess: warm starts, post-impact states (n, 6) or (6,) [rad, m, rad/s, m/s].
+        fresh: bool (n,) or one flag: the members solved from find_gait's default guess
+            instead (default: all of them when ``guess`` is None, none otherwise).
+        names: the Params leaves to differentiate in.
+        settings: the step map's integration settings.
+        options: Newton's settings.
+        floquet: ``False`` skips the Floquet derivative (its row of ``doutputs`` is
+            then NaN).
+        batch: the designs a device of a call of the program.
+        floquet_method: how the Floquet derivative is computed (``FLOQUET_METHODS``):
+            ``"differences"`` through the solve program (no program of its own),
+            ``"exact"`` by the second-order Floquet program.
+
+    Returns:
+        The :class:`Solution`: the gaits (NumPy arrays with a leading axis n, SI units)
+        and their derivatives ``dz`` (n, 6, k) and ``doutputs`` (n, outputs, k), for
+        the k ``names``.
+
+    Raises:
+        ValueError: for unknown or repeated ``names``, a bad ``floquet_method``,
+            leaves of different lengths, an empty batch, or a ``guess`` or ``fresh``
+            of the wrong shape.
+    """
     return solve_vectors(
         params_matrix(p),
         guess,

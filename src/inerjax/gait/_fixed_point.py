@@ -99,7 +99,15 @@ class Gait(NamedTuple):
 
 
 def status_name(status, step_status=Result.OK) -> str:
-    """A readable status, e.g. ``"converged"`` or ``"step failure: fall"``."""
+    """A readable status, e.g. ``"converged"`` or ``"step failure: fall"``.
+
+    Args:
+        status: the solve's :class:`~inerjax.results.Result` code (an int or a 0-d array).
+        step_status: the step map's code, named after a ``Result.STEP_FAILURE``.
+
+    Returns:
+        The status's message (``"unknown"`` for a code that is none).
+    """
     name = Result.message_of(status)
     if int(status) == Result.STEP_FAILURE:
         name += ": " + Result.message_of(step_status)

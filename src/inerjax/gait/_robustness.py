@@ -1,5 +1,5 @@
 """Robustness of a gait to disturbances: the gait sensitivity norm and its implicit
-gradients, and disturbance tolerances from batched nonlinear rollouts.
+gradients, and the report of the norm and the tolerances (``inerjax gait --robustness``).
 
 Disturbances are those of :func:`inerjax.robot.step_map`, ``w = [dh, dv]``: a step
 down ``dh`` [m] at the disturbed step's touch-down and a push ``dv`` [m/s] of the hip
@@ -30,11 +30,7 @@ first-order programs (the map's Jacobian for ``dz*/dp``, the linearisation at th
 ``method="exact"``: one forward-over-forward pass gives ``G_z``, ``G_p``, ``A`` and
 ``P_p`` together (``jacfwd`` in ``(z, p)`` of the norms and of ``P``: second order).
 
-**Tolerance**: the largest size ``h`` on a grid such that every disturbance of size
-``0 < h' <= h`` is survived, by rollouts of all the sizes (``ROLLOUT_BATCH`` a call,
-one program for any grid): the disturbed step from ``z*`` and ``steps`` undisturbed
-steps. Survived: no step fails and ``|z - z*|`` (2-norm) after the last step is
-smaller than right after the disturbed step. Survival need not be monotonic in ``h``.
+**Tolerance** (the disturbed rollouts): :mod:`inerjax.gait._tolerance`.
 
 Statuses, not NaN: a design whose ``z*`` is not a fixed point, whose step fails there,
 or (for the norm) whose gait is unstable reports why (its :class:`~inerjax.results.Result`).
@@ -42,7 +38,6 @@ or (for the norm) whose gait is unstable reports why (its :class:`~inerjax.resul
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -52,38 +47,25 @@ import numpy as np
 
 from inerjax import robot, runs
 from inerjax.results import Result
-from inerjax.robot import Params, Settings, require_float64, require_one_design
+from inerjax.robot import Params, Settings, require_float64
 
-from . import _batches as batches
 from ._fixed_point import check_names, evaluate, leaves_vector, with_leaves
 from ._floquet import check_method, difference_points
+from ._tolerance import (
+    INDICATORS,
+    TOLERANCE_KINDS,
+    _indicators,
+    _one_design,
+    tolerance,
+)
 
 #: The disturbances of the norm, the columns of ``w = [dh, dv]``.
 DISTURBANCES = ("step_down", "push")
-#: The gait indicators, from the step map's StepInfo.
-INDICATORS = ("step_length", "step_time")
 #: The outputs that ``sensitivity_gradients`` differentiates, in this order.
 SENSITIVITY_OUTPUTS = (
     *(f"gsn_{d}" for d in DISTURBANCES),
     *(f"{d}_{i}" for d in DISTURBANCES for i in INDICATORS),
 )
-#: Tolerance kinds: the direction of ``w`` and the default grid spacing.
-TOLERANCE_KINDS = {
-    "step_down": ((1.0, 0.0), 2e-3),  # dh > 0 [m]
-    "step_up": ((-1.0, 0.0), 2e-3),  # dh < 0, sizes given as |dh| [m]
-    "push": ((0.0, 1.0), 0.02),  # dv > 0, forward (downhill) [m/s]
-}
-#: The largest step down a tolerance check of a design (``inerjax optimise
-#: --min-step-down``, ``inerjax pareto --step-down-max``) searches to [m]: above it a
-#: check rolls out more than 500 sizes of the 2 mm grid (about 10 minutes a design on
-#: this machine) for a drop longer than the leg (l0 = 0.8 m).
-MAX_STEP_DOWN = 1.0
-
-
-def _indicators(info: robot.StepInfo) -> jax.Array:
-    return jnp.stack([getattr(info, n) for n in INDICATORS])
-
-
 # -- the gait sensitivity norm -----------------------------------------------------------
 
 
@@ -183,25 +165,26 @@ def _from_linearisation(lin: Linearisation, z_star, tol: float) -> GaitSensitivi
     )
 
 
-def _one_design(params: Params, z_star) -> jax.Array:
-    """``z_star`` as a step state, after checking that ``params`` is one design (these
-    functions take one; ``jax.vmap`` them, or call them per design, for a batch)."""
-    require_one_design(params)
-    z = jnp.asarray(z_star, jnp.result_type(float))
-    if z.shape != (6,):
-        raise ValueError(f"z_star must be a step state of shape (6,), got {z.shape}")
-    return z
-
-
 @runs.memoised("gait_sensitivity")
 def gait_sensitivity(
     params: Params, z_star: jax.Array, settings: Settings = Settings(), *, tol: float = 1e-8
 ) -> GaitSensitivity:
-    """The gait sensitivity norm of the design ``params`` at its fixed point ``z_star``
-    (e.g. ``find_gait(params).z``; ``tol`` bounds the residual ``max |P(z*) - z*|``
-    that still counts as a fixed point). It is computed by the program of
-    :func:`sensitivity_gradients` (in K and B, the gradients dropped): one compiled
-    program for both, per ``settings``."""
+    """The gait sensitivity norm of the design ``params`` at its fixed point ``z_star``,
+    computed by the program of :func:`sensitivity_gradients` (in K and B, the gradients
+    dropped): one compiled program for both, per ``settings``.
+
+    Args:
+        params: one design (scalar leaves, SI units).
+        z_star: its fixed point (6,) [rad, m, rad/s, m/s], e.g. ``find_gait(params).z``.
+        settings: the step map's integration settings.
+        tol: the largest residual ``max |P(z*) - z*|`` that still counts as a fixed point.
+
+    Returns:
+        The :class:`GaitSensitivity` (SI units: m/m, s/m, m/(m/s), s/(m/s)).
+
+    Raises:
+        ValueError: unless ``params`` is one design and ``z_star`` of shape (6,).
+    """
     require_float64()
     z = _one_design(params, z_star)
     return _gradients_jit["differences"](params, z, names=("K", "B"), settings=settings, tol=tol)[0]
@@ -262,11 +245,27 @@ def sensitivity_gradients(
     method: str = "differences",
 ) -> tuple[GaitSensitivity, dict[str, dict[str, jax.Array]]]:
     """The norm of :func:`gait_sensitivity` and the total (implicit) derivatives of
-    its ``SENSITIVITY_OUTPUTS`` with respect to the ``Params`` leaves ``names``:
-    ``grads["gsn_step_down"]["K"]`` in the norm's units per N/m. NaN where the status
-    is not Result.OK. ``method`` (``"differences"`` or ``"exact"``, see the module docstring):
-    how the derivatives are taken. One compiled program per ``(names, settings,
-    method)``."""
+    its ``SENSITIVITY_OUTPUTS`` with respect to the ``Params`` leaves ``names``. One
+    compiled program per ``(names, settings, method)``.
+
+    Args:
+        params: one design (scalar leaves, SI units).
+        z_star: its fixed point (6,) [rad, m, rad/s, m/s].
+        names: the ``Params`` leaves to differentiate in.
+        settings: the step map's integration settings.
+        tol: the largest residual ``max |P(z*) - z*|`` that still counts as a fixed point.
+        method: how the derivatives are taken, ``"differences"`` or ``"exact"`` (see the
+            module docstring).
+
+    Returns:
+        ``(sens, grads)``: the :class:`GaitSensitivity` and ``grads[output][name]``
+        (``grads["gsn_step_down"]["K"]`` in the norm's units per N/m); NaN where the
+        status is not Result.OK.
+
+    Raises:
+        ValueError: for unknown or repeated ``names`` or a bad ``method``, or unless
+            ``params`` is one design and ``z_star`` of shape (6,).
+    """
     require_float64()
     names = check_names(names)
     sens, total = _gradients_jit[check_method(method, "method")](
@@ -277,183 +276,6 @@ def sensitivity_gradients(
         for r, out in enumerate(SENSITIVITY_OUTPUTS)
     }
     return sens, grads
-
-
-# -- disturbance tolerance by batched rollouts --------------------------------------------
-
-
-class Rollouts(NamedTuple):
-    """Nonlinear rollouts from ``z*``, one a disturbance ``ws[m]``: the disturbed step
-    (index 0) and ``steps`` undisturbed ones. Leading axis: the disturbances."""
-
-    outcome: jax.Array  # Result.SURVIVED, STEP_FAILURE or NOT_RECOVERED
-    step_status: jax.Array  # the first failed step's status (a step map Result), or OK
-    failed_step: jax.Array  # its index (0 the disturbed step), -1 if none failed
-    distance: jax.Array  # (steps + 1,) |z - z*| after each step (NaN after a failure)
-    indicators: jax.Array  # (steps + 1, 2) INDICATORS of each step (NaN after a failure)
-
-
-def _rollout(p: Params, z_star, w, steps: int, settings: Settings):
-    """One disturbed rollout from ``z*``: the robot's rollout primitive with ``w`` on
-    its first step (the later steps get w = 0, the undisturbed map to round-off)."""
-    alive = jnp.ones((), bool)
-    z_last, _, states, info = robot.scan_steps(z_star, alive, z_star, p, steps + 1, settings, w)
-    ok = info.status == Result.OK  # a skipped step is NOT_RUN
-    nan = jnp.asarray(jnp.nan, z_star.dtype)
-    z_next = jnp.concatenate([states[1:], z_last[None]])
-    dist = jnp.where(ok, jnp.linalg.norm(z_next - z_star, axis=-1), nan)
-    ind = jnp.where(ok[:, None], jax.vmap(_indicators)(info), nan)
-    failed = ~ok
-    first = jnp.argmax(failed)
-    any_failed = jnp.any(failed)
-    outcome = jnp.where(
-        any_failed,
-        Result.STEP_FAILURE,
-        jnp.where(dist[-1] < dist[0], Result.SURVIVED, Result.NOT_RECOVERED),
-    )
-    return Rollouts(
-        outcome=outcome.astype(jnp.int32),
-        step_status=jnp.where(any_failed, info.status[first], Result.OK).astype(jnp.int32),
-        failed_step=jnp.where(any_failed, first, -1).astype(jnp.int32),
-        distance=dist,
-        indicators=ind,
-    )
-
-
-def _batched_rollouts(p, z_star, ws, steps, settings):
-    return jax.vmap(lambda w: _rollout(p, z_star, w, steps, settings))(ws)
-
-
-_rollouts_jit = jax.jit(_batched_rollouts, static_argnames=("steps", "settings"))
-
-#: Disturbances a call of the compiled rollout program: any number runs as calls of it
-#: (the last padded with undisturbed rollouts, dropped): one program a (steps, settings).
-ROLLOUT_BATCH = 8
-
-
-@runs.memoised("rollouts")
-def rollouts(
-    params: Params,
-    z_star: jax.Array,
-    ws: jax.Array,
-    steps: int = 200,
-    settings: Settings = Settings(),
-) -> Rollouts:
-    """Disturbed rollouts from ``z_star``, one per row ``[dh, dv]`` of ``ws`` (n, 2),
-    ``ROLLOUT_BATCH`` of them a call of one ``vmap`` (on ``batches.THREADS`` threads);
-    compiled once per ``(steps, settings)``."""
-    require_float64()
-    ws = jnp.asarray(ws, jnp.result_type(float))
-    if ws.ndim != 2 or ws.shape[1] != 2 or ws.shape[0] == 0:
-        raise ValueError(f"ws must have shape (n, 2) with n >= 1, got {ws.shape}")
-    n, size = ws.shape[0], ROLLOUT_BATCH
-    ws = jnp.concatenate([ws, jnp.zeros((-n % size, 2), ws.dtype)])
-    z = _one_design(params, z_star)
-
-    def call(i: int) -> Rollouts:  # one batch, waited for (its thread runs it)
-        out = _rollouts_jit(params, z, ws[i : i + size], steps=steps, settings=settings)
-        return jax.block_until_ready(out)
-
-    parts = batches.in_threads(call, range(0, ws.shape[0], size))
-    return jax.tree.map(lambda *a: jnp.concatenate(a)[:n], *parts)
-
-
-class Tolerance(NamedTuple):
-    """The disturbance tolerance of one design for one kind (``TOLERANCE_KINDS``).
-
-    ``tolerance`` is the largest grid size up to which every size is survived (0.0 if
-    the smallest is not; ``None`` where ``status`` is not Result.OK); ``first_failure`` the
-    smallest size not survived (``None`` if every size up to ``max_size`` is) and
-    ``failure_reason`` why. ``sizes`` and ``rollouts`` hold the whole grid (size 0,
-    the undisturbed rollout, first)."""
-
-    kind: str
-    status: Result
-    tolerance: float | None
-    first_failure: float | None
-    failure_reason: str | None
-    sizes: np.ndarray
-    rollouts: Rollouts
-
-    @property
-    def reason(self) -> str:
-        """The status's message (``"ok"``, or why there is no tolerance)."""
-        return self.status.message
-
-
-def _outcome_name(r: Rollouts, m: int) -> str:
-    outcome = int(r.outcome[m])
-    if outcome == Result.STEP_FAILURE:
-        return (
-            f"step failure ({Result.message_of(r.step_status[m])}) "
-            f"at step {int(r.failed_step[m])} (0: the disturbed step)"
-        )
-    return Result.message_of(outcome)
-
-
-def tolerance(
-    params: Params,
-    z_star: jax.Array,
-    kind: str,
-    step: float | None = None,
-    max_size: float = 0.1,
-    steps: int = 200,
-    settings: Settings = Settings(),
-    *,
-    tol: float = 1e-8,
-) -> Tolerance:
-    """The tolerance of the gait ``z_star`` of ``params`` to disturbances of ``kind``
-    ("step_down", "step_up" [m] or "push" [m/s], forward), on the grid ``step, 2 step,
-    ..., max_size`` (default spacing: 2 mm, 0.02 m/s). Every size is rolled out
-    (survival need not be monotonic); see the module docstring for "survived". The
-    status is ``Result.NOT_A_FIXED_POINT`` where ``z_star`` is not finite or
-    ``|P(z*) - z*| > tol`` (2-norm, from the undisturbed member),
-    ``Result.FAILS_AT_FIXED_POINT`` where the step from it fails; an
-    unstable gait is rolled out as any other (its small disturbances do not recover).
-    One compiled program per ``(steps, settings)``, shared by the kinds and grids. Raises
-    ``ValueError`` for ``steps < 1`` (no recovery can be seen in no steps) and for a
-    ``step`` or ``max_size`` that is not finite."""
-    require_one_design(params)
-    if kind not in TOLERANCE_KINDS:
-        raise ValueError(f"unknown disturbance kind {kind!r}; choose from {tuple(TOLERANCE_KINDS)}")
-    direction, default_step = TOLERANCE_KINDS[kind]
-    step = default_step if step is None else float(step)
-    max_size = float(max_size)
-    if not (math.isfinite(step) and math.isfinite(max_size)):
-        raise ValueError(f"step and max_size must be finite, got step={step}, max_size={max_size}")
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        raise ValueError(
-            f"steps (undisturbed steps after the disturbed one) must be >= 1, got {steps!r}"
-        )
-    n = int(np.floor(max_size / step + 1e-9)) if step > 0 else 0
-    if not (step > 0 and n >= 1):
-        raise ValueError(f"need 0 < step <= max_size, got step={step}, max_size={max_size}")
-    sizes = np.round(step * np.arange(n + 1), 12)  # 0.036, not 0.036000000000000004
-    z = np.asarray(z_star, float)
-    if z.shape != (6,) or not np.all(np.isfinite(z)):
-        empty = Rollouts(*(np.zeros(0),) * 5)
-        return Tolerance(kind, Result.NOT_A_FIXED_POINT, None, None, None, sizes, empty)
-    r = jax.tree.map(
-        np.asarray, rollouts(params, z, sizes[:, None] * np.asarray(direction), steps, settings)
-    )
-    # Member 0 is undisturbed: its first step checks z_star (residual and status).
-    if int(r.failed_step[0]) == 0:
-        return Tolerance(kind, Result.FAILS_AT_FIXED_POINT, None, None, None, sizes, r)
-    if not float(r.distance[0, 0]) <= tol:
-        return Tolerance(kind, Result.NOT_A_FIXED_POINT, None, None, None, sizes, r)
-    survived = r.outcome[1:] == Result.SURVIVED
-    if survived.all():
-        return Tolerance(kind, Result.OK, float(sizes[-1]), None, None, sizes, r)
-    m = int(np.argmin(survived)) + 1
-    return Tolerance(
-        kind,
-        Result.OK,
-        float(sizes[m - 1]),
-        float(sizes[m]),
-        _outcome_name(r, m),
-        sizes,
-        r,
-    )
 
 
 # -- the report: what inerjax gait --robustness prints --------------------------------------
@@ -477,7 +299,22 @@ def report(
     """The robustness of the gait ``z_star`` of ``params`` as JSON-able data: the gait
     sensitivity norm of each disturbance with its parts per indicator and the gradients
     of all of them in ``names``, and the step-down, step-up and push tolerances with the
-    first size not survived (``REPORT_MAX_SIZES``, default grids)."""
+    first size not survived (``REPORT_MAX_SIZES``, default grids).
+
+    Args:
+        params: one design (scalar leaves, SI units).
+        z_star: its fixed point (6,) [rad, m, rad/s, m/s].
+        names: the ``Params`` leaves of the gradients.
+        settings: the step map's integration settings.
+
+    Returns:
+        ``{"gsn": ..., "tolerance": ..., "units": ...}``: the norms (status, each
+        disturbance's norm, parts and gradients), the tolerances (status, tolerance,
+        first_failure, failure_reason, searched_to, grid) and their units.
+
+    Raises:
+        ValueError: as :func:`sensitivity_gradients`.
+    """
     sens, grads = sensitivity_gradients(params, z_star, names, settings)
     gsn: dict = {"status": Result.message_of(sens.status)}
     for j, d in enumerate(DISTURBANCES):

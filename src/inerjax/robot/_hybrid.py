@@ -52,7 +52,15 @@ PAPER_INITIAL_STATE = (0.30, 0.0, 0.65, 0.0, 0.0, 0.0)
 
 
 def initial_state(dtype=None) -> jax.Array:
-    """The paper's initial state as a post-impact step state z."""
+    """The paper's initial state as a post-impact step state z.
+
+    Args:
+        dtype: the array's dtype; by default JAX's default float (float64 with x64).
+
+    Returns:
+        ``z`` (6,) [th1, th2, l1, th1dot, th2dot, l1dot] = ``PAPER_INITIAL_STATE``
+        (0.30 rad, 0 rad, 0.65 m, at rest) [rad, m, rad/s, m/s].
+    """
     return jnp.asarray(PAPER_INITIAL_STATE, dtype=dtype or jnp.result_type(float))
 
 
@@ -190,6 +198,16 @@ def impact_map(q: jax.Array, qd_minus: jax.Array, p: Params) -> tuple[jax.Array,
 
     J_I selects the foot velocity (eq 14), so ``M_B^-1 J_I^T`` is two columns of
     M_B^-1 and ``X_I`` their foot rows.
+
+    Args:
+        q: the configuration at touch-down (5,) [th1, th2, l1, x1, z1] [rad, m].
+        qd_minus: the velocities just before the impact (5,) [rad/s, m/s].
+        p: one design (scalar leaves, SI units).
+
+    Returns:
+        ``(qd_plus, impulse)``: the velocities just after the impact (5,) [rad/s, m/s]
+        (the foot's, ``qd_plus[3:]``, zero) and the ground's impulse on the foot
+        ``lambda_I`` (2,) [N s].
     """
     mb = model.mass_matrix_B(q, p)
     eye = jnp.eye(5, dtype=qd_minus.dtype)
@@ -274,8 +292,6 @@ def step_map(
 ) -> tuple[jax.Array, StepInfo]:
     """One running step from a post-impact state ``z`` to the next one.
 
-    Returns ``(z_next, info)``. Where ``info.status`` is not ``Result.OK`` the numbers in
-    ``z_next`` and ``info`` are NaN (the failure is reported by the status).
     Pure and jit-able; ``vmap`` over ``z``, ``p`` and ``w`` and ``jacfwd`` work. The
     two phases run in one ``fori_loop`` over the same compiled phase integrator.
 
@@ -313,6 +329,25 @@ def step_map(
       and hip alike: a generalised impulse ``M_B dv e_x1``, whose slope-parallel
       momentum is ``(m1 + m2) dv``. ``info.liftoff_state`` is the stance's lift-off
       state, before the push.
+
+    Args:
+        z: the post-impact state (6,) [th1, th2, l1, th1dot, th2dot, l1dot]
+            [rad, m, rad/s, m/s]; a non-finite one is not integrated
+            (``Result.INVALID_STATE``).
+        p: one design (scalar leaves, SI units).
+        settings: the integration settings and failure thresholds.
+        w: the disturbance ``[dh, dv]`` (2,) [m, m/s] of this step, or ``None``.
+
+    Returns:
+        ``(z_next, info)``: the next post-impact state (6,) and the :class:`StepInfo`
+        (SI units: s, m, rad, J). Where ``info.status`` is not ``Result.OK`` the
+        failure is reported by the status and ``z_next`` and the step's numbers are NaN,
+        but for the stance's (``theta_lo``, ``l_lo``, ``alpha``, ``max_compression``,
+        ``dip_depth``, ``liftoff_state``), kept where the stance itself ended well, and
+        ``theta_td``, ``l_td``, which are ``z``'s own.
+
+    Raises:
+        ValueError: where ``w`` is not of shape (2,).
     """
     dtype = z.dtype
     if w is not None:

@@ -48,6 +48,13 @@ def follow(x: jax.Array, ref: jax.Array) -> jax.Array:
     ``jvp`` trace the body twice: once to find that the carry becomes batched (or gets
     a tangent) and once more with it so. Nested loops multiply these passes. Starting
     such carries from ``follow(init, ref)`` makes the first pass the right one.
+
+    Args:
+        x: the array to return (any shape and dtype, any units).
+        ref: the array to depend on, with at least one element (its first is used).
+
+    Returns:
+        An array equal to ``x`` (its shape and dtype) that depends on ``ref``.
     """
     dep = jnp.broadcast_to(jnp.ravel(ref)[0], x.shape).astype(x.dtype)
     return jnp.where(jnp.zeros((), bool), dep, x)

@@ -135,8 +135,15 @@ def _check_batch_shapes(leaves: dict[str, Any]) -> None:
 
 
 def require_one_design(p: Params) -> None:
-    """Raise ``ValueError`` unless every field of ``p`` is a scalar (one design), for
-    the functions that take one design (``jax.vmap`` them over a batch)."""
+    """Check that ``p`` is one design, for the functions that take one design
+    (``jax.vmap`` them over a batch).
+
+    Args:
+        p: the design (SI units).
+
+    Raises:
+        ValueError: unless every field of ``p`` is a scalar.
+    """
     batched = [n for n in PARAM_FIELDS if np.ndim(getattr(p, n)) > 0]
     if batched:
         shape = np.shape(getattr(p, batched[0]))
@@ -216,8 +223,22 @@ jax.tree_util.register_pytree_node(Params, _flatten, _unflatten)
 
 
 def batch_params(base: Params | None = None, **fields: Any) -> Params:
-    """A batch of designs: ``fields`` are equal-length 1-D arrays (e.g. K=..., B=...);
-    every other field of ``base`` is broadcast to that length. Validated."""
+    """A batch of designs: every field of ``base`` not in ``fields`` is broadcast to
+    the batch's length. Validated.
+
+    Args:
+        base: the design the other fields come from (SI units); by default the
+            paper's (:class:`Params`).
+        **fields: equal-length 1-D arrays of ``Params`` fields, in their SI units
+            (e.g. ``K=...`` in N/m, ``B=...`` in kg).
+
+    Returns:
+        The :class:`Params` whose every field has the shape ``(n,)``.
+
+    Raises:
+        ValueError: where ``fields`` is empty or its arrays differ in length, or a
+            value is invalid (the field is named).
+    """
     base = Params() if base is None else base
     lengths = {np.shape(v)[0] for v in fields.values()}
     if len(lengths) != 1:

@@ -79,9 +79,23 @@ def scan_steps(z_start, alive, z_ref, p: Params, steps: int, settings: Settings,
     a skipped step (under ``vmap`` ``lax.cond`` runs both branches, and a step from
     NaN would integrate to the phase timeout). ``w``: the disturbance ``[dh, dv]`` of
     the first step (``step_map``'s), the later steps get ``w = 0``; ``None`` is the
-    undisturbed program. Returns the last state and ``alive``, and per step the state
-    before it and its StepInfo. :func:`simulate` and the disturbance tolerances
-    (:func:`inerjax.gait.rollouts`) both run it."""
+    undisturbed program. :func:`simulate` and the disturbance tolerances
+    (:func:`inerjax.gait.rollouts`) both run it.
+
+    Args:
+        z_start: the post-impact state to start from (6,) [rad, m, rad/s, m/s].
+        alive: a bool scalar, whether no step has failed yet (``False``: all skipped).
+        z_ref: a good post-impact state (6,), fed to the skipped steps.
+        p: one design (scalar leaves, SI units).
+        steps: the number of steps (static: a new value recompiles).
+        settings: the step map's integration settings.
+        w: the first step's disturbance ``[dh, dv]`` (2,) [m, m/s], or ``None``.
+
+    Returns:
+        ``(z_last, alive, states, info)``: the state after the last step (NaN after a
+        failure), whether every step ended OK, the state before each step
+        ``(steps, 6)`` and each step's :class:`StepInfo` (each field ``(steps, ...)``).
+    """
     info_shape = jax.eval_shape(lambda z: step_map(z, p, settings)[1], z_ref)
 
     def skip(z, k):
@@ -218,7 +232,7 @@ class StepTrajectory(NamedTuple):
     F_z: jax.Array  # (N,) normal ground force on the foot, eq (13) [N]; 0 in flight
     hip_height: jax.Array  # (N,) hip height above the ground (along the normal) [m]
     stance: jax.Array  # (N,) True in stance, False in flight
-    status: jax.Array  # the step's status (the arrays are NaN unless it is Result.OK)
+    status: jax.Array  # the step's status (after the first sample NaN unless Result.OK)
 
 
 def _sample(f, y0, t1, samples, args):
@@ -291,9 +305,26 @@ def step_trajectory(
     The step map gives the stance time, the flight time and the leg target alpha
     (eq 21); the stance (foot fixed at the foot point ``x0`` on the slope) and the
     flight are then integrated again with ``samples`` equal Runge-Kutta steps each.
-    Times start at ``t0``. ``info``, the step's :class:`StepInfo` from a
-    :class:`Rollout`, saves running the step map again. If the step failed, the arrays
-    are NaN and ``status`` says why.
+    Times start at ``t0``. If the step failed, the arrays are NaN after their first
+    sample (``z`` itself; ``t`` is NaN throughout) and ``status`` says why.
+
+    Args:
+        z: the post-impact state (6,) [rad, m, rad/s, m/s].
+        params: the design (scalar leaves, SI units).
+        settings: the step map's integration settings.
+        samples: the Runge-Kutta steps of each phase, an integer >= 1 (static:
+            changing it recompiles).
+        x0: the foot point along the slope [m], added to ``x1``.
+        t0: the step's start time [s].
+        info: the step's :class:`StepInfo` from a :class:`Rollout`; it saves running
+            the step map again.
+
+    Returns:
+        The :class:`StepTrajectory` on ``2 * samples + 1`` points (SI units: s, rad,
+        m, N).
+
+    Raises:
+        ValueError: for a bad ``samples``.
     """
     require_float64()
     if not isinstance(samples, int) or samples < 1:
@@ -318,6 +349,22 @@ def rollout_trajectory(
     axis of length ``count``. Times run from the start of the rollout and the foot
     position x1 from the rollout's first foot point (the sums of the earlier steps'
     step times and step lengths). One vmapped, jitted integration of all the steps.
+
+    Args:
+        rollout: the :class:`Rollout` (from :func:`simulate`).
+        params: the design it was run with (scalar leaves, SI units).
+        first: the first step drawn (0-based).
+        count: how many steps, >= 1; by default all from ``first``.
+        settings: the step map's integration settings.
+        samples: the Runge-Kutta steps of each phase, an integer >= 1.
+
+    Returns:
+        The :class:`StepTrajectory` of the steps, each field with a leading axis of
+        length ``count`` (SI units: s, rad, m, N).
+
+    Raises:
+        ValueError: where the steps are not all in the rollout, or for a bad
+            ``samples``.
     """
     require_float64()
     n = rollout.info.status.shape[0]
@@ -359,7 +406,16 @@ STEP_COLUMNS = {
 
 
 def step_rows(info, count: int) -> list[dict[str, Any]]:
-    """The first ``count`` steps of a rollout's StepInfo as records (NaN where unknown)."""
+    """The first ``count`` steps of a rollout's StepInfo as records (NaN where unknown).
+
+    Args:
+        info: a :class:`Rollout`'s :class:`StepInfo` (each field stacked over the steps).
+        count: how many steps, at most the rollout's.
+
+    Returns:
+        One dict a step: ``step`` (1-based), ``status`` (the :class:`Result`'s message)
+        and the ``STEP_COLUMNS`` as floats, in their SI units.
+    """
     status = np.asarray(info.status)
     columns = {name: np.asarray(getattr(info, name), float) for name in STEP_COLUMNS}
     return [
@@ -373,6 +429,14 @@ def step_rows(info, count: int) -> list[dict[str, Any]]:
 
 
 def steps_table(rows: list[dict[str, Any]]):
-    """steps.csv: the header and the rows (one a step; repr keeps every digit)."""
+    """steps.csv: the header and the rows (one a step; repr keeps every digit).
+
+    Args:
+        rows: the records of :func:`step_rows`.
+
+    Returns:
+        ``(header, rows)``: the column names (``step``, ``status``, the
+        ``STEP_COLUMNS``) and a generator of one list a step (the numbers as strings).
+    """
     header = ["step", "status", *STEP_COLUMNS]
     return header, ([r["step"], r["status"], *(repr(r[c]) for c in STEP_COLUMNS)] for r in rows)

@@ -113,11 +113,22 @@ def _show(value: np.ndarray) -> str:
 
 
 def validate_translational_params(params: TranslationalParams) -> TranslationalParams:
-    """Check ``params`` and return it unchanged; raise ``ValueError`` naming the first
-    bad parameter. Requires ``M1 > 0``, ``K1 > 0``, ``B1 >= 0``, ``D1 >= 0``,
+    """Check ``params``. Requires ``M1 > 0``, ``K1 > 0``, ``B1 >= 0``, ``D1 >= 0``,
     ``g >= 0``, all finite, and under-damped motion ``zeta < 1`` (eq 26 does not cover
     critical or over-damping). Array fields are checked element-wise; traced fields
-    (inside ``jit``) are not checked."""
+    (inside ``jit``) are not checked.
+
+    Args:
+        params: the parameters of eq (22): ``M1`` [kg], ``K1`` [N/m], ``B1``
+            [N/(m/s^2)], ``D1`` [N/(m/s)], ``g`` [m/s^2].
+
+    Returns:
+        ``params``, unchanged.
+
+    Raises:
+        ValueError: naming the first bad parameter (not a real number, not finite, out
+            of its bound, or ``zeta >= 1``).
+    """
     values = {name: _concrete(name, getattr(params, name)) for name in params._fields}
     for name, v in values.items():
         if v is not None and not np.all(np.isfinite(v)):
@@ -150,7 +161,21 @@ def validate_translational_params(params: TranslationalParams) -> TranslationalP
 def translational_params(
     M1: float, K1: float, B1: float = 0.0, D1: float = 0.0, g: float = G
 ) -> TranslationalParams:
-    """Validated :class:`TranslationalParams` (see :func:`validate_translational_params`)."""
+    """Validated :class:`TranslationalParams` (see :func:`validate_translational_params`).
+
+    Args:
+        M1: the body mass [kg], > 0.
+        K1: the spring constant [N/m], > 0.
+        B1: the inerter constant [N/(m/s^2)] (= kg), >= 0.
+        D1: the damping constant [N/(m/s)], >= 0, under-damped (``zeta < 1``).
+        g: the gravitational acceleration [m/s^2], >= 0.
+
+    Returns:
+        The :class:`TranslationalParams`.
+
+    Raises:
+        ValueError: naming the first bad parameter.
+    """
     return validate_translational_params(TranslationalParams(M1=M1, K1=K1, B1=B1, D1=D1, g=g))
 
 
@@ -158,7 +183,16 @@ def characteristics(params: TranslationalParams) -> TranslationalCharacteristics
     """Natural and damped frequency and period, damping ratio, amplitude and static
     offset of eq (23): ``M_I = M1 + B1``, ``omega_n^2 = K1/M_I``,
     ``2 zeta omega_n = D1/M_I``, ``omega_d = omega_n sqrt(1 - zeta^2)``,
-    ``F/omega_n^2 = M1 g/K1``. Vectorises over array fields. Needs float64."""
+    ``F/omega_n^2 = M1 g/K1``. Vectorises over array fields. Needs float64.
+
+    Args:
+        params: the :class:`TranslationalParams` (SI units), not validated here.
+
+    Returns:
+        The :class:`TranslationalCharacteristics`: ``omega_n``, ``omega_d`` [rad/s],
+        ``zeta`` [-], ``period``, ``damped_period`` [s], ``amplitude``, ``offset`` [m]
+        (of the array fields' broadcast shape).
+    """
     require_float64()
     M1, K1, B1, D1, g = (jnp.asarray(x) for x in params)
     inertia = M1 + B1
@@ -178,9 +212,17 @@ def characteristics(params: TranslationalParams) -> TranslationalCharacteristics
 
 
 def closed_form(params: TranslationalParams, t: jax.Array) -> jax.Array:
-    """z(t) [m] of eq (26), first line, for 0 <= zeta < 1; with D1 = 0 it is eq (27),
-    ``z = -(M1 g/K1)(1 - cos(omega_n t))``. Broadcasts over ``t`` [s] (and over array
-    fields of ``params``). Needs float64."""
+    """z(t) of eq (26), first line, for 0 <= zeta < 1; with D1 = 0 it is eq (27),
+    ``z = -(M1 g/K1)(1 - cos(omega_n t))``. Needs float64.
+
+    Args:
+        params: the :class:`TranslationalParams` (SI units).
+        t: the times [s], any shape.
+
+    Returns:
+        ``z`` [m] (upward positive, from the unloaded spring), broadcast over ``t``
+        and the array fields of ``params``.
+    """
     c = characteristics(params)
     t = jnp.asarray(t)
     decay = jnp.exp(-c.zeta * c.omega_n * t)
@@ -238,7 +280,21 @@ PAPER_CONDITIONS: Mapping[str, TranslationalParams] = types.MappingProxyType(
 def b1_sweep(
     B1_values=(0.0, 5.0, 10.0, 14.7), M1: float = 5.0, K1: float = 1500.0, D1: float = 0.0
 ) -> dict[str, TranslationalParams]:
-    """Conditions ``{"B1 = <value>": params}`` that vary only the inerter constant."""
+    """Conditions that vary only the inerter constant.
+
+    Args:
+        B1_values: the inerter constants [N/(m/s^2)] (= kg).
+        M1: the body mass [kg].
+        K1: the spring constant [N/m].
+        D1: the damping constant [N/(m/s)].
+
+    Returns:
+        ``{"B1 = <value>": params}``, validated :class:`TranslationalParams` in the
+        order of ``B1_values`` (``g`` = :data:`G`).
+
+    Raises:
+        ValueError: naming the first bad parameter (:func:`translational_params`).
+    """
     return {f"B1 = {b:g}": translational_params(M1=M1, K1=K1, B1=b, D1=D1) for b in B1_values}
 
 
@@ -306,8 +362,21 @@ def _evaluate(
 
 
 def time_samples(t_end: float, dt: float, substeps: int = 4) -> int:
-    """The number of samples of the grid ``0, dt, ..., t_end`` [s] that
-    :func:`analyse_translational` evaluates; ``ValueError`` for a bad grid."""
+    """The number of samples of the grid ``linspace(0, t_end, round(t_end / dt) + 1)``
+    (spacing ``dt`` where ``t_end`` is a multiple of it) that
+    :func:`analyse_translational` evaluates.
+
+    Args:
+        t_end: the grid's end [s], > 0.
+        dt: the sampling interval [s], in ``(0, t_end]``.
+        substeps: the Runge-Kutta steps between samples, >= 1.
+
+    Returns:
+        ``round(t_end / dt) + 1``.
+
+    Raises:
+        ValueError: for a bad grid.
+    """
     if not (math.isfinite(t_end) and t_end > 0):
         raise ValueError(f"t_end must be > 0, got {t_end!r}")
     if not (math.isfinite(dt) and 0 < dt <= t_end):
@@ -327,7 +396,23 @@ def analyse_translational(
     substeps: int = 4,
 ) -> TranslationalAnalysis:
     """Evaluate the closed form and the numerical integral of each condition on the grid
-    ``0, dt, ..., t_end`` [s] (one vmapped, jitted call per group). Needs float64."""
+    ``linspace(0, t_end, round(t_end / dt) + 1)`` (one vmapped, jitted call per group). Needs float64.
+
+    Args:
+        t_end: the grid's end [s].
+        dt: the sampling interval [s].
+        conditions: the conditions of Fig. 5, by name (:class:`TranslationalParams`).
+        sweep: the conditions of Fig. 6, by name.
+        substeps: the Runge-Kutta steps between samples of the numerical integral.
+
+    Returns:
+        The :class:`TranslationalAnalysis`: the grid ``t`` [s] and one
+        :class:`ConditionResult` a condition of each group (``z`` in m).
+
+    Raises:
+        ValueError: for a bad grid (:func:`time_samples`) or a bad condition
+            (:func:`validate_translational_params`).
+    """
     require_float64()
     n = time_samples(t_end, dt, substeps)
     t = jnp.linspace(0.0, t_end, n)
@@ -339,7 +424,16 @@ def analyse_translational(
 
 
 def condition_record(r: ConditionResult) -> dict[str, Any]:
-    """One condition as results.json records it (SI units)."""
+    """One condition as results.json records it.
+
+    Args:
+        r: the :class:`ConditionResult`.
+
+    Returns:
+        A JSON-able dict (SI units): ``name``, ``M1``, ``K1``, ``B1``, ``D1``, ``g``,
+        ``period`` and ``damped_period`` [s], ``zeta``, ``amplitude`` and ``offset``
+        [m], and ``max_error_vs_numerical`` [m].
+    """
     c = r.characteristics
     return {
         "name": r.name,
@@ -354,7 +448,15 @@ def condition_record(r: ConditionResult) -> dict[str, Any]:
 
 
 def trajectory_table(analysis: TranslationalAnalysis):
-    """trajectories.csv: the header and the rows (one a sample), as strings."""
+    """trajectories.csv: the header and the rows (one a sample), as strings.
+
+    Args:
+        analysis: the :func:`analyse_translational` result.
+
+    Returns:
+        ``(header, rows)``: ``t_s`` and one ``z_m[<name>]`` a condition (Fig. 5's, then
+        Fig. 6's), and a generator of one list a sample (t [s], each z [m]).
+    """
     rows = (*analysis.conditions, *analysis.sweep)
     header = ["t_s", *(f"z_m[{r.name}]" for r in rows)]
     # "+ 0.0" turns the -0.0 of z(0) = offset * 0 into 0.

@@ -95,7 +95,7 @@ OPTIMISE_BATCH_DESIGN_BYTES = 150_000
 OPTIMISE_HISTORY_ROW_BYTES = 6_000
 OPTIMISE_GRID_POINT_BYTES = 1_500
 
-#: Memory a sweep's design holds [bytes]: the chunk state (``sweep_lines.GRID_FIELDS``: 268
+#: Memory a sweep's design holds [bytes]: the chunk state (``sweep._lines.GRID_FIELDS``: 268
 #: bytes of numbers and a 1,600-byte status string a design) and about as much again in
 #: the assembled result and its sweep.csv row.
 SWEEP_DESIGN_BYTES = 4_000
@@ -141,6 +141,16 @@ class Estimate(NamedTuple):
 
 
 def format_duration(seconds: float) -> str:
+    """A duration as a reader says it: in s under 90 s, in min under 90 min, in h under
+    100 h, else in days.
+
+    Args:
+        seconds: the duration [s].
+
+    Returns:
+        E.g. ``"45 s"``, ``"12 min"``, ``"3 h"``, ``"1,234 days"``; ``"forever"`` where
+        it is not finite.
+    """
     if not math.isfinite(seconds):
         return "forever"
     if seconds < 90:
@@ -191,8 +201,22 @@ def check(
     """Refuse (:class:`JobTooLarge`) a job estimated to take more than
     :data:`TIME_LIMIT_S` or more memory than the machine has (``memory``, default
     :func:`machine_memory`), unless ``force``; print the estimate of a long job
-    (over :data:`LONG_JOB_S`, or forced past a limit) on ``stream`` (stderr), unless
-    ``quiet`` (a first, rough check before a finer one)."""
+    (over :data:`LONG_JOB_S`, or forced past a limit) on ``stream``.
+
+    Args:
+        command: the command's name, the messages' first word.
+        estimate: the job's :class:`Estimate` (seconds [s], memory [bytes]).
+        force: run a job over a limit all the same.
+        stream: where the estimate is printed (default stderr).
+        memory: the machine's memory [bytes] (default :func:`machine_memory`).
+        quiet: print nothing (a first, rough check before a finer one).
+
+    Returns:
+        None: a job it does not refuse may run.
+
+    Raises:
+        JobTooLarge: a ``ValueError``, for a job over a limit unless ``force``.
+    """
     stream = sys.stderr if stream is None else stream
     memory = machine_memory() if memory is None else memory
     over = []
@@ -236,7 +260,22 @@ def sweep_estimate(
     solving the chunk's batch. That is the fewest solves
     the sweep can take (rejected steps near folds and the boundary solves add to it: the
     README's 15 x 31 study takes 10 minutes, estimated at least 29 s), so the estimate
-    is a lower bound."""
+    is a lower bound.
+
+    Args:
+        K: the K values [N/m], or their count.
+        B: the B values [kg], or their count.
+        anchor_K: the anchor's K [N/m] (needed with values).
+        max_dK: the largest continuation step in K [N/m] (needed with values).
+        step_B: the largest continuation step in B [kg] (needed with values).
+        chunk: the K lines solved together.
+
+    Returns:
+        The :class:`Estimate` (a lower bound, ``at_least``).
+
+    Raises:
+        ValueError: for values without ``anchor_K``, ``max_dK`` or ``step_B``.
+    """
     if isinstance(K, int) or isinstance(B, int):
         nK = K if isinstance(K, int) else len(K)
         nB = B if isinstance(B, int) else len(B)
@@ -280,7 +319,19 @@ def optimise_estimate(
     (``steps + 1`` batched calls; with ``reachable`` each a fresh solve, as a grid
     design's), a ``grid x grid`` comparison grid, a ``map_n x map_n`` branch map and,
     with ``min_step_down`` [m], one step-down check of the result (the first that
-    passes ends the checks; up to 60 are made)."""
+    passes ends the checks; up to 60 are made).
+
+    Args:
+        starts: the number of starts.
+        steps: the trial steps of each.
+        grid: the comparison grid's values an axis (0: none).
+        map_n: the branch map's values an axis (0: none).
+        reachable: every trial a fresh solve.
+        min_step_down: the step-down check's largest step [m], or None (no check).
+
+    Returns:
+        The :class:`Estimate` (seconds [s], memory [bytes]).
+    """
     evaluations = float(starts) * (float(steps) + 1.0)
     grid_points, map_points = float(grid) ** 2, float(map_n) ** 2
     per_evaluation = OPTIMISE_GRID_DESIGN_S if reachable else OPTIMISE_EVALUATION_S
@@ -316,7 +367,18 @@ def pareto_estimate(
     starts a level and one more a seeded level, each start up to ``steps + 1`` calls,
     then the step-down check of every level's design and of the three references. A
     refinement of the verified span can add up to ``2 points`` starts more, and starts
-    that converge early take fewer calls: about, not a bound."""
+    that converge early take fewer calls: about, not a bound.
+
+    Args:
+        points: the number of GSN levels.
+        starts: the starts of each end's run.
+        steps: the trial steps of each start.
+        max_size: the largest step down of each step-down check [m].
+        seeds: the seed front's designs.
+
+    Returns:
+        The :class:`Estimate` (seconds [s], memory [bytes]).
+    """
     levels = points + seeds
     n_starts = 2 * starts + 2 * levels + seeds
     evaluations = float(n_starts) * (float(steps) + 1.0)
@@ -338,7 +400,16 @@ def pareto_estimate(
 def gait_estimate(robustness: bool, figures: bool, animation_steps: int) -> Estimate:
     """``inerjax gait``: one design's gait and gradients, with ``robustness`` its
     sensitivity norms and three tolerances, with ``figures`` the run folder's figures
-    (the animation over ``animation_steps`` steps)."""
+    (the animation over ``animation_steps`` steps).
+
+    Args:
+        robustness: with the sensitivity norms and tolerances.
+        figures: with the run folder's figures.
+        animation_steps: the steps animated.
+
+    Returns:
+        The :class:`Estimate` (seconds [s], memory [bytes]).
+    """
     seconds = GAIT_S + (GAIT_ROBUSTNESS_S if robustness else 0.0)
     if figures:
         seconds += GAIT_FIGURES_S + float(animation_steps) * GAIT_ANIMATION_STEP_S
@@ -348,14 +419,28 @@ def gait_estimate(robustness: bool, figures: bool, animation_steps: int) -> Esti
 
 
 def simulate_estimate(steps: int) -> Estimate:
-    """``inerjax simulate --steps N``."""
+    """``inerjax simulate --steps N``.
+
+    Args:
+        steps: the number of steps N.
+
+    Returns:
+        The :class:`Estimate` (seconds [s], memory [bytes]).
+    """
     seconds = float(steps) * SIMULATE_STEP_S
     memory = PROCESS_BYTES["simulate"] + float(steps) * SIMULATE_STEP_BYTES
     return Estimate(f"{steps:,} steps", seconds, memory)
 
 
 def translational_estimate(samples: int) -> Estimate:
-    """``inerjax translational`` on ``samples`` time samples."""
+    """``inerjax translational`` on ``samples`` time samples.
+
+    Args:
+        samples: the number of samples (:func:`inerjax.robot.time_samples`).
+
+    Returns:
+        The :class:`Estimate` (seconds [s], memory [bytes]).
+    """
     seconds = float(samples) * TRANSLATIONAL_SAMPLE_S
     memory = PROCESS_BYTES["translational"] + float(samples) * TRANSLATIONAL_SAMPLE_BYTES
     return Estimate(f"{samples:,} time samples", seconds, memory)

@@ -55,12 +55,26 @@ _PACKAGE = Path(__file__).resolve().parents[1]
 
 
 def source_files(packages: tuple[str, ...]) -> list[Path]:
-    """Every module of the named subpackages of inerjax, in a fixed order."""
+    """Every module of the named subpackages of inerjax, in a fixed order.
+
+    Args:
+        packages: the subpackages' names (e.g. :data:`COMPUTING_PACKAGES`).
+
+    Returns:
+        The modules' paths, sorted.
+    """
     return sorted(path for name in packages for path in (_PACKAGE / name).glob("*.py"))
 
 
 def source_digest(paths: list[Path]) -> str:
-    """The SHA-256 of the files' names (relative to the package) and contents."""
+    """The SHA-256 of the files' names (relative to the package) and contents.
+
+    Args:
+        paths: files inside the package, in the order hashed.
+
+    Returns:
+        The digest, in hexadecimal.
+    """
     h = hashlib.sha256()
     for path in paths:
         h.update(path.relative_to(_PACKAGE).as_posix().encode())
@@ -192,7 +206,14 @@ class Store:
 
 def memoised(name: str) -> Callable[[Callable], Callable]:
     """Keep the decorated function's calls in the open :class:`Store` (:func:`kept_in`);
-    without one it is the function itself. ``name`` keys its files."""
+    without one it is the function itself.
+
+    Args:
+        name: the function's name in its files' keys (and their names).
+
+    Returns:
+        The decorator (``functools.wraps`` keeps the function's name and docstring).
+    """
 
     def decorate(fn: Callable) -> Callable:
         @functools.wraps(fn)
@@ -209,8 +230,15 @@ def memoised(name: str) -> Callable[[Callable], Callable]:
 
 @contextlib.contextmanager
 def kept_in(folder: str | Path | None) -> Iterator[Store | None]:
-    """Keep the memoised calls made inside in ``folder`` (None: keep nothing); yields the
-    :class:`Store`, whose ``hits`` say how much of the run came from the folder."""
+    """Keep the memoised calls made inside in ``folder``.
+
+    Args:
+        folder: the run folder (its ``state/calls/``); None: keep nothing.
+
+    Returns:
+        A context manager that yields the :class:`Store` (None without a folder), whose
+        ``hits`` say how much of the run came from the folder.
+    """
     if folder is None:
         yield None
         return
@@ -223,7 +251,14 @@ def kept_in(folder: str | Path | None) -> Iterator[Store | None]:
 
 
 def resumed_text(store: Store | None) -> str | None:
-    """One line on how much of a run its folder held (None when nothing came from it)."""
+    """One line on how much of a run its folder held.
+
+    Args:
+        store: the :class:`Store` of :func:`kept_in`, or None.
+
+    Returns:
+        The line, or None when nothing came from the folder.
+    """
     if store is None or store.hits == 0:
         return None
     total = store.hits + store.misses

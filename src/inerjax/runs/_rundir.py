@@ -144,12 +144,27 @@ SCHEMA_VERSION = 1
 
 
 def versioned(obj: dict[str, Any]) -> dict[str, Any]:
-    """``obj`` with ``schema_version`` (:data:`SCHEMA_VERSION`) as its first key."""
+    """``obj`` with ``schema_version`` (:data:`SCHEMA_VERSION`) as its first key.
+
+    Args:
+        obj: a JSON-able dict (a ``schema_version`` of its own is kept, in first place).
+
+    Returns:
+        A new dict.
+    """
     return {"schema_version": SCHEMA_VERSION, **obj}
 
 
 def json_text(obj: Any, indent: int | None = None) -> str:
-    """``obj`` as strict JSON (:func:`strict`: ``null`` for numbers that are not finite)."""
+    """``obj`` as strict JSON (:func:`strict`: ``null`` for numbers that are not finite).
+
+    Args:
+        obj: JSON-able data (NumPy scalars and arrays too).
+        indent: the indent of ``json.dumps``; None: one line.
+
+    Returns:
+        The JSON text.
+    """
     return json.dumps(strict(obj), indent=indent, allow_nan=False)
 
 
@@ -158,7 +173,16 @@ def _json_file_text(obj: Any) -> str:
 
 
 def write_json(path: str | Path, obj: Any) -> Path:
-    """``obj`` as indented strict JSON (:func:`json_text`) and a final newline."""
+    """``obj`` as indented strict JSON (:func:`json_text`) and a final newline, written
+    atomically.
+
+    Args:
+        path: the file.
+        obj: JSON-able data.
+
+    Returns:
+        ``path``, as a Path.
+    """
     return write_text(path, _json_file_text(obj))
 
 
@@ -173,12 +197,29 @@ def _csv_file(path: Path, header: Sequence[str] | None, rows: Iterable[Sequence[
 def write_csv(path: str | Path, header: Sequence[str] | None, rows: Iterable[Sequence[Any]]):
     """A CSV file: ``header`` (none if empty or None) and ``rows`` (any iterable, written
     as it is consumed), values as given (format floats first: ``repr`` keeps every
-    digit)."""
+    digit), written atomically.
+
+    Args:
+        path: the file.
+        header: the column names, or None.
+        rows: the rows, each a sequence of values.
+
+    Returns:
+        ``path``, as a Path.
+    """
     return write_with(path, lambda tmp: _csv_file(tmp, header, rows))
 
 
 def savez(path: str | Path, **arrays: Any) -> Path:
-    """``numpy.savez`` to ``path`` (the name is kept as given)."""
+    """``numpy.savez`` to ``path`` (the name is kept as given), written atomically.
+
+    Args:
+        path: the file.
+        **arrays: the arrays, by name.
+
+    Returns:
+        ``path``, as a Path.
+    """
     import numpy as np
 
     def write(tmp: Path) -> None:
@@ -372,7 +413,16 @@ def run_record(options: dict[str, Any], **extra: Any) -> dict[str, Any]:
     """What a run's ``config.json`` holds: the command line (``argv``), the parsed
     ``options`` (paths as strings, no handler), ``extra`` (the command, its parameters,
     its result), and the provenance: versions of inerjax, JAX, NumPy and Python, x64, and
-    the package's commit or source hash."""
+    the package's commit or source hash.
+
+    Args:
+        options: the parsed options (e.g. ``vars(args)``).
+        **extra: more JSON-able entries.
+
+    Returns:
+        The record, a JSON-able dict (``extra`` over an option of the same name, the
+        provenance over both).
+    """
     import platform
     import sys
 
@@ -398,8 +448,16 @@ def run_record(options: dict[str, Any], **extra: Any) -> dict[str, Any]:
 def records_table(rows: Sequence[dict[str, Any]]):
     """A CSV table of records (the first one's keys as the header; floats by repr, so
     every digit is kept; booleans as ``true``/``false``, as every CSV of inerjax writes
-    them): ``(header, rows)`` for :meth:`RunFolder.csv`; no header and no rows for no
-    records."""
+    them); no header and no rows for no records.
+
+    Args:
+        rows: the records, dicts (a key the first lacks is left out; one a record lacks
+            is an empty cell).
+
+    Returns:
+        ``(header, rows)`` for :meth:`RunFolder.csv` or :func:`write_csv`: the column
+        names and a generator of one list of cells a record.
+    """
     if not rows:
         return None, []
     header = list(rows[0])
@@ -413,4 +471,5 @@ def csv_cell(value: Any) -> Any:
 
     if isinstance(value, bool | np.bool_):
         return "true" if value else "false"
-    return repr(value) if isinstance(value, float) else value
+    # float(): a NumPy float64 is a float, but its repr is np.float64(...).
+    return repr(float(value)) if isinstance(value, float) else value

@@ -295,7 +295,15 @@ def write_boundary_csv(result: SweepResult, path: str | Path) -> Path:
 
 
 def read_csv(path: str | Path) -> list[dict[str, str]]:
-    """The rows of a CSV written by a sweep, as dicts of strings."""
+    """The rows of a CSV written by a sweep, as dicts of strings.
+
+    Args:
+        path: the file (sweep.csv or boundary.csv).
+
+    Returns:
+        One dict a row, from its column names (:data:`SWEEP_COLUMNS`,
+        :data:`BOUNDARY_COLUMNS`) to the text of its cells.
+    """
     with Path(path).open(newline="") as f:
         return list(csv.DictReader(f))
 

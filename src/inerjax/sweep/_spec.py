@@ -56,9 +56,21 @@ def _grid_parts(tokens: str | Sequence[str | float], name: str):
 
 
 def parse_grid(tokens: str | Sequence[str | float], name: str = "value") -> np.ndarray:
-    """Grid values from tokens, each a number or ``START:STOP:N`` (N evenly spaced
-    values from START to STOP inclusive; N = 1 gives START). Raises ``ValueError``
-    with a readable message for N < 1, STOP < START, or a malformed token."""
+    """Grid values from tokens.
+
+    Args:
+        tokens: one token or a sequence of them, each a number or ``START:STOP:N`` (N
+            evenly spaced values from START to STOP inclusive; N = 1 gives START), in
+            the grid's units (K in N/m, B in kg).
+        name: what the grid is, for the error messages.
+
+    Returns:
+        The values (m,), float, in the tokens' order and units.
+
+    Raises:
+        ValueError: with a readable message for N < 1, STOP < START, STOP = START with
+            N > 1, a START or STOP that is not finite, or a malformed token.
+    """
     values: list[float] = []
     for start, stop, n in _grid_parts(tokens, name):
         values.extend(np.linspace(start, stop, n).tolist() if n > 1 else [start])
@@ -68,7 +80,18 @@ def parse_grid(tokens: str | Sequence[str | float], name: str = "value") -> np.n
 def grid_count(tokens: str | Sequence[str | float], name: str = "value") -> int:
     """How many values :func:`parse_grid` gives for ``tokens``, counted without building
     them (so that an absurd grid is refused before its arrays exist), with its checks
-    and its errors."""
+    and its errors.
+
+    Args:
+        tokens: the tokens of :func:`parse_grid`.
+        name: what the grid is, for the error messages.
+
+    Returns:
+        The number of values.
+
+    Raises:
+        ValueError: as :func:`parse_grid`.
+    """
     return sum(n for _, _, n in _grid_parts(tokens, name))
 
 

@@ -77,7 +77,19 @@ __all__ = ["load_sweep", "record_result", "run_sweep", "summary"]
 
 
 def load_sweep(out: str | Path) -> SweepResult:
-    """The results stored in a sweep's run folder (complete or not), without solving."""
+    """The results stored in a sweep's run folder (complete or not), without solving.
+
+    Args:
+        out: the run folder (its config.json and ``state/``).
+
+    Returns:
+        The :class:`SweepResult` (SI units; empty ``stats``); the designs of a chunk
+        with no saved state yet are pending.
+
+    Raises:
+        FileNotFoundError: where ``out`` has no config.json.
+        ValueError: where a state file is not one of this sweep.
+    """
     out = Path(out)
     config = json.loads((out / "config.json").read_text())
     spec = spec_from_record(config["sweep"])
@@ -224,8 +236,15 @@ class _Run:
 
 
 def summary(result: SweepResult) -> dict[str, Any]:
-    """The sweep's result in brief: designs, converged and stable counts, the anchor,
-    the boundary rows and the run's statistics."""
+    """The sweep's result in brief.
+
+    Args:
+        result: the :class:`SweepResult`.
+
+    Returns:
+        A JSON-able dict: ``designs``, ``converged`` and ``stable`` (counts), the
+        ``anchor``, the ``boundary`` rows (SI units) and the run's ``stats``.
+    """
     on = result.status == Result.CONVERGED.message
     return {
         "designs": int(result.status.size),
