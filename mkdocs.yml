@@ -39,6 +39,10 @@ plugins:
             show_root_heading: true
             members_order: source
             docstring_style: google
+            # Types are in the signatures where they help; a parameter whose docstring
+            # gives its shape and unit needs no annotation.
+            docstring_options:
+              warn_missing_types: false
 nav:
   - Home: index.md
   - Getting started: getting-started.md

@@ -138,6 +138,22 @@ def assert_notebook_is_fresh(name: str, workdir: Path, seeded: dict | None = Non
     )
 
 
+def assert_columns_described(folder: Path, files: list[str]) -> None:
+    """The run folder's columns.csv describes every column of each CSV of ``files``, in
+    order, with a meaning (none "(not described)"), and no other file."""
+    import csv
+
+    with (folder / "columns.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["file"] for r in rows] == [
+        name for name in files for _ in next(csv.reader((folder / name).open()))
+    ]
+    for name in files:
+        header = next(csv.reader((folder / name).open(newline="")))
+        assert [r["column"] for r in rows if r["file"] == name] == header, name
+    assert all(r["meaning"] and r["meaning"] != "(not described)" for r in rows), rows
+
+
 def assert_figure(path, min_size=(400, 300), min_colours=16) -> tuple[int, int]:
     """``path`` is a PNG image of at least ``min_size`` pixels that draws something (at
     least ``min_colours`` distinct colours: not a blank canvas); returns its size."""

@@ -36,7 +36,10 @@ from inerjax.sweep import _sweep as sweep
 # The module: ``inerjax.robot`` is also the name of the function it re-exports.
 simulate = importlib.import_module("inerjax.robot._simulate")
 
-TRANSLATIONAL_FILES = ["fig5.png", "fig6.png", "config.json", "results.json", "trajectories.csv"]
+TRANSLATIONAL_FILES = [
+    *("fig5.png", "fig6.png", "config.json", "results.json", "trajectories.csv"),
+    "columns.csv",
+]
 
 
 def _one_line(text: str) -> str:
@@ -165,7 +168,7 @@ def test_sweep_writes_its_config_and_figures_through_the_run_folder(tmp_path, ca
     captured = capsys.readouterr()
     assert captured.out.splitlines()[-1] == (
         f"wrote {out}/: config.json sweep.csv boundary.csv speed.png step_length.png "
-        "step_time.png floquet_max.png"
+        "step_time.png floquet_max.png columns.csv"
     )
     config = json.loads((out / "config.json").read_text())
     assert config["sweep"]["K"] == [1500.0, 1510.0] and config["force"] is False

@@ -22,7 +22,7 @@ import pytest
 
 import inerjax.design
 import inerjax.gait
-from conftest import assert_figure
+from conftest import assert_columns_described, assert_figure
 from inerjax.cli import main
 from inerjax.design import _optimise as opt
 from inerjax.gait import _engine as engine
@@ -564,6 +564,7 @@ def test_cli_writes_the_run_folder(cli_run):
     assert any("iteration 1/6" in line for line in progress)
     for name in ("config.json", "result.json", "history.csv", "grid.csv", "branch_map.csv"):
         assert (cli_run / name).stat().st_size > 0, name
+    assert_columns_described(cli_run, ["history.csv", "grid.csv", "branch_map.csv"])
     for name in ("paths.png", "progress.png"):
         assert_figure(cli_run / name)
     assert json.loads((cli_run / "result.json").read_text()) == summary

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 import inerjax.design
+from conftest import assert_columns_described
 from inerjax import gait
 from inerjax import runs as checkpoint
 from inerjax.cli import main
@@ -271,6 +272,7 @@ def test_cli_writes_its_files(front_run):
     assert lines[0].startswith(f"pareto: fastest verified design {fastest:.5f} m/s (level ")
     assert lines[1].startswith(f"pareto: fast optimum {front.fast.speed:.5f} m/s")
     assert {p.name for p in out.iterdir()} >= {"config.json", "pareto.csv", "pareto.png"}
+    assert_columns_described(out, ["pareto.csv", "history.csv"])
     rows = fronts.read_front(out / "pareto.csv")
     summary = json.loads((out / "config.json").read_text())["summary"]
     assert len(rows) == 2 and [r["max_gsn"] for r in rows] == summary["levels"]

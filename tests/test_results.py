@@ -40,3 +40,14 @@ def test_no_module_keeps_a_status_table_of_its_own():
                 names = [t.id for t in node.targets if isinstance(t, ast.Name)]
                 tables += [f"{path.name}: {n}" for n in names if n.endswith("_NAMES")]
     assert tables == []
+
+
+def test_the_traced_programs_and_the_kept_calls_are_keyed_on_the_vocabulary():
+    # The codes are compiled into the programs and kept in run folders: an edit of
+    # results.py must trace afresh and recompute, as an edit of robot/ or gait/ does.
+    from inerjax import gait, runs
+    from inerjax.runs import _checkpoint as checkpoint
+
+    modules = {SRC / "results.py", *(SRC / "robot").glob("*.py"), *(SRC / "gait").glob("*.py")}
+    for packages in (gait.TRACED_PACKAGES, checkpoint.COMPUTING_PACKAGES):
+        assert set(runs.source_files(packages)) == modules

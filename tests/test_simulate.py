@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from conftest import TraceCounter
+from conftest import TraceCounter, assert_columns_described
 from inerjax import (
     Params,
     batch_params,
@@ -238,6 +238,7 @@ def test_simulate_command_writes_the_run_folder(tmp_path, capsys, rollout):
 
     rows = _read_csv(out / "steps.csv")
     assert rows[0] == CSV_COLUMNS and len(rows) == STEPS + 1
+    assert_columns_described(out, ["steps.csv"])
     assert [r[0] for r in rows[1:]] == [str(k) for k in range(1, STEPS + 1)]
     assert all(r[1] == "ok" for r in rows[1:])
     speeds = [float(r[CSV_COLUMNS.index("speed")]) for r in rows[1:]]

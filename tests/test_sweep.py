@@ -18,7 +18,7 @@ import jax
 import numpy as np
 import pytest
 
-from conftest import MAIN_K, assert_figure, assert_notebook_is_fresh
+from conftest import MAIN_K, assert_columns_described, assert_figure, assert_notebook_is_fresh
 from inerjax import cli, gait, sweep
 from inerjax.cli import sweep as sweep_cli
 from inerjax.results import Result
@@ -64,6 +64,7 @@ def _z(row):
 def test_run_folder_holds_config_csvs_and_figures(main_run):
     config = json.loads((main_run / "config.json").read_text())
     assert config["command"] == "sweep" and config["jax_enable_x64"] is True
+    assert_columns_described(main_run, ["sweep.csv", "boundary.csv"])
     assert config["jax_version"] == jax.__version__ and config["dtype"] == "float64"
     assert config["sweep"]["K"] == [1500.0, 1525.0, 1550.0]
     assert config["sweep"]["B"] == pytest.approx([0.0, 0.0012, 0.0024, 0.0036])

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
+from conftest import assert_columns_described
 from inerjax import (
     PAPER_B1_SWEEP,
     PAPER_CONDITIONS,
@@ -293,6 +294,7 @@ def test_cli_writes_run_folder(capsys, tmp_path):
     assert [c["name"] for c in results["conditions"]] == list(PAPER_CONDITIONS)
     header = (out / "trajectories.csv").read_text().splitlines()[0]
     assert header.startswith("t_s,z_m[Normal]")
+    assert_columns_described(out, ["trajectories.csv"])
 
 
 def test_import_has_no_side_effects():

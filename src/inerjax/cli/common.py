@@ -11,7 +11,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from inerjax import runs
+from inerjax import columns, runs
 from inerjax.robot import DESCRIPTIONS, PAPER_VALUES, PARAM_FIELDS, UNITS, Params
 
 EXIT_USAGE = 2
@@ -181,7 +181,9 @@ def run_folder(args: argparse.Namespace, names: Sequence[str]) -> runs.RunFolder
     """The run folder (``--out``), created and checked before any computation (a folder
     that cannot be written, or that holds another kind of run, is an error, exit status
     2); None with ``--no-write``."""
-    return None if args.no_write else runs.RunFolder(args.out, names, kind=args.command)
+    if args.no_write:
+        return None
+    return runs.RunFolder(args.out, names, kind=args.command, describe=columns.describe)
 
 
 def save_run(folder: runs.RunFolder | None, stage, expected=None):

@@ -13,7 +13,7 @@ from inerjax.cli import problem as problem_options
 from inerjax.design import OptimiserSettings, history_records, is_verified
 from inerjax.robot import PARAM_FIELDS
 
-RUN_FILES = ("config.json", "pareto.csv", "history.csv", "pareto.png")
+RUN_FILES = ("config.json", "pareto.csv", "history.csv", "pareto.png", runs_pkg.COLUMNS_FILE)
 
 
 def add_parser(subparsers) -> None:
@@ -42,7 +42,8 @@ def add_parser(subparsers) -> None:
             "dominated in (speed, step-down tolerance); the optimiser still constrains "
             "the GSN, its smooth surrogate. Writes config.json, pareto.csv (one row a "
             "level), history.csv (every design each run evaluated, with why a trial was "
-            "rejected) and pareto.png; progress lines on stderr. Every computation is kept "
+            "rejected), pareto.png and columns.csv (each CSV column's unit and meaning); "
+            "progress lines on stderr. Every computation is kept "
             "in DIR/state as it finishes: the same command rerun in DIR resumes. A job "
             "estimated over 24 h or the machine's memory is refused (--force runs it)."
         ),

@@ -30,11 +30,12 @@ def add_parser(subparsers) -> None:
         help="Sections II-III, V: run the robot for N steps from the paper's initial state",
         description=(
             "Iterate the step map (stance, lift-off at F_z = 0, flight, touch-down, "
-            "inelastic impact; the conventions of src/inerjax/hybrid.py) for N steps from "
+            "inelastic impact; the conventions of src/inerjax/robot/_hybrid.py) for N steps from "
             "the paper's initial state (th1 = 0.30 rad, l1 = 0.65 m, at rest in stance) and "
             "write config.json, steps.csv (one row a step: status, speed, step length, "
             "times, touch-down and lift-off postures, alpha, diagnostics), trajectory.png "
-            "and animation.gif (the last M steps) and speed.png (speed per step). "
+            "and animation.gif (the last M steps), speed.png (speed per step) and "
+            "columns.csv (each CSV column's unit and meaning). "
             "A step that fails (fall, leg collapse, scuff, no lift-off or touch-down, "
             "alpha out of the arcsine's domain) ends the run: the steps before it are "
             "kept, the failure is reported (status, failed_at_step) and the figures show "
@@ -67,7 +68,7 @@ def add_parser(subparsers) -> None:
     parser.set_defaults(handler=run)
 
 
-_SIMULATE_FILES = ("config.json", "steps.csv")
+_SIMULATE_FILES = ("config.json", "steps.csv", runs.COLUMNS_FILE)
 _SIMULATE_FIGURES = ("trajectory.png", "speed.png", "animation.gif")
 
 

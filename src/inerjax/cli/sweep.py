@@ -10,7 +10,7 @@ from typing import Any
 
 import jax
 
-from inerjax import runs, sweep
+from inerjax import columns, runs, sweep
 from inerjax.cli import common
 from inerjax.robot import PAPER_VALUES, PARAM_FIELDS
 
@@ -34,7 +34,8 @@ def add_parser(subparsers) -> None:
             "stability boundary and the end of the branch, with the reason), and "
             "speed.png, step_length.png, step_time.png, floquet_max.png (one curve per K, "
             "solid where stable, dashed where unstable) and, when K and B both take at "
-            f"least {_MAP_MIN_VALUES} values, speed_map.png. Progress goes to stderr. "
+            f"least {_MAP_MIN_VALUES} values, speed_map.png, and columns.csv (each CSV "
+            "column's unit and meaning). Progress goes to stderr. "
             "The state is saved after every B column: rerunning the same command resumes "
             "a killed sweep; different arguments into the same --out are refused. "
             "Exit status 0 when the sweep ran (failed designs are results), 2 for a bad "
@@ -148,6 +149,7 @@ _SWEEP_FILES = (
     "state/",
     *_SWEEP_FIGURES,
     "speed_map.png",
+    runs.COLUMNS_FILE,
 )
 
 
@@ -235,7 +237,11 @@ def run(args: argparse.Namespace) -> int:
     spec = _spec(args)
     out: Path | None = None if args.no_write else args.out
     writer = out is not None and jax.process_index() == 0
-    folder = runs.RunFolder(out, _SWEEP_FILES, kind="sweep") if writer else None
+    folder = (
+        runs.RunFolder(out, _SWEEP_FILES, kind="sweep", describe=columns.describe)
+        if writer
+        else None
+    )
     devices = jax.devices()
     config = common.run_config(
         args,
@@ -265,8 +271,9 @@ def run(args: argparse.Namespace) -> int:
         # run_sweep wrote config.json, the state, sweep.csv and boundary.csv.
         if not args.no_figures:
             _sweep_figures(run, result)
+        run.columns(["sweep.csv", "boundary.csv"])
 
-    saved, error = common.save_run(folder, stage, figures)
+    saved, error = common.save_run(folder, stage, [*figures, runs.COLUMNS_FILE])
     by_sweep = ["config.json", "sweep.csv", "boundary.csv"]
     if error is not None:
         error = error.also_written([*by_sweep, "state/"])

@@ -25,7 +25,8 @@ def add_parser(subparsers) -> None:
             "Evaluate eq (26)/(27) for the paper's four conditions (Normal, Mass, Spring, "
             "Inerter) and the inerter sweep B1 = 0, 5, 10, 14.7, check each against a "
             "numerical integration of eq (22), and write fig5.png, fig6.png, config.json, "
-            "results.json and trajectories.csv. Giving any of --M1/--K1/--B1/--D1 adds a "
+            "results.json, trajectories.csv and columns.csv (each CSV column's unit and "
+            "meaning). Giving any of --M1/--K1/--B1/--D1 adds a "
             '"custom" condition (the others default to the Normal condition). '
             "The offset is the static equilibrium -M1 g/K1 (negative); only under-damped "
             "motion (zeta < 1) is covered."
@@ -74,7 +75,14 @@ def _print_table(results: dict[str, list[dict[str, Any]]]) -> None:
         print()
 
 
-_TRANSLATIONAL_FILES = ("fig5.png", "fig6.png", "config.json", "results.json", "trajectories.csv")
+_TRANSLATIONAL_FILES = (
+    "fig5.png",
+    "fig6.png",
+    "config.json",
+    "results.json",
+    "trajectories.csv",
+    runs.COLUMNS_FILE,
+)
 
 
 def run(args: argparse.Namespace) -> int:

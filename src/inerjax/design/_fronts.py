@@ -231,7 +231,7 @@ def front_seeds(records: Sequence[Record], variables: Sequence[str], base: dict[
         base: every Params field of the problem's base design, by name [SI].
 
     Returns:
-        The :class:`Seed` s (theta [SI], z, GSN [m/m]), fastest first.
+        A list of :class:`Seed` (theta [SI], z, GSN [m/m]), fastest first.
 
     Raises:
         ValueError: for a front with no verified design, no design variable columns,

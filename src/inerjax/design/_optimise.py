@@ -31,7 +31,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from inerjax import gait, runs
+from inerjax import columns, gait, runs
 from inerjax.results import Result
 from inerjax.robot import PARAM_FIELDS, UNITS
 
@@ -66,7 +66,15 @@ from ._result import (
 
 #: The figures of a run folder, and every file a run may write (with any probe).
 FIGURES = ("paths.png", "progress.png")
-RUN_FILES = ("config.json", "result.json", "history.csv", "grid.csv", "branch_map.csv", *FIGURES)
+RUN_FILES = (
+    "config.json",
+    "result.json",
+    "history.csv",
+    "grid.csv",
+    "branch_map.csv",
+    *FIGURES,
+    runs.COLUMNS_FILE,
+)
 
 
 # -- re-evaluation ----------------------------------------------------------------------
@@ -322,7 +330,7 @@ def _as_folder(out, gaits: bool) -> runs.RunFolder | None:
     if out is None or isinstance(out, runs.RunFolder):
         return out
     files = (*RUN_FILES, *GAIT_FIGURES) if gaits else RUN_FILES
-    return runs.RunFolder(out, files, kind="optimise")
+    return runs.RunFolder(out, files, kind="optimise", describe=columns.describe)
 
 
 def _compared_gaits(problem, result, trajectories: bool, timing) -> dict[str, DesignGait]:

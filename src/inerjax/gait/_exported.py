@@ -27,7 +27,8 @@ from inerjax import runs
 #: The subpackages a traced gait program is made of (the model and the gait engine; the
 #: command line, plots, sweeps and the optimiser are not part of it): an edit of any of
 #: their modules traces afresh.
-TRACED_PACKAGES = ("robot", "gait")
+#: ``results``: the outcome codes compiled into the programs.
+TRACED_PACKAGES = ("results", "robot", "gait")
 
 
 @functools.cache

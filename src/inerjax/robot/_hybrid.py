@@ -200,7 +200,7 @@ def impact_map(q: jax.Array, qd_minus: jax.Array, p: Params) -> tuple[jax.Array,
     M_B^-1 and ``X_I`` their foot rows.
 
     Args:
-        q: the configuration at touch-down (5,) [th1, th2, l1, x1, z1] [rad, m].
+        q: the configuration at touch-down ``[th1, th2, l1, x1, z1]`` (5,), in rad and m.
         qd_minus: the velocities just before the impact (5,) [rad/s, m/s].
         p: one design (scalar leaves, SI units).
 
@@ -331,8 +331,8 @@ def step_map(
       state, before the push.
 
     Args:
-        z: the post-impact state (6,) [th1, th2, l1, th1dot, th2dot, l1dot]
-            [rad, m, rad/s, m/s]; a non-finite one is not integrated
+        z: the post-impact state ``[th1, th2, l1, th1dot, th2dot, l1dot]`` (6,), in
+            rad, m, rad/s, m/s; a non-finite one is not integrated
             (``Result.INVALID_STATE``).
         p: one design (scalar leaves, SI units).
         settings: the integration settings and failure thresholds.

@@ -19,6 +19,7 @@ from inerjax.runs._checkpoint import (
     source_files,
 )
 from inerjax.runs._rundir import (
+    COLUMNS_FILE,
     RunFolder,
     RunFolderError,
     WriteError,
@@ -34,6 +35,7 @@ from inerjax.runs._rundir import (
 
 __all__ = [
     "CALLS_FOLDER",
+    "COLUMNS_FILE",
     "RunFolder",
     "RunFolderError",
     "WriteError",

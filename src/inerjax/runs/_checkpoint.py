@@ -50,20 +50,26 @@ CALLS_FOLDER = Path("state") / "calls"
 #: The subpackages whose code the kept functions compute with (the model, the gait
 #: engine, its chunking and the robustness measures): the source of every module of
 #: each, with this module's, is part of every key.
-COMPUTING_PACKAGES = ("robot", "gait")
+#: ``results``: the outcome codes the traced programs and the kept results carry.
+COMPUTING_PACKAGES = ("results", "robot", "gait")
 _PACKAGE = Path(__file__).resolve().parents[1]
 
 
 def source_files(packages: tuple[str, ...]) -> list[Path]:
-    """Every module of the named subpackages of inerjax, in a fixed order.
+    """Every module of the named subpackages of inerjax (or the named top-level module,
+    ``"results"`` for ``results.py``), in a fixed order.
 
     Args:
-        packages: the subpackages' names (e.g. :data:`COMPUTING_PACKAGES`).
+        packages: the subpackages' or modules' names (e.g. :data:`COMPUTING_PACKAGES`).
 
     Returns:
         The modules' paths, sorted.
     """
-    return sorted(path for name in packages for path in (_PACKAGE / name).glob("*.py"))
+    paths = []
+    for name in packages:
+        module = _PACKAGE / f"{name}.py"
+        paths += [module] if module.is_file() else list((_PACKAGE / name).glob("*.py"))
+    return sorted(paths)
 
 
 def source_digest(paths: list[Path]) -> str:

@@ -277,6 +277,24 @@ def check_kind(folder: str | Path, kind: str) -> None:
         raise RunFolderError(f"{folder} holds {what}, not a '{kind}' run: use another --out")
 
 
+#: The file of a run folder that says what each column of its CSV files holds.
+COLUMNS_FILE = "columns.csv"
+
+
+#: ``describe(file, header)``: (column, unit, meaning) of each column of a CSV
+#: (:func:`inerjax.columns.describe`, which the command line and the library pass).
+Describe = Callable[[str, Sequence[str]], list[tuple[str, str, str]]]
+
+
+def _described(describe: Describe, name: str, header: Sequence[str]):
+    # A column it does not know is written as not described rather than failing the run
+    # (the tests check that every column written is described).
+    try:
+        return describe(name, header)
+    except KeyError:
+        return [(c, "", "(not described)") for c in header]
+
+
 class RunFolder:
     """A command's run folder, checked when built (:func:`prepare`), written by
     :meth:`save`: all of the run's files appear, or none, or the error names which did.
@@ -286,8 +304,17 @@ class RunFolder:
     a folder whose ``config.json`` records another (or none that can be read) is
     refused, so that one kind of run never overwrites another's."""
 
-    def __init__(self, folder: str | Path, names: Iterable[str] = (), kind: str | None = None):
-        self.names = list(names)
+    def __init__(
+        self,
+        folder: str | Path,
+        names: Iterable[str] = (),
+        kind: str | None = None,
+        describe: Describe | None = None,
+    ):
+        self.names, self.describe = list(names), describe
+        csvs = any(n.endswith(".csv") for n in self.names)
+        if describe is not None and csvs and COLUMNS_FILE not in self.names:
+            self.names.append(COLUMNS_FILE)
         if kind is not None:
             check_kind(folder, kind)
         self.path = prepare(folder, self.names)
@@ -311,6 +338,23 @@ class RunFolder:
     def csv(self, name: str, header: Sequence[str] | None, rows: Iterable[Sequence[Any]]):
         self.write_with(name, lambda tmp: _csv_file(tmp, header, rows))
 
+    def columns(self, written: Sequence[str] = ()) -> None:
+        """Stage :data:`COLUMNS_FILE`: what each column of every CSV staged holds, and of
+        the CSVs ``written`` already in the folder (a sweep writes its own as it goes),
+        read from their headers, by ``describe`` (nothing without one). :meth:`save`
+        calls it after staging, unless staged."""
+        staged = [(n, tmp) for n, tmp in self._staged if n.endswith(".csv")]
+        tables = [(n, self.path / n) for n in written if n not in dict(staged)] + staged
+        done = any(n == COLUMNS_FILE for n, _ in self._staged)
+        if self.describe is None or not tables or done:
+            return
+        rows = []
+        for name, tmp in tables:
+            with tmp.open(newline="") as f:
+                header = next(csv.reader(f), [])
+            rows += [(name, *d) for d in _described(self.describe, name, header)]
+        self.csv(COLUMNS_FILE, ["file", "column", "unit", "meaning"], rows)
+
     def discard(self) -> None:
         """Remove the staged temporary files (nothing of this run appears)."""
         for _, tmp in self._staged:
@@ -327,6 +371,7 @@ class RunFolder:
         planned = list(self.names if expected is None else expected)
         try:
             stage(self)
+            self.columns()
         except OSError as err:
             names = [n for n, _ in self._staged]
             self.discard()
