@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib.colors import ListedColormap
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
@@ -30,16 +31,18 @@ def _boundary_value(row: dict, key: str) -> float:
     return float(v) if v not in ("", None) else float("nan")
 
 
-def _sweep_segments(B, y, on, stable, b_star):
+def _sweep_segments(B, y, on, stable, b_star, y_star=float("nan")):
     """Pieces of one K line as (x, y, stable) runs: consecutive on-branch points, split
-    at the stability boundary ``b_star`` (linear interpolation) where it falls between."""
+    at the stability boundary ``b_star`` where it falls between, at ``y_star`` there (the
+    boundary's own value: |lambda| = 1 for floquet_max; linear interpolation without
+    one), so that no stable piece runs past the boundary's value."""
     pieces = []
     for i in range(len(B) - 1):
         if not (on[i] and on[i + 1]):
             continue
         xa, xb, ya, yb = B[i], B[i + 1], y[i], y[i + 1]
         if np.isfinite(b_star) and xa < b_star < xb and stable[i] != stable[i + 1]:
-            ys = ya + (yb - ya) * (b_star - xa) / (xb - xa)
+            ys = y_star if np.isfinite(y_star) else ya + (yb - ya) * (b_star - xa) / (xb - xa)
             pieces.append(([xa, b_star], [ya, ys], bool(stable[i])))
             pieces.append(([b_star, xb], [ys, yb], bool(stable[i + 1])))
         else:
@@ -56,7 +59,8 @@ def _draw_sweep_line(
     stable = np.asarray(result.values["stable"][i], bool)
     row = result.boundary[i] if i < len(result.boundary) else {}
     b_star = _boundary_value(row, "B_boundary") * figure.GRAMS
-    for xs, ys, st in _sweep_segments(B, y, on, stable, b_star):
+    y_star = _boundary_y(row, quantity, b_star, B, y, on)
+    for xs, ys, st in _sweep_segments(B, y, on, stable, b_star, y_star):
         ax.plot(xs, ys, color=color, linestyle="-" if st else "--", linewidth=1.6)
     ax.plot(B[on & stable], y[on & stable], "o", color=color, markersize=3.2)
     ax.plot(
@@ -68,14 +72,26 @@ def _draw_sweep_line(
         last = np.flatnonzero(on)[-1]
         ax.plot(B[last], y[last], "x", color=color, markersize=8, markeredgewidth=2)
     if mark_boundary and np.isfinite(b_star) and on.any():
-        # At the boundary itself boundary.csv holds the speed and the multiplier.
-        yb = {
-            "speed": _boundary_value(row, "speed_at_boundary"),
-            "floquet_max": abs(complex(row.get("boundary_multiplier") or "nan")),
-        }.get(quantity, float(np.interp(b_star, B[on], y[on])))
         ax.plot(
-            b_star, yb, "*", color=color, markersize=12, markeredgecolor="k", markeredgewidth=0.6
+            b_star,
+            y_star,
+            "*",
+            color=color,
+            markersize=12,
+            markeredgecolor="k",
+            markeredgewidth=0.6,
         )
+
+
+def _boundary_y(row: dict, quantity: str, b_star: float, B, y, on) -> float:
+    """``quantity`` at the stability boundary: boundary.csv's speed and multiplier there,
+    interpolated between the grid's gaits for the others (NaN without a boundary)."""
+    if not (np.isfinite(b_star) and on.any()):
+        return float("nan")
+    return {
+        "speed": _boundary_value(row, "speed_at_boundary"),
+        "floquet_max": abs(complex(row.get("boundary_multiplier") or "nan")),
+    }.get(quantity, float(np.interp(b_star, B[on], y[on])))
 
 
 def _sweep_style_legend(ax, boundary: bool, ended: bool):
@@ -154,6 +170,7 @@ def plot_sweep_quantity(
         any_boundary |= np.isfinite(_boundary_value(result.boundary[i], "B_boundary"))
     if quantity == "floquet_max":
         ax.axhline(1.0, color="C3", linewidth=0.9, linestyle=":")
+        _floquet_range(ax, result, lines)
     ax.set_xlabel(figure.B_LABEL)
     ax.set_ylabel(SWEEP_LABELS.get(quantity, quantity))
     ax.grid(True, alpha=0.3)
@@ -169,6 +186,22 @@ def plot_sweep_quantity(
     return figure.save(fig, path)
 
 
+#: The least top of the floquet_max axis, above |lambda| = 1: the unstable branch may
+#: run far above it, and the stable gaits and the boundary are what the figure is for.
+_FLOQUET_TOP = 1.2
+
+
+def _floquet_range(ax, result, lines) -> None:
+    """The floquet_max axis up to a little above the stable gaits and |lambda| = 1 (the
+    unstable branch, which may run far higher, leaves the axes at the top)."""
+    v = np.asarray(result.values["floquet_max"], float)[list(lines)]
+    on = np.asarray(result.status == Result.CONVERGED.message)[list(lines)]
+    stable = on & np.asarray(result.values["stable"], bool)[list(lines)]
+    top = max(_FLOQUET_TOP, 1.05 * float(np.max(v[stable], initial=0.0)))
+    if np.any(on) and float(np.nanmax(np.where(on, v, np.nan))) > top:
+        ax.set_ylim(top=top)
+
+
 def plot_sweep_floquet(result, path: str | Path, title: str | None = None) -> Path:
     """The largest Floquet multiplier modulus against B, one curve per K, with the
     line |lambda| = 1 and the boundaries marked. Writes a PNG."""
@@ -181,6 +214,9 @@ def plot_sweep_floquet(result, path: str | Path, title: str | None = None) -> Pa
 
 
 _NO_GAIT = "0.82"
+#: The unstable gaits' cells: one light grey (a one-colour map), lighter than no gait.
+_UNSTABLE_GREY = "0.94"
+_UNSTABLE_FILL = ListedColormap([_UNSTABLE_GREY])
 _UNSTABLE_DOT = dict(
     marker="o",
     linestyle="",
@@ -193,13 +229,13 @@ _UNSTABLE_DOT = dict(
 
 def _draw_map_boundary(ax, rows: list[dict], K: np.ndarray) -> None:
     """The stability boundary of each K line (squares at folds, stars at period
-    doublings, diamonds otherwise) and the branch ends (crosses)."""
+    doublings, diamonds otherwise) and the branch ends (crosses), K on x, B on y."""
     b_star = np.array([_boundary_value(r, "B_boundary") for r in rows]) * figure.GRAMS
     kinds = [str(r.get("boundary_kind", "")) for r in rows]
     fold = np.array([k.startswith("fold") for k in kinds])
     flip = np.array([k.startswith("period") for k in kinds])
     other = np.isfinite(b_star) & ~fold & ~flip
-    ax.plot(b_star, K, color="0.1", linewidth=1.2)
+    ax.plot(K, b_star, color="0.1", linewidth=1.2)
     marks = (
         (fold, "s", 5, "stability boundary: fold (multiplier +1)", True),
         (flip, "*", 9, "stability boundary: period doubling (-1)", True),
@@ -208,8 +244,8 @@ def _draw_map_boundary(ax, rows: list[dict], K: np.ndarray) -> None:
     for where, marker, size, label, drawn in marks:
         if drawn:
             ax.plot(
-                b_star[where],
                 K[where],
+                b_star[where],
                 marker,
                 color="w",
                 markeredgecolor="k",
@@ -220,43 +256,46 @@ def _draw_map_boundary(ax, rows: list[dict], K: np.ndarray) -> None:
     ends = np.isfinite(end) & ~fold
     if ends.any():
         ax.plot(
-            end[ends], K[ends], "x", color="C3", markersize=7, markeredgewidth=2, label="branch end"
+            K[ends], end[ends], "x", color="C3", markersize=7, markeredgewidth=2, label="branch end"
         )
 
 
 def plot_sweep_map(
     result, path: str | Path, quantity: str = "speed", title: str | None = None
 ) -> Path:
-    """A map of ``quantity`` over (B, K), blank where no gait of the branch exists,
-    with the stability boundary (boundary.csv; squares at folds, stars at period
-    doublings) and the branch ends (crosses) drawn on it, and the unstable gaits
-    dotted. Writes a PNG."""
+    """A map of ``quantity`` over (K, B), K on x as the optimiser's maps have it: the
+    stable gaits coloured, the unstable ones light grey and dotted (the colours are the
+    stable gaits' alone), grey where no gait of the branch exists, with the stability
+    boundary (boundary.csv; squares at folds, stars at period doublings) and the branch
+    ends (crosses) drawn on it. Writes a PNG."""
     K = np.asarray(result.K, float)
     order = np.argsort(K)
     K = K[order]
     B = np.asarray(result.B, float) * figure.GRAMS
     on = np.asarray(result.status == Result.CONVERGED.message)[order]
-    v = np.where(on, np.asarray(result.values[quantity], float)[order], np.nan)
     unstable = on & ~np.asarray(result.values["stable"], bool)[order]
+    v = np.where(on & ~unstable, np.asarray(result.values[quantity], float)[order], np.nan)
     fig = figure.new_figure((7.0, 5.0))
     ax = fig.add_subplot()
-    mesh = ax.pcolormesh(B, K, np.ma.masked_invalid(v), shading="nearest", cmap="viridis")
-    fig.colorbar(mesh, ax=ax, label=SWEEP_LABELS.get(quantity, quantity))
-    bb, kk = np.meshgrid(B, K)
+    mesh = ax.pcolormesh(K, B, np.ma.masked_invalid(v.T), shading="nearest", cmap="viridis")
+    fig.colorbar(mesh, ax=ax, label=SWEEP_LABELS.get(quantity, quantity) + " (stable gaits)")
+    grey = np.where(unstable, 1.0, np.nan).T
+    ax.pcolormesh(K, B, np.ma.masked_invalid(grey), shading="nearest", cmap=_UNSTABLE_FILL)
+    kk, bb = np.meshgrid(K, B)
     # Where the branch has no gait the axes show through, in the legend's grey.
     ax.set_facecolor(_NO_GAIT)
-    ax.plot(bb[unstable], kk[unstable], **_UNSTABLE_DOT)
+    ax.plot(kk[unstable.T], bb[unstable.T], **_UNSTABLE_DOT)
     _draw_map_boundary(ax, [result.boundary[i] for i in order], K)
     handles, _ = ax.get_legend_handles_labels()
     if unstable.any():
-        handles.append(Line2D([], [], label="unstable gait", **_UNSTABLE_DOT))
+        handles.append(Patch(facecolor=_UNSTABLE_GREY, edgecolor="0.5", label="unstable gait"))
     if not on.all():
         handles.append(Patch(facecolor=_NO_GAIT, edgecolor="0.5", label="no gait on the branch"))
-    ax.set_xlabel(figure.B_LABEL)
-    ax.set_ylabel("spring constant $K$ [N/m]")
-    ax.set_xlim(B[0] - 0.5 * (B[1] - B[0]) if B.size > 1 else B[0] - 0.5, None)
+    ax.set_xlabel("spring constant $K$ [N/m]")
+    ax.set_ylabel(figure.B_LABEL)
+    ax.set_ylim(B[0] - 0.5 * (B[1] - B[0]) if B.size > 1 else B[0] - 0.5, None)
     ax.legend(handles=handles, loc="upper left", fontsize="small", framealpha=0.85)
-    ax.set_title(title or f"{SWEEP_LABELS.get(quantity, quantity).split(' [')[0]} over ($B$, $K$)")
+    ax.set_title(title or f"{SWEEP_LABELS.get(quantity, quantity).split(' [')[0]} over ($K$, $B$)")
     return figure.save(fig, path)
 
 
