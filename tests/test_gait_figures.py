@@ -211,7 +211,10 @@ def test_optimise_draws_the_optimum_gait_and_the_paper_design(optimise_run):
     folder, printed, summary = optimise_run
     files = {p.name for p in folder.iterdir()}
     expected = {"config.json", "result.json", "history.csv", *opt.FIGURES, *opt.GAIT_FIGURES}
-    assert files == expected | {"state"}  # state/: the kept calls a rerun resumes from
+    assert files == expected | {
+        "state",
+        "columns.csv",
+    }  # state/: the kept calls a rerun resumes from
     assert any((folder / checkpoint.CALLS_FOLDER).glob("solve-*.pkl"))
     for name in ("gait_trajectory.png", "gait_floquet.png", "gait_comparison.png"):
         assert _png(folder / name)[0] == "PNG", name
@@ -222,7 +225,14 @@ def test_optimise_draws_the_optimum_gait_and_the_paper_design(optimise_run):
     lines = printed.splitlines()
     assert lines[0].startswith("optimise: best design K = ")
     assert lines[-1] == f"wrote {folder}/: " + " ".join(
-        ["config.json", "result.json", "history.csv", *opt.FIGURES, *opt.GAIT_FIGURES]
+        [
+            "config.json",
+            "result.json",
+            "history.csv",
+            *opt.FIGURES,
+            *opt.GAIT_FIGURES,
+            "columns.csv",
+        ]
     )
     paper, best = summary["paper_design"], summary["optimum_gait"]
     row = next(line for line in lines if line.startswith("  paper design "))

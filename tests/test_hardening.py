@@ -845,11 +845,11 @@ def test_every_subcommand_s_help_ends_with_examples():
 
 
 def test_progress_lines_say_how_long_is_left(capsys):
-    from inerjax.cli import common
+    from inerjax import runs
     from inerjax.cli import optimise as optimise_cli
 
-    assert common.remaining(10.0, 2, 6) == "20 s" and common.remaining(5.0, 0, 3) == "unknown"
-    assert common.remaining(100.0, 1, 3) == "3 min"
+    assert runs.time_left(10.0, 2, 6) == "20 s" and runs.time_left(5.0, 0, 3) == "unknown"
+    assert runs.time_left(100.0, 1, 3) == "3 min"
     info = {"stage": "optimise", "message": "iteration 1/4: best", "elapsed": 10.0}
     optimise_cli._progress({**info, "iteration": 1, "steps": 4})  # 2 of 5 evaluations in 10 s
     optimise_cli._progress({"stage": "grid", "message": "solving the grid", "elapsed": 11.0})

@@ -100,11 +100,6 @@ def print_json(obj: dict) -> None:
     print(runs.json_text(runs.versioned(obj)), flush=True)
 
 
-def remaining(elapsed: float, done: int, total: int) -> str:
-    """The time left at the pace so far, ``done`` of ``total`` units in ``elapsed`` s."""
-    return runs.format_duration(elapsed / done * (total - done)) if done > 0 else "unknown"
-
-
 def fail(message: str, status: int = EXIT_USAGE) -> int:
     print(f"inerjax: error: {message}", file=sys.stderr)
     return status

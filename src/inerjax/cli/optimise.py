@@ -114,7 +114,7 @@ def _progress(info: dict[str, Any]) -> None:
     sooner)."""
     line, k = info["message"], info.get("iteration")
     if info["stage"] == "optimise" and k:
-        left = common.remaining(info["elapsed"], k + 1, info["steps"] + 1)
+        left = runs.time_left(info["elapsed"], k + 1, info["steps"] + 1)
         line += f" (at most about {left} more)"
     print(f"optimise: {line}", file=sys.stderr, flush=True)
 

@@ -234,8 +234,8 @@ def run_levels(
     while not finished(state):
         state = step(state)
         k, running = state.iteration - 1, int(np.sum(state.status == Result.RUNNING))
-        pace = (time.perf_counter() - t0) / max(k, 1)  # the most left: every start runs on
-        left = runs_pkg.format_duration(pace * (settings.steps - k))
+        # The most left: every start runs on (the starts, then the iterations).
+        left = runs_pkg.time_left(time.perf_counter() - t0, k + 1, settings.steps + 1)
         say(f"constrained run: iteration {k}, {running} running, at most about {left} more")
     return final_result(state)
 

@@ -8,6 +8,7 @@ from inerjax.runs._budget import (
     pareto_estimate,
     simulate_estimate,
     sweep_estimate,
+    time_left,
     translational_estimate,
 )
 from inerjax.runs._checkpoint import (
@@ -41,6 +42,7 @@ __all__ = [
     "WriteError",
     "check",
     "format_duration",
+    "time_left",
     "gait_estimate",
     "json_text",
     "kept_in",

@@ -163,6 +163,23 @@ def format_duration(seconds: float) -> str:
     return f"{days:,.0f} days" if days < 1e6 else f"{days:.1e} days"
 
 
+def time_left(elapsed: float, done: int, total: int) -> str:
+    """The time left at the pace so far: what the progress lines of ``optimise`` and
+    ``pareto`` say.
+
+    Args:
+        elapsed: the time the work done took [s].
+        done: the units of work done (an optimiser's evaluations of its starts: the
+            starts, then each iteration).
+        total: the units of work in all.
+
+    Returns:
+        :func:`format_duration` of ``elapsed / done * (total - done)``; ``"unknown"``
+        before any unit is done.
+    """
+    return format_duration(elapsed / done * (total - done)) if done > 0 else "unknown"
+
+
 def format_bytes(n: float) -> str:
     for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
         if n >= size:
