@@ -29,6 +29,7 @@ from inerjax.gait import _engine as engine
 from inerjax.plots.run_figures import optimisation_figures
 from inerjax.results import Result
 from inerjax.runs import _checkpoint as checkpoint
+from inerjax.runs import csv_cell
 
 BATCH = 4  # the CLI's default --starts: one batch size, one compiled program
 
@@ -326,8 +327,10 @@ def test_run_optimisation_is_its_parts_and_writes_the_run_folder(tmp_path):
     # history.csv: every evaluated design, every digit.
     with (folder / "history.csv").open() as f:
         rows = list(csv.DictReader(f))
-    assert [r["speed"] for r in rows] == [repr(r.speed) for r in result.history]
-    assert [r["z3"] for r in rows] == [repr(r.z[3]) for r in result.history]
+    # Every digit; a speed not available (no gait) is an empty cell.
+    assert [r["speed"] for r in rows] == [csv_cell(r.speed) for r in result.history]
+    assert "" in [r["speed"] for r in rows] and "nan" not in [r["speed"] for r in rows]
+    assert [r["z3"] for r in rows] == [csv_cell(r.z[3]) for r in result.history]
     for name, n in (("grid.csv", 9), ("branch_map.csv", 16)):
         with (folder / name).open() as f:
             assert len(list(csv.DictReader(f))) == n, name

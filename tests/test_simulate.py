@@ -271,7 +271,7 @@ def test_a_failed_run_is_reported_with_the_steps_before(tmp_path, capsys):
     rows = _read_csv(out / "steps.csv")
     assert rows[0] == CSV_COLUMNS
     assert [r[1] for r in rows[1:]] == ["ok"] * (FAILING_STEP - 1) + ["scuff"]
-    assert rows[-1][CSV_COLUMNS.index("speed")] == "nan"
+    assert rows[-1][CSV_COLUMNS.index("speed")] == ""  # not available: empty
     assert (out / "trajectory.png").stat().st_size > 0
 
     assert main([*argv, "--no-write"]) == 0

@@ -238,7 +238,7 @@ def test_grid_where_every_design_fails_gives_statuses(tmp_path, capsys):
     rows = sweep.read_csv(out / "sweep.csv")
     assert len(rows) == 9
     assert all(r["status"].startswith("no branch: the anchor design") for r in rows)
-    assert all(r["speed"] == "nan" and r["stable"] == "false" for r in rows)
+    assert all(r["speed"] == "" and r["stable"] == "false" for r in rows)  # not available
     boundary = sweep.read_csv(out / "boundary.csv")
     assert [r["boundary_kind"] for r in boundary] == 3 * ["no branch"]
     assert (out / "speed.png").exists()
@@ -310,7 +310,9 @@ def _assert_holds_the_small_sweep(out, small_result):
     assert [r["status"] for r in rows] == list(small_result.status.ravel())
     for column in ("speed", "step_length", "floquet_max", "dspeed_dK", "dspeed_dB"):
         np.testing.assert_allclose(
-            [float(r[column]) for r in rows], small_result.values[column].ravel(), rtol=1e-9
+            [float(r[column] or "nan") for r in rows],
+            small_result.values[column].ravel(),
+            rtol=1e-9,
         )
 
 

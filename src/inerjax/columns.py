@@ -12,8 +12,8 @@ variable's unit, and those of the derivatives in it, come from ``robot.UNITS``. 
 is dimensionless, ``"text"`` a word or a sentence, ``"bool"`` ``true``/``false``, and
 ``"rad, m, rad/s, m/s"`` a largest absolute value over the six components of a state
 ``z = [th1, th2, l1, th1dot, th2dot, l1dot]`` (angles from the slope normal, positive
-with the hip ahead of the foot). A cell ``nan`` is a number not available, an empty cell
-a value that does not exist (each meaning says where). Columns that come one a design
+with the hip ahead of the foot). An empty cell is a value not available (a number of a
+gait that did not converge, a design not found; each meaning says where), in every file. Columns that come one a design
 variable (``K``, ``dspeed_dK``), one a component of the fixed point (``z0``, ``z_th1``),
 one a condition (``z_m[Normal]``) or as a complex number's parts (``*_re``, ``*_im``) are
 described by rules. Nothing of inerjax is imported at module level (:func:`describe`
@@ -41,7 +41,7 @@ _STATE = (
     ("l1dot", "m/s", "leg length rate l1dot"),
 )
 
-_NAN = "nan where the gait did not converge"
+_NAN = "empty where the gait did not converge"
 
 # -- steps.csv: units from robot.STEP_COLUMNS (but step and status) -------------------------
 
@@ -54,20 +54,20 @@ _STEP_OWN = {
     ),
 }
 _STEP_MEANINGS = {
-    "speed": "the step's speed, step_length / step_time; nan where the step failed",
+    "speed": "the step's speed, step_length / step_time; empty where the step failed",
     "step_length": "the foot's displacement along the slope from this touch-down to the next",
-    "step_time": "the step's duration, stance_time + flight_time; nan where the step failed",
-    "stance_time": "time from the touch-down to the lift-off; nan where the step failed",
-    "flight_time": "time from the lift-off to the next touch-down; nan where the step failed",
+    "step_time": "the step's duration, stance_time + flight_time; empty where the step failed",
+    "stance_time": "time from the touch-down to the lift-off; empty where the step failed",
+    "flight_time": "time from the lift-off to the next touch-down; empty where the step failed",
     "theta_td": "leg angle th1 of the post-impact state that starts the step",
-    "theta_lo": "leg angle th1 at the lift-off; nan where the stance failed",
+    "theta_lo": "leg angle th1 at the lift-off; empty where the stance failed",
     "l_td": "leg length l1 of the post-impact state that starts the step",
-    "l_lo": "leg length l1 at the lift-off; nan where the stance failed",
-    "alpha": "the flight's target leg angle, eq (21); nan where the stance failed",
-    "max_compression": "l0 - the least leg length l1 over the stance; nan where it failed",
-    "foot_clearance": "the foot's greatest height z1 over the flight; nan where the step failed",
+    "l_lo": "leg length l1 at the lift-off; empty where the stance failed",
+    "alpha": "the flight's target leg angle, eq (21); empty where the stance failed",
+    "max_compression": "l0 - the least leg length l1 over the stance; empty where it failed",
+    "foot_clearance": "the foot's greatest height z1 over the flight; empty where the step failed",
     "dip_depth": "how far the foot dipped below the ground before the touch-down guard armed",
-    "impact_loss": "kinetic energy lost in the touch-down impact; nan where the step failed",
+    "impact_loss": "kinetic energy lost in the touch-down impact; empty where the step failed",
 }
 
 # -- sweep.csv and boundary.csv: units from sweep.SWEEP_COLUMNS, sweep.BOUNDARY_COLUMNS --------
@@ -79,17 +79,17 @@ _SWEEP_MEANINGS = {
         "converged where the K line's branch reaches the design, else why not (branch "
         "ended: ..., no branch: ...); designs not computed yet are left out"
     ),
-    "speed": "the gait's speed; nan where status is not converged",
-    "step_length": "the gait's step length along the slope; nan where not converged",
-    "step_time": "the gait's step period, stance plus flight; nan where not converged",
-    "stance_time": "the gait's stance duration; nan where not converged",
-    "flight_time": "the gait's flight duration; nan where not converged",
-    "max_compression": "the gait's l0 - least leg length over the stance; nan where not converged",
+    "speed": "the gait's speed; empty where status is not converged",
+    "step_length": "the gait's step length along the slope; empty where not converged",
+    "step_time": "the gait's step period, stance plus flight; empty where not converged",
+    "stance_time": "the gait's stance duration; empty where not converged",
+    "flight_time": "the gait's flight duration; empty where not converged",
+    "max_compression": "the gait's l0 - least leg length over the stance; empty where not converged",
     "floquet_max": "largest Floquet multiplier modulus of the gait; < 1 is stable",
     "stable": "whether the gait converged and floquet_max < 1",
     "floquet_dominant": "the gait's Floquet multiplier of largest modulus",
     "residual": "max |P(z*) - z*| over the six state components at the end of the gait solve",
-    "iterations": "Newton iterations (evaluations of P and dP/dz) of the solve; nan if no gait",
+    "iterations": "Newton iterations (evaluations of P and dP/dz) of the solve; empty if no gait",
 }
 _BOUNDARY_MEANINGS = {
     "K": "the K line; its other cells are empty until the line's chunk is finished",
@@ -124,7 +124,7 @@ _BOUNDARY_MEANINGS = {
 
 _LAMBDA = (
     "the optimiser's Lagrange multiplier of the {} constraint at this iterate (non-negative "
-    "least squares, box units); nan where the trial was not accepted"
+    "least squares, box units); empty where the trial was not accepted"
 )
 _HISTORY = {
     "run": (
@@ -163,7 +163,7 @@ _HISTORY = {
     "kkt_residual": (
         "m/s",
         "norm of the projected gradient of -speed in box units (the KKT residual, 0 at a "
-        "KKT point); nan where the trial was not accepted",
+        "KKT point); empty where the trial was not accepted",
     ),
     "lam_stability": ("m/s", _LAMBDA.format("stability")),
     "lam_compression": ("m/s", _LAMBDA.format("compression")),
@@ -184,7 +184,7 @@ _HISTORY = {
     "gsn_step_down": (
         "m/m",
         "gait sensitivity norm of a step down (smaller is more robust; inf where unstable, "
-        "nan where none); written with max_gsn only, empty in pareto's runs without it",
+        "empty where none); written with max_gsn only, empty in pareto's runs without it",
     ),
     "g_robustness": (
         "1",
@@ -214,12 +214,12 @@ _BRANCH_STATUS = (
 
 def _map_columns(status: str, nan: str) -> dict[str, tuple[str, str]]:
     """grid.csv's or branch_map.csv's columns (but the two axes): ``nan`` says where the
-    numbers are nan."""
+    numbers are not available (empty)."""
     return {
         "status": ("text", status),
-        "speed": ("m/s", f"the gait's speed; nan where {nan}"),
-        "floquet_max": ("1", f"largest Floquet multiplier modulus, < 1 stable; nan where {nan}"),
-        "max_compression": ("m", f"l0 - least leg length over the stance; nan where {nan}"),
+        "speed": ("m/s", f"the gait's speed; empty where {nan}"),
+        "floquet_max": ("1", f"largest Floquet multiplier modulus, < 1 stable; empty where {nan}"),
+        "max_compression": ("m", f"l0 - least leg length over the stance; empty where {nan}"),
         "feasible": (
             "bool",
             "converged, floquet_max <= margin and max_compression <= its limit (no GSN limit)",
@@ -323,13 +323,13 @@ def _variable(template: str) -> _Rule:
 
 def _gradient(outputs: Mapping[str, tuple[str, str]], where: str) -> _Rule:
     """``d<output>_d<variable>``: the implicit derivative of an output of ``outputs``
-    in a variable of ``units``; ``where`` says where it is nan."""
+    in a variable of ``units``; ``where`` says where it is not available."""
 
     def rule(column: str, units: Mapping[str, str]):
         for label, (unit, what) in outputs.items():
             var = column.removeprefix(f"d{label}_d")
             if var != column and var in units:
-                meaning = f"implicit derivative in {var} of {what}; nan where {where}"
+                meaning = f"implicit derivative in {var} of {what}; empty where {where}"
                 return _per(unit, units[var]), meaning
         return None
 
@@ -352,7 +352,7 @@ def _state_named(column: str, units: Mapping[str, str]):
     """``z_th1`` ... ``z_l1dot``: a component of the fixed point z* (sweep.csv)."""
     for name, unit, what in _STATE:
         if column == f"z_{name}":
-            return unit, f"the fixed point z*'s {what} (post-impact state); nan if not converged"
+            return unit, f"the fixed point z*'s {what} (post-impact state); empty if not converged"
     return None
 
 
@@ -428,7 +428,7 @@ def _spec(name: str) -> _Spec | None:
     if name == "sweep.csv":
         rules = (
             _gradient(_SWEEP_OUTPUTS, "not converged"),
-            _complex(_SWEEP_MEANINGS, "nan where not converged"),
+            _complex(_SWEEP_MEANINGS, "empty where not converged"),
             _state_named,
         )
         return _Spec(SWEEP_COLUMNS, _from_table(_SWEEP_MEANINGS), rules)

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from inerjax import runs
 from inerjax.results import Result
 
 from ._hybrid import (
@@ -439,4 +440,5 @@ def steps_table(rows: list[dict[str, Any]]):
         ``STEP_COLUMNS``) and a generator of one list a step (the numbers as strings).
     """
     header = ["step", "status", *STEP_COLUMNS]
-    return header, ([r["step"], r["status"], *(repr(r[c]) for c in STEP_COLUMNS)] for r in rows)
+    cells = lambda r: (runs.csv_cell(float(r[c])) for c in STEP_COLUMNS)  # NaN: empty
+    return header, ([r["step"], r["status"], *cells(r)] for r in rows)

@@ -37,6 +37,7 @@ __all__ = [
     "WriteError",
     "prepare",
     "package_version",
+    "csv_cell",
     "records_table",
     "run_record",
     "savez",
@@ -279,16 +280,13 @@ def check_kind(folder: str | Path, kind: str) -> None:
 
 #: The file of a run folder that says what each column of its CSV files holds.
 COLUMNS_FILE = "columns.csv"
-
-
 #: ``describe(file, header)``: (column, unit, meaning) of each column of a CSV
 #: (:func:`inerjax.columns.describe`, which the command line and the library pass).
 Describe = Callable[[str, Sequence[str]], list[tuple[str, str, str]]]
 
 
 def _described(describe: Describe, name: str, header: Sequence[str]):
-    # A column it does not know is written as not described rather than failing the run
-    # (the tests check that every column written is described).
+    # An unknown column is written as not described, not a failed run (tests check all).
     try:
         return describe(name, header)
     except KeyError:
@@ -510,11 +508,13 @@ def records_table(rows: Sequence[dict[str, Any]]):
 
 
 def csv_cell(value: Any) -> Any:
-    """One value as a CSV cell: a float by ``repr`` (every digit), a boolean (Python's or
-    NumPy's) as ``true``/``false``, anything else as it is."""
+    """One value as a CSV cell, as every CSV of inerjax spells it: a float by ``repr``
+    (every digit), NaN (not available) empty as ``None``, a boolean ``true``/``false``."""
     import numpy as np
 
     if isinstance(value, bool | np.bool_):
         return "true" if value else "false"
+    if not isinstance(value, float):
+        return value
     # float(): a NumPy float64 is a float, but its repr is np.float64(...).
-    return repr(float(value)) if isinstance(value, float) else value
+    return "" if math.isnan(value) else repr(float(value))

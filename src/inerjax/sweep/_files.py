@@ -238,7 +238,7 @@ def _fmt(v: Any) -> str:
         return "true" if v else "false"
     if isinstance(v, int | np.integer):
         return str(int(v))
-    return repr(float(v))
+    return runs.csv_cell(float(v))  # every digit; a number not available as an empty cell
 
 
 def _complex_merged(columns) -> list[str]:
@@ -278,7 +278,7 @@ def write_sweep_csv(result: SweepResult, path: str | Path) -> Path:
                 row.update(
                     floquet_dominant_re=dominant.real,
                     floquet_dominant_im=dominant.imag,
-                    iterations=int(it) if np.isfinite(it) else "nan",
+                    iterations=int(it) if np.isfinite(it) else "",
                 )
                 row.update({f"z_{n}": x for n, x in zip(_Z_NAMES, v["z"][i, j])})
                 row = [row[c] for c in SWEEP_COLUMNS]
