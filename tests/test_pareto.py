@@ -12,6 +12,7 @@ checks read."""
 import contextlib
 import io
 import json
+import math
 import re
 import shutil
 from pathlib import Path
@@ -287,14 +288,23 @@ def test_cli_writes_its_files(front_run):
     history = fronts.read_front(out / "history.csv")
     runs = {"unconstrained": front.unconstrained, "robust_end": front.robust}
     runs.update(constrained=front.constrained, refinement=front.refinement)
+    # Every digit; a speed not available (no gait) is an empty cell, read back as None.
+    speed = lambda v: None if math.isnan(v) else repr(v)
     expected = [
-        (name, r.start, r.iteration, repr(r.speed), r.accepted)
+        (name, r.start, r.iteration, speed(r.speed), r.accepted)
         for name, result in runs.items()
         if result is not None
         for r in result.history
     ]
     assert [
-        (h["run"], h["start"], h["iteration"], repr(h["speed"]), h["accepted"]) for h in history
+        (
+            h["run"],
+            h["start"],
+            h["iteration"],
+            h["speed"] if h["speed"] is None else repr(h["speed"]),
+            h["accepted"],
+        )
+        for h in history
     ] == expected
     limits = front.constrained.problem.max_gsn
     assert all(h["max_gsn"] == limits[h["start"]] for h in history if h["run"] == "constrained")
