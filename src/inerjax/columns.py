@@ -26,7 +26,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import PurePath
 from typing import NamedTuple
 
-__all__ = ["describe"]
+__all__ = ["describe", "per"]
 
 #: A rule: ``(column, units)`` to ``(unit, meaning)``, or None where it does not apply.
 _Rule = Callable[[str, Mapping[str, str]], "tuple[str, str] | None"]
@@ -287,7 +287,7 @@ _TRAJECTORIES = {"t_s": ("s", "sample time since the release from rest at the un
 # -- the rules -----------------------------------------------------------------------------
 
 
-def _per(numerator: str, denominator: str) -> str:
+def per(numerator: str, denominator: str) -> str:
     """The unit of a derivative, in SWEEP_COLUMNS' style: ``("m/s", "N/m")`` gives
     ``"(m/s)/(N/m)"``, ``("m/s", "kg")`` ``"(m/s)/kg"`` and ``("1", "kg")`` ``"1/kg"``.
 
@@ -330,7 +330,7 @@ def _gradient(outputs: Mapping[str, tuple[str, str]], where: str) -> _Rule:
             var = column.removeprefix(f"d{label}_d")
             if var != column and var in units:
                 meaning = f"implicit derivative in {var} of {what}; empty where {where}"
-                return _per(unit, units[var]), meaning
+                return per(unit, units[var]), meaning
         return None
 
     return rule

@@ -14,7 +14,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from inerjax import gait
+from inerjax import columns, gait
 from inerjax.results import Result
 from inerjax.robot import UNITS
 
@@ -255,7 +255,7 @@ def history_units(variables=VARIABLES, robust: bool = False) -> dict[str, str]:
     units = {v: UNITS[v] for v in variables}
     units.update({"gsn_step_down": "m/m"} if robust else {})
     for label in (*GRADIENT_LABELS, "gsn") if robust else GRADIENT_LABELS:
-        units.update({f"d{label}_d{v}": f"({out_units[label]})/({UNITS[v]})" for v in variables})
+        units.update({f"d{label}_d{v}": columns.per(out_units[label], UNITS[v]) for v in variables})
     return units
 
 
