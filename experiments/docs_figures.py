@@ -33,7 +33,6 @@ import stability_boundary  # noqa: E402
 FRONTS = {
     "K, B": ROOT / "docs" / "robust" / "kb",
     "K, B + gains": ROOT / "docs" / "robust" / "coupled",
-    "K, B + gains, seeded": ROOT / "docs" / "robust" / "coupled_seeded",
 }
 
 
@@ -49,7 +48,7 @@ def draw_fronts(out: Path) -> int:
         label: json.loads((path / "config.json").read_text())["summary"]
         for label, path in FRONTS.items()
     }
-    for (label, recs), name in zip(records.items(), ("kb", "coupled", "coupled_seeded")):
+    for (label, recs), name in zip(records.items(), ("kb", "coupled")):
         refs = summaries[label]["references"]
         title = f"{label}: {len([r for r in recs if fronts.in_front(r)])} verified designs"
         plots.plot_pareto_front(recs, out / f"{name}_pareto.png", "gsn", refs, title=title)
@@ -116,7 +115,6 @@ RUNS = {
             "fronts.png": "robust_fronts.png",
             "kb_pareto.png": "robust/kb/pareto.png",
             "coupled_pareto.png": "robust/coupled/pareto.png",
-            "coupled_seeded_pareto.png": "robust/coupled_seeded/pareto.png",
         },
     ),
 }

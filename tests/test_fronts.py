@@ -107,7 +107,7 @@ def test_read_front_gives_the_records_back(tmp_path):
     assert back == OTHER
 
 
-@pytest.mark.parametrize("name", ["kb", "coupled", "coupled_seeded"])
+@pytest.mark.parametrize("name", ["kb", "coupled"])
 def test_stored_front_is_verified_and_agrees_with_its_summary(name):
     """The fronts stored in docs/robust (the README's and the notebook's): the summary
     in config.json counts what pareto.csv holds, the levels decrease, a refined level
@@ -189,26 +189,31 @@ def test_at_bounds_names_the_box_bounds_a_design_is_on():
     assert at_bounds(problem, [1500.0, 0.003]) == "none"
 
 
-def test_the_seeded_co_design_front_dominates_the_k_b_front():
-    """docs/robust/coupled_seeded (``inerjax pareto --vars K B KP1 KD1 KP2 KD2 --points 2
-    --seed-front docs/robust/kb/pareto.csv``): at every verified K, B front design's GSN
-    it has a verified design at most as sensitive and no slower (1e-4 m/s), one level at
-    each of their GSN values."""
+def test_the_co_design_front_dominates_the_k_b_front():
+    """docs/robust/coupled (the README's ``inerjax pareto --vars K B KP1 KD1 KP2 KD2
+    --points 6 --seed-front docs/robust/kb/pareto.csv``): at every verified K, B front
+    design's GSN it has a verified design at most as sensitive and no slower (1e-4 m/s),
+    one level at each of their GSN values inside its span, and at least 10 distinct
+    verified designs (issue 28's targets)."""
     import json
     from pathlib import Path
 
     robust = Path(__file__).resolve().parents[1] / "docs" / "robust"
     kb = fronts.designs(fronts.read_front(robust / "kb" / "pareto.csv"), verified_only=True)
-    seeded = fronts.read_front(robust / "coupled_seeded" / "pareto.csv")
-    config = json.loads((robust / "coupled_seeded" / "config.json").read_text())
+    co = fronts.read_front(robust / "coupled" / "pareto.csv")
+    config = json.loads((robust / "coupled" / "config.json").read_text())
     assert config["seed_front"].endswith("docs/robust/kb/pareto.csv")
     assert config["summary"]["seeded_levels"] >= 1
-    levels = [r["max_gsn"] for r in seeded]
-    verified = fronts.designs(seeded, verified_only=True)
+    levels = [r["max_gsn"] for r in co]
+    verified = fronts.designs(co, verified_only=True)
     for d in kb:
-        assert any(np.isclose(d["gsn_step_down"], v, rtol=1e-9) for v in levels)
+        if levels[-1] <= d["gsn_step_down"] <= levels[0]:
+            assert any(np.isclose(d["gsn_step_down"], v, rtol=1e-9) for v in levels)
         within = [r for r in verified if r["gsn_step_down"] <= d["gsn_step_down"] + 1e-9]
         assert max(r["speed"] for r in within) >= d["speed"] - 1e-4
+    variables = config["summary"]["variables"]
+    distinct = {tuple(r[n] for n in variables) for r in verified}
+    assert len(distinct) == config["summary"]["distinct_front_designs"] >= 10
 
 
 def test_the_fronts_figure_draws_each_front_as_its_staircase(tmp_path):
@@ -224,9 +229,40 @@ def test_the_fronts_figure_draws_each_front_as_its_staircase(tmp_path):
         assert xs == sorted(xs) and all(b > a for a, b in zip(ys, ys[1:]))
         for g, v in zip(xs, ys):
             assert fronts.fastest_within(records, g, verified_only=True)["speed"] == v
-    # The K, B front rises at every design (10 steps); the first co-design front has a
-    # gap where no design is faster (fewer steps than designs).
+    # Each front rises at every distinct design: the co-design front's levels that share
+    # a design are one step (12 levels, 10 designs).
     assert len(pareto_plots._staircase(stored["kb"])[0]) == 10
-    assert len(pareto_plots._staircase(stored["coupled"])[0]) < 10
+    assert len(pareto_plots._staircase(stored["coupled"])[0]) == 10
+    # pareto.png names the bounds the front designs are on, with their counts.
+    assert pareto_plots.bound_counts(stored["kb"]) == "B:upper (10)"
+    co_bounds = pareto_plots.bound_counts(stored["coupled"])
+    assert co_bounds == "B:upper (10), KP1:lower (3), B:lower (1)"
     path = pareto_plots.plot_fronts(stored, tmp_path / "fronts.png")
     assert_figure(path)
+
+
+def test_a_design_that_is_several_levels_design_is_checked_once(monkeypatch):
+    """The levels above the fastest design's own GSN share it: its re-solve and rollouts
+    run once (``design_record``'s ``checked``), and every level's record holds them."""
+    from inerjax.design import _records
+    from inerjax.design._problem import DesignProblem
+    from inerjax.design._result import Iterate
+
+    calls = []
+
+    def check(problem, theta, z, max_size):
+        calls.append(tuple(theta))
+        return {"same_gait": True, "step_down_tolerance": 0.05}
+
+    monkeypatch.setattr(_records, "check_design", check)
+    row = Iterate._make([0] * len(Iterate._fields))._replace(
+        variables=("K", "B"), theta=(1611.0, 0.006), z=(0.1,) * 6, speed=1.4, floquet_max=0.98
+    )
+    other = row._replace(theta=(1620.0, 0.006))
+    problem, checked = DesignProblem(), {}
+    records = [
+        _records.design_record(problem, limit, r, "fast", False, 0.1, 0.002, checked)
+        for limit, r in ((16.0, row), (15.0, row), (14.0, other))
+    ]
+    assert calls == [(1611.0, 0.006), (1620.0, 0.006)]
+    assert all(r["passes_step_down"] and r["same_gait"] for r in records)

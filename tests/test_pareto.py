@@ -177,6 +177,27 @@ def test_front_is_monotone_feasible_and_re_solves(problem, front):
 
 
 @pytest.mark.slow  # the front: an optimiser run and its rollouts (~40 s)
+def test_the_fast_end_starts_at_the_fastest_seeds_too(problem, monkeypatch):
+    """Seeded (``--seed-front``), the unconstrained run starts at the front's own starts
+    and at the ``FAST_END_SEEDS`` fastest seeds, so that the fast end (and the levels
+    below it) begins no slower than the seed front's fastest design; unseeded, at the
+    front's own starts only."""
+    seen, lines = [], []
+
+    class Run:
+        best = object()
+
+    monkeypatch.setattr(pareto, "optimise", lambda p, starts, s: seen.append(starts) or Run)
+    seeds = [fronts.Seed(np.array([1600.0 + i, 0.006]), np.zeros(6), 10.0 - i) for i in range(6)]
+    pareto.run_unconstrained(problem, 2, SETTINGS, lines.append, seeds)
+    pareto.run_unconstrained(problem, 2, SETTINGS, lines.append)
+    (seeded, plain) = seen
+    np.testing.assert_array_equal(seeded[:2], pareto.front_starts(problem, 2))
+    np.testing.assert_array_equal(seeded[2:], [s.theta for s in seeds[: pareto.FAST_END_SEEDS]])
+    np.testing.assert_array_equal(plain, pareto.front_starts(problem, 2))
+    assert "2 starts (and 4 seeds)" in lines[0] and "seeds" not in lines[1]
+
+
 def test_robust_end_is_the_least_gsn_found(problem, front):
     """The robust end minimises the GSN: its value (the rows of that run hold -GSN as
     their objective) is the probe's, it is below the GSN of every feasible design the

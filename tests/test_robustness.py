@@ -272,6 +272,28 @@ def test_tolerance_agrees_with_independent_rollouts(gaits, step, step_w):
     assert not survives(t.first_failure)
 
 
+@pytest.mark.slow  # 24 rollouts of 200 steps (the rollout program of the test above)
+def test_tolerance_until_failure_is_the_full_grid_to_the_bit(gaits, monkeypatch):
+    """``until_failure`` (the front's checks) stops after the slice of sizes with the
+    first failure: the same tolerance, first failure and reason, and each rolled-out
+    member the full grid's to the bit. One thread: slices of one batch (8 sizes), so the
+    12-size grid (first failure at most 42 mm, size 7) stops after its first slice."""
+    from inerjax.gait import _batches, _tolerance
+
+    p, z, _, _ = gaits[0]
+    grid = {"step": 0.006, "max_size": 0.066, "steps": ROLLOUT_STEPS}
+    full = gait.tolerance(p, z, "step_up", **grid)
+    monkeypatch.setattr(_batches, "THREADS", 1)
+    short = gait.tolerance(p, z, "step_up", until_failure=True, **grid)
+    keys = ("status", "tolerance", "first_failure", "failure_reason")
+    assert [getattr(short, k) for k in keys] == [getattr(full, k) for k in keys]
+    k = len(short.sizes)
+    assert k == _tolerance.ROLLOUT_BATCH < len(full.sizes) and full.first_failure <= 0.042
+    np.testing.assert_array_equal(short.sizes, full.sizes[:k])
+    for a, b in zip(short.rollouts, full.rollouts):
+        np.testing.assert_array_equal(a, np.asarray(b)[:k])
+
+
 def test_statuses_instead_of_nan(gaits, paper_sensitivity):
     p, z, _, _ = gaits[2]
     with TraceCounter() as traces:

@@ -21,7 +21,7 @@ def add_parser(subparsers) -> None:
         "pareto",
         **common.examples(
             "inerjax pareto --vars K B --points 10 --out runs/pareto",
-            "inerjax pareto --vars K B KP1 KD1 KP2 KD2 --points 2 --seed-front docs/robust/kb/pareto.csv --out runs/co",
+            "inerjax pareto --vars K B KP1 KD1 KP2 KD2 --points 6 --seed-front docs/robust/kb/pareto.csv --out runs/co",
         ),
         help="the front of top speed against robustness (GSN of a step down)",
         description=(
@@ -83,9 +83,10 @@ def add_parser(subparsers) -> None:
         default=None,
         metavar="CSV",
         help="another front's pareto.csv (e.g. docs/robust/kb/pareto.csv) whose verified "
-        "designs also start the levels, the fastest within each level's limit, the other "
-        "variables at their base values (the paper's gains): no level is slower than its "
-        "seed (default: none)",
+        "designs also start the runs, the other variables at their base values (the "
+        "paper's gains): its 4 fastest the unconstrained run, and at each level the "
+        "fastest within the level's limit, so that no level is slower than its seed "
+        "(default: none)",
     )
     problem_options.add_reachable_option(parser, default=True)
     common.add_param_options(parser)
@@ -229,10 +230,15 @@ def run(args: argparse.Namespace) -> int:
     with problem_options.named_options():  # the start, as optimise refuses it
         problem.check_inside(problem.base_theta())
     seeds = _seeds(args.seed_front, problem)
-    if seeds:  # up to a level a seed, each with one more start
-        estimate = runs_pkg.pareto_estimate(
-            args.points, args.starts, args.steps, args.step_down_max, len(seeds)
-        )
+    # Up to a level a seed, each with one more start; each variable adds to the GSN's cost.
+    estimate = runs_pkg.pareto_estimate(
+        args.points,
+        args.starts,
+        args.steps,
+        args.step_down_max,
+        len(seeds),
+        len(problem.variables),
+    )
     runs_pkg.check("pareto", estimate, args.force)
     folder = common.run_folder(args, RUN_FILES)  # checked before computing
     # Every solve and check is kept in the run folder as it finishes: a rerun resumes.

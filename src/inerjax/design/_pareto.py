@@ -6,7 +6,8 @@ sensitivity norm of a step down (``gsn_step_down`` [m/m], smaller is more robust
 
 1. **The fast end.** The problem without a robustness limit (``max_gsn=None``) is
    optimised from ``starts`` designs (:func:`inerjax.design.default_starts`: the base
-   design, clipped into the box, and Halton points); its optimum's GSN is ``g_fast``.
+   design, clipped into the box, and Halton points) and, given ``seeds``, from the
+   ``FAST_END_SEEDS`` fastest of them as well; its optimum's GSN is ``g_fast``.
 2. **The robust end.** The same problem with the objective turned round: minimise
    ``gsn_step_down`` under the same box, stability and compression limits, from the
    same starts (:func:`gsn_objective`: the optimiser maximises ``-gsn``). Its best
@@ -30,10 +31,11 @@ sensitivity norm of a step down (``gsn_step_down`` [m/m], smaller is more robust
    compression within their limits, ``gsn_step_down <= eps_i``): by construction the
    speed does not increase as the limit tightens. ``source_start`` says which start
    found it (``source_end``: "fast" or "robust"; "verified" in step 6's run).
-5. **The checks.** Each level's design is re-solved from the paper's initial state
+5. **The checks.** Each level's design (once where levels share it) is re-solved from the paper's initial state
    (:func:`inerjax.gait.find_gait`, a fresh solve: ``same_gait`` where ``|z_fresh -
    z*| < 1e-6``) and its step-down tolerance measured at ``z*`` by nonlinear rollouts
-   (:func:`inerjax.gait.tolerance`, 2 mm grid up to ``max_size``). A design is
+   (:func:`inerjax.gait.tolerance`, 2 mm grid up to ``max_size``, rolled out until the
+   first size not survived: ``until_failure``). A design is
    **verified** (:func:`inerjax.design.is_verified`) where the re-solve finds the same
    gait and the gait survives the first step (``min_step_down``): a design whose gait
    exists but is not the one a robot started in the paper's initial state runs (or
@@ -255,11 +257,11 @@ def level_records(problem, levels, run: OptimisationResult, ends, checks, refine
     """Each level's design in ``run`` (:func:`level_design`), checked
     (:func:`design_record`, ``checks = (max_size, min_step)``): the records and the
     rows they came from. ``ends`` names the run's ends in the order of its starts."""
-    records, rows = [], []
+    records, rows, checked = [], [], {}
     for limit in levels:
         row = level_design(problem, run.history, limit)
         end = None if row is None else ends[row.start // len(levels)]
-        records.append(design_record(problem, limit, row, end, refined, *checks))
+        records.append(design_record(problem, limit, row, end, refined, *checks, checked))
         rows.append(row)
         say(f"max_gsn {limit:.4f}: " + level_text(records[-1]))
     return records, rows
@@ -336,7 +338,7 @@ def pareto_front(
     say = progress or (lambda line: None)
     problem = dataclasses.replace(problem, max_gsn=None, min_step_down=None)
     t0, timing = time.perf_counter(), {}
-    fast_result = run_unconstrained(problem, starts, settings, say)
+    fast_result = run_unconstrained(problem, starts, settings, say, seeds)
     fast = fast_result.best
     timing["unconstrained"] = time.perf_counter() - t0
     g_fast = float(row_gsn(problem, [fast])[0])
@@ -389,10 +391,24 @@ def pareto_front(
     )
 
 
-def run_unconstrained(problem, starts: int, settings, say) -> OptimisationResult:
-    """The fast end: the problem without a robustness limit from ``starts`` designs."""
-    say(f"unconstrained run: {starts} starts, {settings.steps} steps")
-    result = optimise(problem, front_starts(problem, starts), settings)
+#: The seeds that also start the fast end's run (the fastest): the fast end is then at
+#: least as fast as the seed front's fastest design where it verifies, and the levels
+#: span the front below the fastest design found, not below a slower local optimum.
+FAST_END_SEEDS = 4
+
+
+def run_unconstrained(
+    problem, starts: int, settings, say, seeds: Sequence[Seed] = ()
+) -> OptimisationResult:
+    """The fast end: the problem without a robustness limit from ``starts`` designs and
+    the ``FAST_END_SEEDS`` fastest ``seeds`` (fastest first, as :func:`front_seeds`
+    gives them)."""
+    theta = front_starts(problem, starts)
+    extra = [np.asarray(s.theta, float) for s in seeds[:FAST_END_SEEDS]]
+    theta = np.concatenate([theta, np.reshape(extra, (-1, theta.shape[1]))])
+    seeded = f" (and {len(extra)} seeds)" if extra else ""
+    say(f"unconstrained run: {starts} starts{seeded}, {settings.steps} steps")
+    result = optimise(problem, theta, settings)
     if result.best is None:
         raise ValueError("the problem without a robustness limit has no feasible design")
     return result

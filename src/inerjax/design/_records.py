@@ -26,7 +26,7 @@ def check_design(problem: DesignProblem, theta, z, max_size: float) -> dict[str,
     ok = int(g.status) == Result.CONVERGED
     z_fresh = np.asarray(g.z, float)
     distance = float(np.max(np.abs(z_fresh - np.asarray(z)))) if ok else None
-    tol = gait.tolerance(p, np.asarray(z), "step_down", max_size=max_size)
+    tol = gait.tolerance(p, np.asarray(z), "step_down", max_size=max_size, until_failure=True)
     return {
         "resolve_status": gait.status_name(int(g.status), int(g.step_status)),
         "resolve_speed": float(g.speed) if ok else None,
@@ -39,9 +39,13 @@ def check_design(problem: DesignProblem, theta, z, max_size: float) -> dict[str,
     }
 
 
-def design_record(problem, limit, row: Iterate | None, end, refined, max_size, min_step):
+def design_record(
+    problem, limit, row: Iterate | None, end, refined, max_size, min_step, checked=None
+):
     """One row of pareto.csv (every key present, None where no design was found;
-    ``level`` is numbered once the runs' records are merged)."""
+    ``level`` is numbered once the runs' records are merged). ``checked`` (a dict) keeps
+    the checks of the designs seen, by their variables and fixed point to the bit: a
+    design that is several levels' design is checked once."""
     out: dict[str, Any] = {"level": None, "max_gsn": float(limit), "refined": bool(refined)}
     out["found"] = row is not None
     out["source_start"] = None if row is None else row.start
@@ -53,7 +57,13 @@ def design_record(problem, limit, row: Iterate | None, end, refined, max_size, m
     out["stability_slack"] = None if row is None else problem.margin - row.floquet_max
     out["gsn_slack"] = None if row is None else float(limit) - row.gsn_step_down
     out["at_bounds"] = None if row is None else at_bounds(problem, row.theta)
-    checks = check_design(problem, row.theta, row.z, max_size) if row is not None else {}
+    checks = {}
+    if row is not None:
+        key = (*map(float, row.theta), *map(float, row.z))
+        seen = {} if checked is None else checked
+        if key not in seen:
+            seen[key] = check_design(problem, row.theta, row.z, max_size)
+        checks = seen[key]
     out.update({k: checks.get(k) for k in CHECK_KEYS})
     tol = checks.get("step_down_tolerance")
     out["passes_step_down"] = bool(tol is not None and tol >= min_step - 1e-12)
@@ -89,7 +99,7 @@ def reference(problem: DesignProblem, theta, z, max_size: float, checked=()) -> 
         tolerance = same[0]["step_down_tolerance"]
     else:
         p = design_params(problem, theta)
-        tol = gait.tolerance(p, np.asarray(z), "step_down", max_size=max_size)
+        tol = gait.tolerance(p, np.asarray(z), "step_down", max_size=max_size, until_failure=True)
         tolerance = tol.tolerance
     return {
         "theta": [float(v) for v in theta],

@@ -271,6 +271,7 @@ def sensitivity_gradients(
     sens, total = _gradients_jit[check_method(method, "method")](
         params, _one_design(params, z_star), names=names, settings=settings, tol=tol
     )
+    total = np.asarray(total)  # on the host: no eager device op a derivative
     grads = {
         out: {n: total[r, k] for k, n in enumerate(names)}
         for r, out in enumerate(SENSITIVITY_OUTPUTS)

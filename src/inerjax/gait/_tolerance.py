@@ -188,6 +188,23 @@ def _outcome_name(r: Rollouts, m: int) -> str:
     return Result.message_of(outcome)
 
 
+def _until_failure(params, z, ws, sizes, steps, settings):
+    """The rollouts of :func:`tolerance` ``(until_failure=True)`` and the sizes they cover."""
+    size = ROLLOUT_BATCH * batches.THREADS
+    parts = []
+    for start in range(0, len(sizes), size):
+        part = jax.tree.map(
+            np.asarray, rollouts(params, z, ws[start : start + size], steps, settings)
+        )
+        parts.append(part)
+        undisturbed_fails = start == 0 and int(part.failed_step[0]) == 0
+        disturbed = part.outcome[1:] if start == 0 else part.outcome
+        if undisturbed_fails or np.any(disturbed != Result.SURVIVED):
+            break
+    r = jax.tree.map(lambda *a: np.concatenate(a), *parts)
+    return r, sizes[: len(r.outcome)]
+
+
 def tolerance(
     params: Params,
     z_star: jax.Array,
@@ -198,6 +215,7 @@ def tolerance(
     settings: Settings = Settings(),
     *,
     tol: float = 1e-8,
+    until_failure: bool = False,
 ) -> Tolerance:
     """The tolerance of the gait ``z_star`` of ``params`` to disturbances of ``kind``,
     on the grid ``step, 2 step, ..., max_size``. Every size is rolled out (survival need
@@ -215,6 +233,11 @@ def tolerance(
         settings: the step map's integration settings.
         tol: the largest ``|P(z*) - z*|`` (2-norm, from the undisturbed member) of a
             fixed point.
+        until_failure: roll the sizes out in increasing slices (``ROLLOUT_BATCH`` a
+            thread) and stop after the slice with the first size not survived: the same
+            ``tolerance``, ``first_failure`` and ``failure_reason`` (each member's
+            rollout is the same to the bit), with ``sizes`` and ``rollouts`` only the
+            sizes rolled out. The front's checks use it; a full grid shows every size.
 
     Returns:
         The :class:`Tolerance` (sizes in the kind's units); its status is
@@ -247,9 +270,11 @@ def tolerance(
     if z.shape != (6,) or not np.all(np.isfinite(z)):
         empty = Rollouts(*(np.zeros(0),) * 5)
         return Tolerance(kind, Result.NOT_A_FIXED_POINT, None, None, None, sizes, empty)
-    r = jax.tree.map(
-        np.asarray, rollouts(params, z, sizes[:, None] * np.asarray(direction), steps, settings)
-    )
+    ws = sizes[:, None] * np.asarray(direction)
+    if until_failure:
+        r, sizes = _until_failure(params, z, ws, sizes, steps, settings)
+    else:
+        r = jax.tree.map(np.asarray, rollouts(params, z, ws, steps, settings))
     # Member 0 is undisturbed: its first step checks z_star (residual and status).
     if int(r.failed_step[0]) == 0:
         return Tolerance(kind, Result.FAILS_AT_FIXED_POINT, None, None, None, sizes, r)

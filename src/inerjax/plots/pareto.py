@@ -29,7 +29,8 @@ def plot_pareto_front(
     drawn hollow, grey where not verified), speed against
     ``robustness``, with the ``references`` (``paper_design``, ``fast_optimum``: their
     ``speed`` and robustness) marked, under ``title`` (default: the count of front
-    designs)."""
+    designs). A front design on a bound of the box (``at_bounds``) is ringed, and the
+    legend names the bounds with their counts (:func:`bound_counts`)."""
     key, label = AXES[robustness]
     fig = figure.new_figure((6.4, 4.4))
     ax = fig.add_subplot()
@@ -41,6 +42,10 @@ def plot_pareto_front(
         if off:
             x, y = [r[key] for r in off], [r["speed"] for r in off]
             ax.plot(x, y, "o", mfc="none", color="C0" if verified else "C7", label=text)
+    bounded = [r for r in on if bound_counts([r])]
+    if bounded:
+        ax.plot([r[key] for r in bounded], [r["speed"] for r in bounded], "o", ms=11,
+                mfc="none", color="k", label="at a bound of the box: " + bound_counts(bounded))  # fmt: skip
     marks = {
         "paper_design": ("s", "C3", "paper design"),
         "fast_optimum": ("*", "C1", "optimum"),
@@ -51,8 +56,19 @@ def plot_pareto_front(
     ax.set_xlabel(label)
     ax.set_ylabel("speed [m/s]")
     ax.grid(alpha=0.3)
-    ax.legend(loc="best")
+    ax.legend(loc="upper left", fontsize="small")
     return figure.save(fig, path)
+
+
+def bound_counts(records: Sequence[Mapping[str, Any]]) -> str:
+    """The box bounds the designs are on (``at_bounds``), each with how many: "B:upper
+    (9), KP1:lower (2)"."""
+    counts: dict[str, int] = {}
+    for r in records:
+        for bound in (r.get("at_bounds") or "").split():
+            if bound != "none":
+                counts[bound] = counts.get(bound, 0) + 1
+    return ", ".join(f"{b} ({n})" for b, n in counts.items())
 
 
 def mark_references(ax, key: str, references, marks, size: float) -> None:

@@ -74,13 +74,17 @@ OPTIMISE_GRID_DESIGN_S = 1.0
 OPTIMISE_MAP_DESIGN_S = 0.3
 
 #: One evaluation of a robustness-constrained design [s] (``inerjax pareto``: a fresh
-#: solve from the paper's initial state with the GSN and its gradient), and one size of
-#: a design's step-down check (a 200-step rollout on the 2 mm grid, with the design's
-#: re-solve shared out) [s]: the stored K, B front (``docs/robust/kb/config.json``,
-#: ``timing_s``): the robust end's 4 starts x 41 calls took 214 s (1.3 s an evaluation),
-#: the 13 checks of 51 sizes 761 s (1.15 s a size).
-PARETO_EVALUATION_S = 1.3
-STEP_DOWN_SIZE_S = 1.15
+#: solve from the paper's initial state with the GSN and its gradient), its base and its
+#: cost a design variable (the GSN's gradient takes two linearisations a variable), and
+#: one size of a design's step-down check (a 200-step rollout on the 2 mm grid, with the
+#: design's re-solve shared out) [s]. Measured on the stored fronts (2-core AMD EPYC,
+#: empty caches, ``timing_s`` in their config.json, 2026-12-21): the K, B front (2
+#: variables) spent 287 s of the estimate's 1,148 evaluations at 0.25 s and 113 s on
+#: 13 checks of 51 sizes (0.17 s a size); the co-design front (6 variables) 1,042 s in
+#: all, where this estimate gives 2,050 evaluations at 0.41 s and 19 checks.
+PARETO_EVALUATION_S = 0.17
+PARETO_EVALUATION_VARIABLE_S = 0.04
+STEP_DOWN_SIZE_S = 0.17
 
 #: The least a sweep's batched call costs, however few its designs [s]: README, Sweeps,
 #: the 3 x 41 sweep's 63 batched solves of 3 designs took 45 s (0.7 s a call; the
@@ -377,7 +381,7 @@ def optimise_estimate(
 
 
 def pareto_estimate(
-    points: int, starts: int, steps: int, max_size: float, seeds: int = 0
+    points: int, starts: int, steps: int, max_size: float, seeds: int = 0, variables: int = 2
 ) -> Estimate:
     """``inerjax pareto``: the two ends' runs (``starts`` designs each) and the
     ``points`` levels, one more a seed (``seeds``: a seed front's designs), at two
@@ -392,6 +396,7 @@ def pareto_estimate(
         steps: the trial steps of each start.
         max_size: the largest step down of each step-down check [m].
         seeds: the seed front's designs.
+        variables: the design variables (each adds to an evaluation's GSN gradient).
 
     Returns:
         The :class:`Estimate` (seconds [s], memory [bytes]).
@@ -401,7 +406,8 @@ def pareto_estimate(
     evaluations = float(n_starts) * (float(steps) + 1.0)
     sizes = step_down_sizes(max_size)
     checks = float(levels) + 3.0
-    seconds = evaluations * PARETO_EVALUATION_S + checks * sizes * STEP_DOWN_SIZE_S
+    evaluation = PARETO_EVALUATION_S + float(variables) * PARETO_EVALUATION_VARIABLE_S
+    seconds = evaluations * evaluation + checks * sizes * STEP_DOWN_SIZE_S
     memory = (
         PROCESS_BYTES["optimise"]
         + float(n_starts) * OPTIMISE_BATCH_DESIGN_BYTES
