@@ -176,7 +176,6 @@ def test_front_is_monotone_feasible_and_re_solves(problem, front):
     assert fast_ref["step_down_tolerance"] == recs[0]["step_down_tolerance"]
 
 
-@pytest.mark.slow  # the front: an optimiser run and its rollouts (~40 s)
 def test_the_fast_end_starts_at_the_fastest_seeds_too(problem, monkeypatch):
     """Seeded (``--seed-front``), the unconstrained run starts at the front's own starts
     and at the ``FAST_END_SEEDS`` fastest seeds, so that the fast end (and the levels
@@ -198,6 +197,7 @@ def test_the_fast_end_starts_at_the_fastest_seeds_too(problem, monkeypatch):
     assert "2 starts (and 4 seeds)" in lines[0] and "seeds" not in lines[1]
 
 
+@pytest.mark.slow  # the front: an optimiser run and its rollouts (~40 s)
 def test_robust_end_is_the_least_gsn_found(problem, front):
     """The robust end minimises the GSN: its value (the rows of that run hold -GSN as
     their objective) is the probe's, it is below the GSN of every feasible design the

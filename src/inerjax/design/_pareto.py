@@ -31,11 +31,11 @@ sensitivity norm of a step down (``gsn_step_down`` [m/m], smaller is more robust
    compression within their limits, ``gsn_step_down <= eps_i``): by construction the
    speed does not increase as the limit tightens. ``source_start`` says which start
    found it (``source_end``: "fast" or "robust"; "verified" in step 6's run).
-5. **The checks.** Each level's design (once where levels share it) is re-solved from the paper's initial state
-   (:func:`inerjax.gait.find_gait`, a fresh solve: ``same_gait`` where ``|z_fresh -
-   z*| < 1e-6``) and its step-down tolerance measured at ``z*`` by nonlinear rollouts
-   (:func:`inerjax.gait.tolerance`, 2 mm grid up to ``max_size``, rolled out until the
-   first size not survived: ``until_failure``). A design is
+5. **The checks.** Each level's design (once where levels share it) is re-solved
+   from the paper's initial state (:func:`inerjax.gait.find_gait`, a fresh solve:
+   ``same_gait`` where ``|z_fresh - z*| < 1e-6``) and its step-down tolerance measured
+   at ``z*`` by nonlinear rollouts (:func:`inerjax.gait.tolerance`, 2 mm grid up to
+   ``max_size``, rolled out until the first size not survived: ``until_failure``). A design is
    **verified** (:func:`inerjax.design.is_verified`) where the re-solve finds the same
    gait and the gait survives the first step (``min_step_down``): a design whose gait
    exists but is not the one a robot started in the paper's initial state runs (or

@@ -39,6 +39,17 @@ def check_design(problem: DesignProblem, theta, z, max_size: float) -> dict[str,
     }
 
 
+def design_key(theta, z) -> tuple[float, ...]:
+    """A design by its variables and fixed point, to the bit: two levels (or a level and
+    a reference) with the same key are the same design, checked once."""
+    return (*map(float, theta), *map(float, z))
+
+
+def record_key(problem: DesignProblem, record: dict[str, Any]) -> tuple[float, ...]:
+    """:func:`design_key` of a record of ``pareto.csv``."""
+    return design_key([record[n] for n in problem.variables], [record[f"z{i}"] for i in range(6)])
+
+
 def design_record(
     problem, limit, row: Iterate | None, end, refined, max_size, min_step, checked=None
 ):
@@ -59,7 +70,7 @@ def design_record(
     out["at_bounds"] = None if row is None else at_bounds(problem, row.theta)
     checks = {}
     if row is not None:
-        key = (*map(float, row.theta), *map(float, row.z))
+        key = design_key(row.theta, row.z)
         seen = {} if checked is None else checked
         if key not in seen:
             seen[key] = check_design(problem, row.theta, row.z, max_size)
@@ -92,9 +103,8 @@ def reference(problem: DesignProblem, theta, z, max_size: float, checked=()) -> 
     gsn = float(
         gsn_columns(problem, np.asarray([theta]), [Result.CONVERGED], np.asarray([z]))[0][0]
     )
-    key = [float(v) for v in (*theta, *z)]
-    names = [*problem.variables, *(f"z{i}" for i in range(6))]
-    same = [r for r in checked if r["found"] and [r[n] for n in names] == key]
+    key = design_key(theta, z)
+    same = [r for r in checked if r["found"] and record_key(problem, r) == key]
     if same:
         tolerance = same[0]["step_down_tolerance"]
     else:

@@ -11,7 +11,6 @@ concurrently, each on its own core).
 from __future__ import annotations
 
 import concurrent.futures
-import contextvars
 import os
 from collections.abc import Callable, Iterable
 from typing import Any
@@ -70,12 +69,9 @@ def in_threads(fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
     """``[fn(item) for item in items]``, on up to :data:`THREADS` host threads at once
     (each ``fn`` a call of a compiled program that waits for its result: XLA runs calls
     from different threads concurrently, one a core). The order is kept, and a result
-    does not depend on the thread it ran on. Each ``fn`` runs in a copy of the caller's
-    context (:mod:`contextvars`): the run folder that keeps calls
-    (:func:`inerjax.runs.kept_in`) is open in the threads too."""
+    does not depend on the thread it ran on."""
     items = list(items)
     if len(items) <= 1 or THREADS == 1:
         return [fn(item) for item in items]
-    context = contextvars.copy_context()
     with concurrent.futures.ThreadPoolExecutor(min(THREADS, len(items))) as pool:
-        return list(pool.map(lambda item: context.copy().run(fn, item), items))
+        return list(pool.map(fn, items))

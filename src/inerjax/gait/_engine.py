@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import sys
-import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
@@ -124,7 +123,6 @@ class _Programs:
         self.floquet = None
         self.builds = 0  # programs built (traced or read, then compiled or loaded)
         self.timings: dict[str, float] = {}  # seconds: trace and compile per program
-        self._building = threading.Lock()  # callers on several threads build once
 
     def shapes(self, kind: str):
         """The argument shapes of the program ``kind`` ("solve" or "floquet")."""
@@ -168,12 +166,7 @@ class _Programs:
 
     def build(self, floquet: bool) -> None:
         """Trace (or read) and compile the programs not yet built: the second is traced
-        while the first compiles, and then both compile at once (XLA releases the GIL).
-        A caller on another thread waits for a build under way and then uses it."""
-        with self._building:
-            self._build(floquet)
-
-    def _build(self, floquet: bool) -> None:
+        while the first compiles, and then both compile at once (XLA releases the GIL)."""
         # The Floquet program first: it takes longest to trace and to compile, and the
         # solve program is traced and compiled meanwhile (2 cores: 52 s, not 58 s one
         # after the other; benchmarks/profile_engine.py).
@@ -237,7 +230,6 @@ def _built(programs: int, loaded: int) -> str:
 
 
 _PROGRAMS: dict[Any, _Programs] = {}
-_NEW_PROGRAMS = threading.Lock()
 
 
 def programs(
@@ -258,10 +250,9 @@ def programs(
     """
     devices = tuple(jax.devices())
     key = (names, settings, batch, devices)
-    with _NEW_PROGRAMS:
-        if key not in _PROGRAMS:
-            _PROGRAMS[key] = _Programs(names, settings, batch * len(devices), devices)
-        return _PROGRAMS[key]
+    if key not in _PROGRAMS:
+        _PROGRAMS[key] = _Programs(names, settings, batch * len(devices), devices)
+    return _PROGRAMS[key]
 
 
 def builds() -> int:

@@ -35,7 +35,6 @@ import functools
 import hashlib
 import io
 import pickle
-import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -102,10 +101,6 @@ def computing_source() -> str:
 
 
 _STORE: contextvars.ContextVar[Store | None] = contextvars.ContextVar("inerjax_store", default=None)
-#: Whether this context is inside a kept call (its own calls are part of it). A context
-#: variable, not a flag of the store: kept calls run at once on several threads, and the
-#: threads a kept call starts itself run in a copy of its context (``gait.in_threads``).
-_INSIDE: contextvars.ContextVar[bool] = contextvars.ContextVar("inerjax_inside", default=False)
 
 
 class Unkeyable(TypeError):
@@ -171,7 +166,7 @@ class Store:
         self.source = computing_source()
         self.hits = 0
         self.misses = 0
-        self._count = threading.Lock()
+        self._inside = False
 
     def path(self, name: str, args: tuple, kwargs: dict[str, Any]) -> Path:
         """The file of the call ``name(*args, **kwargs)``; :class:`Unkeyable` if an
@@ -190,7 +185,7 @@ class Store:
     def call(self, name: str, fn: Callable, args: tuple, kwargs: dict[str, Any]) -> Any:
         """``fn(*args, **kwargs)``, from the folder when it holds it, else computed and
         kept. Calls made inside a kept call are not kept again (they are part of it)."""
-        if _INSIDE.get():
+        if self._inside:
             return fn(*args, **kwargs)
         try:
             path = self.path(name, args, kwargs)
@@ -198,16 +193,14 @@ class Store:
             return fn(*args, **kwargs)
         found, result = self.load(path)
         if found:
-            with self._count:
-                self.hits += 1
+            self.hits += 1
             return result
-        token = _INSIDE.set(True)
+        self._inside = True
         try:
             result = jax.device_get(fn(*args, **kwargs))
         finally:
-            _INSIDE.reset(token)
-        with self._count:
-            self.misses += 1
+            self._inside = False
+        self.misses += 1
         try:
             data = pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL)
         except (pickle.PicklingError, TypeError, AttributeError):
