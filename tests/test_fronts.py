@@ -243,26 +243,31 @@ def test_the_fronts_figure_draws_each_front_as_its_staircase(tmp_path):
 
 def test_a_design_that_is_several_levels_design_is_checked_once(monkeypatch):
     """The levels above the fastest design's own GSN share it: its re-solve and rollouts
-    run once (``design_record``'s ``checked``), and every level's record holds them."""
+    run once (``check_rows`` before the records, one batch of the distinct designs), and
+    every level's record holds them; ``design_record`` then checks nothing again."""
     from inerjax.design import _records
     from inerjax.design._problem import DesignProblem
     from inerjax.design._result import Iterate
 
     calls = []
 
-    def check(problem, theta, z, max_size):
-        calls.append(tuple(theta))
-        return {"same_gait": True, "step_down_tolerance": 0.05}
+    def check(problem, thetas, zs, max_size, say=None):
+        calls.append([tuple(t) for t in thetas])
+        return [{"same_gait": True, "step_down_tolerance": 0.05} for _ in thetas]
 
-    monkeypatch.setattr(_records, "check_design", check)
+    monkeypatch.setattr(_records, "check_designs", check)
     row = Iterate._make([0] * len(Iterate._fields))._replace(
         variables=("K", "B"), theta=(1611.0, 0.006), z=(0.1,) * 6, speed=1.4, floquet_max=0.98
     )
     other = row._replace(theta=(1620.0, 0.006))
     problem, checked = DesignProblem(), {}
+    levels = ((16.0, row), (15.0, row), (14.0, other), (13.0, None))
+    _records.check_rows(problem, [r for _, r in levels], 0.1, checked)
     records = [
         _records.design_record(problem, limit, r, "fast", False, 0.1, 0.002, checked)
-        for limit, r in ((16.0, row), (15.0, row), (14.0, other))
+        for limit, r in levels
     ]
-    assert calls == [(1611.0, 0.006), (1620.0, 0.006)]
+    assert calls == [[(1611.0, 0.006), (1620.0, 0.006)]]
+    assert not records[3]["found"] and records[3]["same_gait"] is None
+    records = records[:3]
     assert all(r["passes_step_down"] and r["same_gait"] for r in records)

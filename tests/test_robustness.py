@@ -272,16 +272,16 @@ def test_tolerance_agrees_with_independent_rollouts(gaits, step, step_w):
     assert not survives(t.first_failure)
 
 
-@pytest.mark.slow  # 24 rollouts of 200 steps (the rollout program of the test above)
+@pytest.mark.slow  # 30 rollouts of 200 steps (the rollout program of the test above)
 def test_tolerance_until_failure_is_the_full_grid_to_the_bit(gaits, monkeypatch):
     """``until_failure`` (the front's checks) stops after the slice of sizes with the
     first failure: the same tolerance, first failure and reason, and each rolled-out
-    member the full grid's to the bit. One thread: slices of one batch (8 sizes), so the
-    12-size grid (first failure at most 42 mm, size 7) stops after its first slice."""
+    member the full grid's to the bit. One thread: slices of one batch (13 sizes), so the
+    17-size grid (first failure at most 42 mm, size 7) stops after its first slice."""
     from inerjax.gait import _batches, _tolerance
 
     p, z, _, _ = gaits[0]
-    grid = {"step": 0.006, "max_size": 0.066, "steps": ROLLOUT_STEPS}
+    grid = {"step": 0.006, "max_size": 0.096, "steps": ROLLOUT_STEPS}
     full = gait.tolerance(p, z, "step_up", **grid)
     monkeypatch.setattr(_batches, "THREADS", 1)
     short = gait.tolerance(p, z, "step_up", until_failure=True, **grid)

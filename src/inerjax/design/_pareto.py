@@ -90,7 +90,7 @@ from ._problem import (
     gsn_columns,
     model_probe,
 )
-from ._records import design_record, references
+from ._records import check_rows, design_record, references
 from ._result import Iterate, OptimisationResult, start_status
 
 #: The robustness measures a front is drawn against.
@@ -257,12 +257,12 @@ def level_records(problem, levels, run: OptimisationResult, ends, checks, refine
     """Each level's design in ``run`` (:func:`level_design`), checked
     (:func:`design_record`, ``checks = (max_size, min_step)``): the records and the
     rows they came from. ``ends`` names the run's ends in the order of its starts."""
-    records, rows, checked = [], [], {}
-    for limit in levels:
-        row = level_design(problem, run.history, limit)
+    records, checked = [], {}
+    rows = [level_design(problem, run.history, limit) for limit in levels]
+    check_rows(problem, rows, checks[0], checked, say)  # every level's design, one batch
+    for limit, row in zip(levels, rows):
         end = None if row is None else ends[row.start // len(levels)]
         records.append(design_record(problem, limit, row, end, refined, *checks, checked))
-        rows.append(row)
         say(f"max_gsn {limit:.4f}: " + level_text(records[-1]))
     return records, rows
 

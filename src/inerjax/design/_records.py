@@ -18,25 +18,74 @@ from ._problem import DesignProblem, design_params, gsn_columns
 from ._result import SAME_GAIT_TOL, Iterate
 
 
-def check_design(problem: DesignProblem, theta, z, max_size: float) -> dict[str, Any]:
-    """The fresh re-solve of ``theta`` from the paper's initial state and the step-down
-    tolerance at ``z``."""
-    p = design_params(problem, theta)
-    g = gait.find_gait(p, settings=problem.settings, options=problem.newton)
-    ok = int(g.status) == Result.CONVERGED
-    z_fresh = np.asarray(g.z, float)
-    distance = float(np.max(np.abs(z_fresh - np.asarray(z)))) if ok else None
-    tol = gait.tolerance(p, np.asarray(z), "step_down", max_size=max_size, until_failure=True)
-    return {
-        "resolve_status": gait.status_name(int(g.status), int(g.step_status)),
-        "resolve_speed": float(g.speed) if ok else None,
-        "resolve_distance": distance,
-        "same_gait": bool(distance is not None and distance < SAME_GAIT_TOL),
-        "step_down_status": tol.reason,
-        "step_down_tolerance": tol.tolerance,
-        "step_down_first_failure": tol.first_failure,
-        "step_down_failure": tol.failure_reason,
-    }
+def fresh_solves(problem: DesignProblem, thetas):
+    """The designs ``thetas`` (n, d) solved as :func:`inerjax.gait.find_gait` solves
+    them, from the paper's initial state, in one call of the problem's own engine
+    program (its variables' configuration: the optimiser's, no other to compile)."""
+    theta = np.atleast_2d(np.asarray(thetas, float))
+    sol = gait.solve(
+        problem.params(theta),
+        None,
+        True,
+        names=problem.variables,
+        settings=problem.settings,
+        options=problem.newton,
+        floquet=False,
+    )
+    return sol.gait
+
+
+def check_designs(
+    problem: DesignProblem, thetas, zs, max_size: float, say=None
+) -> list[dict[str, Any]]:
+    """Each design's fresh re-solve from the paper's initial state (one batched call,
+    :func:`fresh_solves`) and its step-down tolerance at its ``z`` (rolled out until
+    the first failure); ``say`` (a progress callback) hears of each design's."""
+    g = fresh_solves(problem, thetas)
+    out = []
+    for i, (theta, z) in enumerate(zip(thetas, zs)):
+        ok = int(g.status[i]) == Result.CONVERGED
+        z_fresh = np.asarray(g.z[i], float)
+        distance = float(np.max(np.abs(z_fresh - np.asarray(z)))) if ok else None
+        p = design_params(problem, theta)
+        tol = gait.tolerance(
+            p,
+            np.asarray(z),
+            "step_down",
+            max_size=max_size,
+            settings=problem.settings,
+            until_failure=True,
+        )
+        out.append(
+            {
+                "resolve_status": gait.status_name(int(g.status[i]), int(g.step_status[i])),
+                "resolve_speed": float(g.speed[i]) if ok else None,
+                "resolve_distance": distance,
+                "same_gait": bool(distance is not None and distance < SAME_GAIT_TOL),
+                "step_down_status": tol.reason,
+                "step_down_tolerance": tol.tolerance,
+                "step_down_first_failure": tol.first_failure,
+                "step_down_failure": tol.failure_reason,
+            }
+        )
+        if say is not None:
+            size = "n/a" if tol.tolerance is None else f"{tol.tolerance:.3f} m"
+            say(f"checked design {i + 1} of {len(zs)}: step-down tolerance {size}")
+    return out
+
+
+def check_rows(problem: DesignProblem, rows, max_size: float, checked: dict, say=None) -> None:
+    """The checks of the designs of ``rows`` (Iterates or None) not yet in ``checked``
+    (by :func:`design_key`), in one batch (:func:`check_designs`), added to it."""
+    new = {}
+    for r in rows:
+        if r is not None and design_key(r.theta, r.z) not in checked:
+            new.setdefault(design_key(r.theta, r.z), r)
+    if new:
+        todo = list(new.values())
+        thetas, zs = [r.theta for r in todo], [r.z for r in todo]
+        results = check_designs(problem, thetas, zs, max_size, say)
+        checked.update(zip(new, results))
 
 
 def design_key(theta, z) -> tuple[float, ...]:
@@ -70,11 +119,9 @@ def design_record(
     out["at_bounds"] = None if row is None else at_bounds(problem, row.theta)
     checks = {}
     if row is not None:
-        key = design_key(row.theta, row.z)
         seen = {} if checked is None else checked
-        if key not in seen:
-            seen[key] = check_design(problem, row.theta, row.z, max_size)
-        checks = seen[key]
+        check_rows(problem, [row], max_size, seen)
+        checks = seen[design_key(row.theta, row.z)]
     out.update({k: checks.get(k) for k in CHECK_KEYS})
     tol = checks.get("step_down_tolerance")
     out["passes_step_down"] = bool(tol is not None and tol >= min_step - 1e-12)
@@ -83,7 +130,7 @@ def design_record(
     return out
 
 
-#: The keys of :func:`check_design` in a record.
+#: The keys of :func:`check_designs` in a record.
 CHECK_KEYS = (
     "resolve_status",
     "resolve_speed",
@@ -109,7 +156,14 @@ def reference(problem: DesignProblem, theta, z, max_size: float, checked=()) -> 
         tolerance = same[0]["step_down_tolerance"]
     else:
         p = design_params(problem, theta)
-        tol = gait.tolerance(p, np.asarray(z), "step_down", max_size=max_size, until_failure=True)
+        tol = gait.tolerance(
+            p,
+            np.asarray(z),
+            "step_down",
+            max_size=max_size,
+            settings=problem.settings,
+            until_failure=True,
+        )
         tolerance = tol.tolerance
     return {
         "theta": [float(v) for v in theta],
@@ -123,11 +177,11 @@ def references(problem, fast: Iterate, robust: Iterate | None, max_size: float, 
     optimum and the robust end (when there is one), scored like the front (a design
     among the ``checked`` records keeps its record's tolerance: :func:`reference`)."""
     paper_theta = [PAPER_VALUES.get(n, float(getattr(problem.base, n))) for n in problem.variables]
-    g = gait.find_gait(design_params(problem, paper_theta), settings=problem.settings)
+    g = fresh_solves(problem, [paper_theta])
     out = {}
-    if int(g.status) == Result.CONVERGED:
-        paper = reference(problem, paper_theta, np.asarray(g.z), max_size)
-        out["paper_design"] = {"speed": float(g.speed), **paper}
+    if int(g.status[0]) == Result.CONVERGED:
+        paper = reference(problem, paper_theta, np.asarray(g.z[0]), max_size)
+        out["paper_design"] = {"speed": float(g.speed[0]), **paper}
     ends = {"fast_optimum": fast, "robust_end": robust}
     for name, row in ends.items():
         if row is not None:

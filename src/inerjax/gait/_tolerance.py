@@ -108,7 +108,11 @@ _rollouts_jit = jax.jit(_batched_rollouts, static_argnames=("steps", "settings")
 
 #: Disturbances a call of the compiled rollout program: any number runs as calls of it
 #: (the last padded with undisturbed rollouts, dropped): one program a (steps, settings).
-ROLLOUT_BATCH = 8
+#: 13: the default grids (51 sizes and the undisturbed rollout, 52 = 4 x 13) fill every
+#: batch, and on this 2-core machine a rollout costs as little as at 16 and a quarter
+#: less than at 8 (a vmapped member costs little beside the batch's loops; at 26 more
+#: again): ``benchmarks/rollout_batch.py``.
+ROLLOUT_BATCH = 13
 
 
 @runs.memoised("rollouts")
