@@ -102,6 +102,36 @@ def test_smooth_problem_reaches_the_known_optimum(K_max):
     assert all(np.isfinite(r.speed) for r in result.history if r.accepted)
 
 
+def test_a_stopped_start_is_not_probed_again():
+    """Each iteration probes the running starts' trials only (``probe_rows``): the
+    probe sees as many designs as starts run, and the run is, row for row, the run that
+    probes every start's trial (a design's result does not depend on its call)."""
+    problem = opt.DesignProblem(ranges={"K": (1400.0, 1800.0), "B": (0.0, 0.006)})
+    starts = inerjax.design.default_starts(problem, 4, start={"K": 1500.0, "B": 0.0})
+    starts = np.concatenate([starts, [[1450.0, 0.006]]])
+    sizes = []
+
+    def counted(theta, guess, fresh):
+        sizes.append(len(theta))
+        return _smooth_probe(theta, guess, fresh)
+
+    def every(theta, guess, fresh):  # the probe of all starts, the stopped ones too
+        return _smooth_probe(theta, guess, fresh)
+
+    settings = opt.OptimiserSettings(steps=80, xtol=1e-3)  # the starts stop one by one
+    result = opt.optimise(problem, starts, settings, probe=counted)
+    running = [sum(r.iteration == k for r in result.history) for k in range(len(sizes))]
+    assert sizes == running and min(sizes) < len(starts)
+    with pytest.MonkeyPatch.context() as mp:
+        from inerjax.design import _gradient_projection as gp
+
+        mp.setattr(gp, "probe_rows", lambda probe, t, g, f, rows: every(t, g, f))
+        reference = opt.optimise(problem, starts, settings, probe=every)
+    assert len(result.history) == len(reference.history)
+    for a, b in zip(result.history, reference.history):
+        assert repr(a) == repr(b)  # every number to the bit (repr: NaN equals NaN)
+
+
 def test_the_branch_map_does_not_depend_on_its_batch_size():
     # The map solves its queue in order, batch_size nodes a call: every batch size
     # solves the same nodes from the same guesses, once each (no node queued again

@@ -76,6 +76,7 @@ from ._problem import (
     ProbeFn,
     branch_test,
     model_probe,
+    probe_rows,
     trial_verdict,
 )
 from ._result import Iterate, OptimisationResult, StartResult, iterate_row, verify_step_down
@@ -227,11 +228,13 @@ def judge_trials(state: OptimiserState, pr: Probe):
 
 
 def evaluate_trials(state: OptimiserState) -> Evaluation:
-    """One batched probe of every start's trial, judged (:func:`judge_trials`)."""
-    problem = state.setup.problem
-    tr = state.trials
+    """One batched probe of the running starts' trials (a start that has stopped is not
+    evaluated again: :func:`probe_rows`), judged (:func:`judge_trials`)."""
+    problem, tr = state.setup.problem, state.trials
     theta = problem.from_box(tr.x)
-    pr = state.setup.probe(theta, tr.guess, tr.fresh | state.setup.settings.reachable)
+    fresh = tr.fresh | state.setup.settings.reachable
+    running = np.flatnonzero(state.status == Result.RUNNING)
+    pr = probe_rows(state.setup.probe, theta, tr.guess, fresh, running)
     verdicts, err, ferr, det = judge_trials(state, pr)
     accepted = np.array([v.result == Result.ACCEPTED for v in verdicts])
     ok = accepted & (state.status == Result.RUNNING)

@@ -389,6 +389,31 @@ def model_probe(problem: DesignProblem, batch_size: int = gait.DEFAULT_BATCH) ->
     return probe
 
 
+def probe_rows(probe: ProbeFn, theta, guess, fresh, rows) -> Probe:
+    """``probe`` of the designs ``rows`` of ``theta`` (n, d) alone, as a Probe of all n:
+    the others are not evaluated (status ``Result.NOT_RUN``, NaN numbers, -1 counts). A
+    design's result does not depend on the others in its call, so the rows are those of
+    the probe of all n, to the bit."""
+    n, rows = len(theta), np.asarray(rows, int)
+    pr = probe(theta[rows], guess[rows], fresh[rows])
+    if rows.size == n:
+        return pr
+
+    def full(a):
+        a = np.asarray(a)
+        out = np.full((n,) + a.shape[1:], np.nan if a.dtype.kind == "f" else -1, a.dtype)
+        out[rows] = a
+        return out
+
+    status = np.full(n, int(Result.NOT_RUN))
+    status[rows] = pr.status
+    reason = [Result.NOT_RUN.message] * n
+    for k, i in enumerate(rows):
+        reason[i] = pr.reason[k]
+    arrays = (full(pr.values), full(pr.jac), full(pr.z), full(pr.dz))
+    return Probe(status, reason, *arrays, {k: full(v) for k, v in pr.extra.items()})
+
+
 def design_params(problem: DesignProblem, theta) -> Params:
     """One design ``theta`` (d,) [SI] as (unbatched) Params, the rest from ``base``."""
     return problem.base.replace(**{n: float(v) for n, v in zip(problem.variables, theta)})
