@@ -35,6 +35,20 @@ def fresh_solves(problem: DesignProblem, thetas):
     return sol.gait
 
 
+def step_down_check(problem: DesignProblem, theta, z, max_size: float) -> gait.Tolerance:
+    """The step-down tolerance of design ``theta`` at its fixed point ``z``, on the
+    default 2 mm grid up to ``max_size``, rolled out until the first size not survived."""
+    p = design_params(problem, theta)
+    return gait.tolerance(
+        p,
+        np.asarray(z),
+        "step_down",
+        max_size=max_size,
+        settings=problem.settings,
+        until_failure=True,
+    )
+
+
 def check_designs(
     problem: DesignProblem, thetas, zs, max_size: float, say=None
 ) -> list[dict[str, Any]]:
@@ -47,15 +61,7 @@ def check_designs(
         ok = int(g.status[i]) == Result.CONVERGED
         z_fresh = np.asarray(g.z[i], float)
         distance = float(np.max(np.abs(z_fresh - np.asarray(z)))) if ok else None
-        p = design_params(problem, theta)
-        tol = gait.tolerance(
-            p,
-            np.asarray(z),
-            "step_down",
-            max_size=max_size,
-            settings=problem.settings,
-            until_failure=True,
-        )
+        tol = step_down_check(problem, theta, z, max_size)
         out.append(
             {
                 "resolve_status": gait.status_name(int(g.status[i]), int(g.step_status[i])),
@@ -155,15 +161,7 @@ def reference(problem: DesignProblem, theta, z, max_size: float, checked=()) -> 
     if same:
         tolerance = same[0]["step_down_tolerance"]
     else:
-        p = design_params(problem, theta)
-        tol = gait.tolerance(
-            p,
-            np.asarray(z),
-            "step_down",
-            max_size=max_size,
-            settings=problem.settings,
-            until_failure=True,
-        )
+        tol = step_down_check(problem, theta, z, max_size)
         tolerance = tol.tolerance
     return {
         "theta": [float(v) for v in theta],
