@@ -532,6 +532,11 @@ def test_kept_calls_are_keyed_on_every_argument_and_survive_torn_files(tmp_path)
         square(x.astype(np.float32))  # another dtype: another call
         again = square(x.copy())  # the same bits: from the folder
     assert len(calls) == 3 and (store.hits, store.misses) == (1, 3)
+    # A run that began with no kept calls is no resume, though it took one of its own.
+    assert checkpoint.resumed_text(store) is None
+    with checkpoint.kept_in(tmp_path) as resumed:
+        square(x)
+    assert checkpoint.resumed_text(resumed).startswith("resumed: 1 of 1 computations")
     np.testing.assert_array_equal(again["y"], first["y"])
     assert again["names"] == ("K",)
     square(x)  # no store open: the function itself

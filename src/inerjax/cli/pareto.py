@@ -84,7 +84,8 @@ def add_parser(subparsers) -> None:
         metavar="CSV",
         help="another front's pareto.csv (e.g. docs/robust/kb/pareto.csv) whose verified "
         "designs also start the runs, the other variables at their base values (the "
-        "paper's gains): its 4 fastest the unconstrained run, and at each level the "
+        f"paper's gains): its {design.FAST_END_SEEDS} fastest the unconstrained run, "
+        "and at each level the "
         "fastest within the level's limit, so that no level is slower than its seed "
         "(default: none)",
     )

@@ -41,6 +41,7 @@ from inerjax.design._optimise import (
     run_optimisation,
 )
 from inerjax.design._pareto import (
+    FAST_END_SEEDS,
     ROBUSTNESS_MEASURES,
     ParetoFront,
     pareto_front,
@@ -71,6 +72,7 @@ __all__ = [
     "ANIMATION_STEPS",
     "CONSTRAINTS",
     "DEFAULT_RANGES",
+    "FAST_END_SEEDS",
     "DesignProblem",
     "FIGURES",
     "FieldError",

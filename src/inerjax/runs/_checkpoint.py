@@ -166,6 +166,9 @@ class Store:
         self.source = computing_source()
         self.hits = 0
         self.misses = 0
+        # A run that starts with no kept calls is not a resumed one, though it takes its
+        # own repeated calls (the same design solved by two of its runs) from the folder.
+        self.resumed = self.folder.is_dir() and any(self.folder.iterdir())
         self._inside = False
 
     def path(self, name: str, args: tuple, kwargs: dict[str, Any]) -> Path:
@@ -263,9 +266,10 @@ def resumed_text(store: Store | None) -> str | None:
         store: the :class:`Store` of :func:`kept_in`, or None.
 
     Returns:
-        The line, or None when nothing came from the folder.
+        The line, or None when nothing came from the folder, or the run began with no
+        calls kept there (a fresh run that takes its own repeated calls is no resume).
     """
-    if store is None or store.hits == 0:
+    if store is None or store.hits == 0 or not store.resumed:
         return None
     total = store.hits + store.misses
     return (
