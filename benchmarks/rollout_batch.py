@@ -8,8 +8,8 @@ K, B front (K = 1611.06 N/m, B = 6 g; sizes 2 .. 50 mm, every one survived, so e
 member runs its 201 steps) is compiled, then timed warm: one call alone, and two calls
 at once on two threads (what ``gait.rollouts`` does on this 2-core machine). Prints the
 seconds and the seconds a member; the best of ``--repeat``. ``ROLLOUT_BATCH`` is the
-size with the least a member on two threads that the default grids (52 rollouts) fill. The 1-minute load is printed before and
-after: rerun when it is above 1.5 before.
+size with the least a member on two threads that the default grids (52 rollouts) fill.
+The 1-minute load is printed before and after: rerun when it is above 1.5 before.
 """
 
 from __future__ import annotations

@@ -32,8 +32,9 @@ sensitivity norm of a step down (``gsn_step_down`` [m/m], smaller is more robust
    speed does not increase as the limit tightens. ``source_start`` says which start
    found it (``source_end``: "fast" or "robust"; "verified" in step 6's run).
 5. **The checks.** Each level's design (once where levels share it) is re-solved
-   from the paper's initial state (:func:`inerjax.gait.find_gait`, a fresh solve:
-   ``same_gait`` where ``|z_fresh - z*| < 1e-6``) and its step-down tolerance measured
+   from the paper's initial state (the fresh solve of :func:`inerjax.gait.find_gait`,
+   all levels in one batched call of the problem's own engine program: ``same_gait``
+   where ``|z_fresh - z*| < 1e-6``) and its step-down tolerance measured
    at ``z*`` by nonlinear rollouts (:func:`inerjax.gait.tolerance`, 2 mm grid up to
    ``max_size``, rolled out until the first size not survived: ``until_failure``). A design is
    **verified** (:func:`inerjax.design.is_verified`) where the re-solve finds the same

@@ -85,8 +85,9 @@ def check_rows(problem: DesignProblem, rows, max_size: float, checked: dict, say
     (by :func:`design_key`), in one batch (:func:`check_designs`), added to it."""
     new = {}
     for r in rows:
-        if r is not None and design_key(r.theta, r.z) not in checked:
-            new.setdefault(design_key(r.theta, r.z), r)
+        key = None if r is None else design_key(r.theta, r.z)
+        if key is not None and key not in checked:
+            new.setdefault(key, r)
     if new:
         todo = list(new.values())
         thetas, zs = [r.theta for r in todo], [r.z for r in todo]
