@@ -16,6 +16,7 @@ import pickle
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -565,6 +566,40 @@ def test_kept_calls_are_keyed_on_every_argument_and_survive_torn_files(tmp_path)
     with checkpoint.kept_in(tmp_path) as store:
         square(x, names=print)
     assert (store.hits, store.misses) == (0, 0) and len(calls) == 7
+
+
+def test_a_background_part_keeps_its_calls_in_the_caller_s_store(tmp_path):
+    """A front's robust end runs on a thread of its own (runs.Background): its calls are
+    kept in the store the caller opened, and a call made inside another thread's kept
+    call is still kept (whether a thread is inside a kept call is its own)."""
+    import threading
+
+    calls, inside = [], threading.Event()
+
+    @checkpoint.memoised("slow_square")
+    def slow_square(x):
+        inside.set()  # the other thread's call starts while this one is inside
+        calls.append(x)
+        time.sleep(0.2)
+        return x * x
+
+    @checkpoint.memoised("square_when_other_is_inside")
+    def square_when_other_is_inside(x):
+        assert inside.wait(10)
+        calls.append(x)
+        return x * x
+
+    with checkpoint.kept_in(tmp_path) as store:
+        part = checkpoint.Background(lambda: slow_square(3.0))
+        assert square_when_other_is_inside(4.0) == 16.0
+        assert part.result() == 9.0
+    assert (store.hits, store.misses) == (0, 2) and sorted(calls) == [3.0, 4.0]
+    kept = sorted(p.name.split("-")[0] for p in (tmp_path / checkpoint.CALLS_FOLDER).iterdir())
+    assert kept == ["slow_square", "square_when_other_is_inside"]
+    # Its exception is raised in the caller, by result().
+    failing = checkpoint.Background(lambda: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        failing.result()
 
 
 @pytest.fixture(scope="module")

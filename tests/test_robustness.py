@@ -17,6 +17,8 @@ nonlinear check and the tolerance; the gaits come from the engine's shared progr
 """
 
 import json
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -218,6 +220,54 @@ def test_gradients_match_finite_differences(gaits):
     for name in ("K", "B"):
         ad = np.array([float(grads[out][name]) for out in robustness.SENSITIVITY_OUTPUTS])
         np.testing.assert_allclose(ad, fd[name], rtol=1e-6)
+
+
+def test_a_batch_of_sensitivity_gradients_is_each_design_s_own_call(gaits, monkeypatch):
+    # Five designs on two threads (three rounds), the unstable one among them: each
+    # result is that design's own sensitivity_gradients call, to the bit.
+    monkeypatch.setattr(batches, "THREADS", 2)
+    designs = [gaits[i][:2] for i in (0, 1, 2, 3, 5)]
+    out = robustness.sensitivity_gradients_batch([p for p, _ in designs], [z for _, z in designs])
+    assert len(out) == len(designs)
+    for (p, z), (sens, grads) in zip(designs, out):
+        own, own_grads = robustness.sensitivity_gradients(p, z, ("K", "B"))
+        for a, b in zip(jax.tree.leaves(sens), jax.tree.leaves(own)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        table = lambda g: [
+            [float(g[o][n]) for n in ("K", "B")] for o in robustness.SENSITIVITY_OUTPUTS
+        ]
+        np.testing.assert_array_equal(table(grads), table(own_grads))  # NaN where unstable
+    assert [int(s.status) for s, _ in out].count(Result.NORM_DIVERGES) == 1
+    with pytest.raises(ValueError, match="2 designs need 2 fixed points, got 1"):
+        robustness.sensitivity_gradients_batch([designs[0][0]] * 2, [designs[0][1]])
+
+
+_TWO_THREADS = """
+import concurrent.futures, jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+from inerjax.gait import _robustness as rb
+rng = np.random.default_rng(0)
+n = 52
+lins = rb.Linearisation(
+    jnp.zeros((n, 6)), jnp.zeros(n, jnp.int32), jnp.asarray(0.3 * rng.standard_normal((n, 6, 6))),
+    *(jnp.asarray(rng.standard_normal(s)) for s in ((n, 6, 2), (n, 2, 6), (n, 2, 2))))
+norms = jax.jit(rb.point_norms)
+first = np.asarray(norms(lins))
+with concurrent.futures.ThreadPoolExecutor(2) as pool:
+    outs = list(pool.map(lambda _: np.asarray(norms(lins)), range(100)))
+print(all(np.array_equal(o, first) for o in outs))
+"""
+
+
+def test_point_norms_on_two_threads_do_not_wait_for_each_other():
+    """The regression test of point_norms' lax.map: 52 points a call (a vmap of them is
+    one batched LAPACK LU, and two such calls on two threads hang jaxlib 0.10.2 for
+    ever, measured), 100 calls on two threads, in a subprocess that must finish."""
+    run = subprocess.run(
+        [sys.executable, "-c", _TWO_THREADS], capture_output=True, text=True, timeout=300
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.strip() == "True"
 
 
 #: The central-difference gradients (the default) against the exact forward-over-forward

@@ -113,7 +113,9 @@ def _seeds(path: str | None, problem) -> list:
 
 
 def _progress(line: str) -> None:
-    print(f"pareto: {line}", file=sys.stderr, flush=True)
+    # One write a line: the front's two ends report from two threads.
+    sys.stderr.write(f"pareto: {line}\n")
+    sys.stderr.flush()
 
 
 def history_rows(front) -> list[dict[str, Any]]:

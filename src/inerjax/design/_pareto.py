@@ -14,7 +14,9 @@ sensitivity norm of a step down (``gsn_step_down`` [m/m], smaller is more robust
    design's GSN is ``g_low``, the other end of the payoff table; ``lower`` overrides
    it. If it is not below ``g_fast``, ``g_low = 0.6 g_fast`` (a level below the most
    robust design of the box leaves its problem without a feasible design: reported,
-   not hidden).
+   not hidden). The two ends do not depend on each other: the robust end runs on a
+   thread of its own while the fast end and then the paper design's checks run (each
+   run's calls keep one core busy; its result is the same to the bit).
 3. **The levels and one batched run.** ``points`` limits ``eps_i`` evenly spaced from
    ``g_fast`` down to ``g_low``. The ``points`` problems ``max gsn_step_down <=
    eps_i`` are solved as ``2 points`` starts of ONE optimiser run
@@ -91,7 +93,7 @@ from ._problem import (
     gsn_columns,
     model_probe,
 )
-from ._records import check_rows, design_record, references
+from ._records import check_rows, design_record, paper_reference, references
 from ._result import Iterate, OptimisationResult, start_status
 
 #: The robustness measures a front is drawn against.
@@ -190,6 +192,31 @@ def run_robust_end(problem, starts: int, settings, say) -> OptimisationResult:
     from the starts of the unconstrained run (rows' ``speed`` is ``-gsn``)."""
     say(f"robust end: minimise the GSN from {starts} starts, {settings.steps} steps")
     return optimise(problem, front_starts(problem, starts), settings, gsn_objective(problem))
+
+
+def run_ends(problem, starts, settings, say, seeds, lower, max_size, timing: dict):
+    """Steps 1 and 2 of the module docstring, and the paper design's reference: the
+    fast end's run, the paper design's checks and the robust end's run (None with a
+    ``lower`` given), each's seconds in ``timing``. They are independent: the robust
+    end runs on a thread of its own beside the other two (on a 2-core machine each
+    run's calls keep one core busy, not two)."""
+    robust_end = None
+    if lower is None:
+        robust_end = runs_pkg.Background(
+            lambda: timed(run_robust_end, problem, starts, settings, say)
+        )
+    fast_result, timing["unconstrained"] = timed(
+        run_unconstrained, problem, starts, settings, say, seeds
+    )
+    paper, timing["paper_check"] = timed(paper_reference, problem, max_size)
+    robust, timing["robust_end"] = (None, 0.0) if robust_end is None else robust_end.result()
+    return fast_result, paper, robust
+
+
+def timed(fn: Callable[..., Any], *args) -> tuple[Any, float]:
+    """``fn(*args)`` and the seconds it took."""
+    t = time.perf_counter()
+    return fn(*args), time.perf_counter() - t
 
 
 def front_starts(problem: DesignProblem, n: int) -> np.ndarray:
@@ -339,13 +366,11 @@ def pareto_front(
     say = progress or (lambda line: None)
     problem = dataclasses.replace(problem, max_gsn=None, min_step_down=None)
     t0, timing = time.perf_counter(), {}
-    fast_result = run_unconstrained(problem, starts, settings, say, seeds)
+    fast_result, paper, robust = run_ends(
+        problem, starts, settings, say, seeds, lower, max_size, timing
+    )
     fast = fast_result.best
-    timing["unconstrained"] = time.perf_counter() - t0
     g_fast = float(row_gsn(problem, [fast])[0])
-    t = time.perf_counter()
-    robust = run_robust_end(problem, starts, settings, say) if lower is None else None
-    timing["robust_end"] = time.perf_counter() - t
     low = lower_bound(robust, g_fast, lower)
     levels = seeded_levels(gsn_levels(g_fast, low["g_low"], points), seeds)
     say(
@@ -372,7 +397,7 @@ def pareto_front(
     # the robust end's first start: after one start a level at the fast optimum
     firsts = [r for r in constrained.history if r.start == len(rows) and r.iteration == 0]
     robust_start = firsts[0] if robust_row is not None and firsts else None
-    refs = references(problem, fast, robust_start, max_size, records)
+    refs = references(problem, paper, fast, robust_start, max_size, records)
     timing["checks"] += time.perf_counter() - t
     timing["total"] = time.perf_counter() - t0
     return ParetoFront(

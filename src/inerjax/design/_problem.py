@@ -421,17 +421,21 @@ def design_params(problem: DesignProblem, theta) -> Params:
 
 def gsn_columns(problem: DesignProblem, theta, status, z) -> tuple[np.ndarray, np.ndarray]:
     """GSN_OUTPUT of each design (n,) and its implicit gradient (n, d) in the variables
-    [SI], by :func:`inerjax.gait.sensitivity_gradients` (one call a converged
-    design, one compiled program per variables and settings); NaN where the gait did
-    not converge or the norm's status is not OK (inf where the gait is unstable)."""
+    [SI], by :func:`inerjax.gait.sensitivity_gradients_batch` (the converged designs
+    in one call, each its own call of one compiled program per variables and
+    settings); NaN where the gait did not converge or the norm's status is not OK (inf
+    where the gait is unstable)."""
     theta = np.atleast_2d(np.asarray(theta, float))
     gsn = np.full(len(theta), np.nan)
     jac = np.full(theta.shape, np.nan)
     column = gait.DISTURBANCES.index("step_down")
-    for i in np.flatnonzero(np.asarray(status) == Result.CONVERGED):
-        sens, grads = gait.sensitivity_gradients(
-            design_params(problem, theta[i]), z[i], problem.variables, problem.settings
-        )
+    rows = np.flatnonzero(np.asarray(status) == Result.CONVERGED)
+    if not rows.size:
+        return gsn, jac
+    designs = [design_params(problem, theta[i]) for i in rows]
+    z = np.asarray(z, float)[rows]
+    out = gait.sensitivity_gradients_batch(designs, z, problem.variables, problem.settings)
+    for i, (sens, grads) in zip(rows, out):
         gsn[i] = float(sens.gsn[column])
         jac[i] = [float(grads[GSN_OUTPUT][n]) for n in problem.variables]
     return gsn, jac

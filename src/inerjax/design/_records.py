@@ -171,16 +171,24 @@ def reference(problem: DesignProblem, theta, z, max_size: float, checked=()) -> 
     }
 
 
-def references(problem, fast: Iterate, robust: Iterate | None, max_size: float, checked=()):
-    """The paper's design (its values of the variables, solved fresh), the fast
-    optimum and the robust end (when there is one), scored like the front (a design
-    among the ``checked`` records keeps its record's tolerance: :func:`reference`)."""
+def paper_reference(problem: DesignProblem, max_size: float) -> dict[str, Any] | None:
+    """The paper's design (its values of the variables, solved fresh from the paper's
+    initial state) scored like the front; None where that solve finds no gait. It
+    depends on nothing a front computes, so a front scores it while its robust end runs."""
     paper_theta = [PAPER_VALUES.get(n, float(getattr(problem.base, n))) for n in problem.variables]
     g = fresh_solves(problem, [paper_theta])
-    out = {}
-    if int(g.status[0]) == Result.CONVERGED:
-        paper = reference(problem, paper_theta, np.asarray(g.z[0]), max_size)
-        out["paper_design"] = {"speed": float(g.speed[0]), **paper}
+    if int(g.status[0]) != Result.CONVERGED:
+        return None
+    paper = reference(problem, paper_theta, np.asarray(g.z[0]), max_size)
+    return {"speed": float(g.speed[0]), **paper}
+
+
+def references(problem, paper, fast: Iterate, robust: Iterate | None, max_size: float, checked=()):
+    """The paper's design (``paper``: :func:`paper_reference`'s record, or None where
+    it has no gait), the fast optimum and the robust end (when there is one), scored
+    like the front (a design among the ``checked`` records keeps its record's
+    tolerance: :func:`reference`)."""
+    out = {} if paper is None else {"paper_design": paper}
     ends = {"fast_optimum": fast, "robust_end": robust}
     for name, row in ends.items():
         if row is not None:

@@ -41,6 +41,7 @@ from inerjax.gait._robustness import (
     gait_sensitivity,
     report,
     sensitivity_gradients,
+    sensitivity_gradients_batch,
 )
 from inerjax.gait._tolerance import (
     MAX_STEP_DOWN,
@@ -84,6 +85,7 @@ __all__ = [
     "Tolerance",
     "same_branch",
     "sensitivity_gradients",
+    "sensitivity_gradients_batch",
     "solve",
     "solve_gait",
     "status_name",

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
@@ -102,7 +103,8 @@ def program_function(kind: str, names, settings: Settings) -> Callable:
 
 
 def _report(message: str) -> None:
-    print(message, file=sys.stderr, flush=True)
+    sys.stderr.write(message + "\n")  # one write: a caller on another thread prints too
+    sys.stderr.flush()
 
 
 #: Called with a one-line message when a program is compiled (default: stderr).
@@ -121,6 +123,7 @@ class _Programs:
         self.replicated = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec())
         self.solve = None
         self.floquet = None
+        self._lock = threading.Lock()  # one build at a time: callers on two threads wait
         self.builds = 0  # programs built (traced or read, then compiled or loaded)
         self.timings: dict[str, float] = {}  # seconds: trace and compile per program
 
@@ -166,7 +169,12 @@ class _Programs:
 
     def build(self, floquet: bool) -> None:
         """Trace (or read) and compile the programs not yet built: the second is traced
-        while the first compiles, and then both compile at once (XLA releases the GIL)."""
+        while the first compiles, and then both compile at once (XLA releases the GIL).
+        A caller on another thread meanwhile waits for this build, not a second one."""
+        with self._lock:
+            self._build(floquet)
+
+    def _build(self, floquet: bool) -> None:
         # The Floquet program first: it takes longest to trace and to compile, and the
         # solve program is traced and compiled meanwhile (2 cores: 52 s, not 58 s one
         # after the other; benchmarks/profile_engine.py).
@@ -230,6 +238,7 @@ def _built(programs: int, loaded: int) -> str:
 
 
 _PROGRAMS: dict[Any, _Programs] = {}
+_PROGRAMS_LOCK = threading.Lock()
 
 
 def programs(
@@ -250,9 +259,10 @@ def programs(
     """
     devices = tuple(jax.devices())
     key = (names, settings, batch, devices)
-    if key not in _PROGRAMS:
-        _PROGRAMS[key] = _Programs(names, settings, batch * len(devices), devices)
-    return _PROGRAMS[key]
+    with _PROGRAMS_LOCK:  # one configuration, one object, whichever thread asks first
+        if key not in _PROGRAMS:
+            _PROGRAMS[key] = _Programs(names, settings, batch * len(devices), devices)
+        return _PROGRAMS[key]
 
 
 def builds() -> int:

@@ -49,6 +49,7 @@ from inerjax import robot, runs
 from inerjax.results import Result
 from inerjax.robot import Params, Settings, require_float64
 
+from . import _batches as batches
 from ._fixed_point import check_names, evaluate, leaves_vector, with_leaves
 from ._floquet import check_method, difference_points
 from ._tolerance import (
@@ -196,6 +197,17 @@ def _flat_norms(lin: Linearisation) -> jax.Array:
     return jnp.concatenate([_safe_sqrt(jnp.sum(sq, axis=1)), _safe_sqrt(sq).reshape(-1)])
 
 
+def point_norms(lins: Linearisation) -> jax.Array:
+    """The ``SENSITIVITY_OUTPUTS`` (unmasked) of each linearisation of a stack (leading
+    axis: the points), point by point (``lax.map``, not ``vmap``). A vmap makes the
+    Lyapunov solves one batched LAPACK LU call, which splits its batch over XLA's
+    intra-op thread pool; two such calls from two threads
+    (:func:`sensitivity_gradients_batch`) then wait for each other's pool workers for
+    ever (jaxlib 0.10.2, 13 points of 6 variables). Each matrix is factored by the same
+    LAPACK routine either way: the norms are the same to the bit."""
+    return jax.lax.map(_flat_norms, lins)
+
+
 def _sensitivity_gradients(p: Params, z_star, names, settings: Settings, tol: float):
     nz = z_star.shape[0]
     theta = jnp.stack([jnp.asarray(getattr(p, n), z_star.dtype) for n in names])
@@ -221,7 +233,7 @@ def _sensitivity_differences(p: Params, z_star, names, settings: Settings, tol: 
     # The fixed point itself first: one call site of the linearisation for all 2n + 1.
     zs, thetas = jnp.concatenate([z_star[None], zs]), jnp.concatenate([theta[None], thetas])
     lins = jax.vmap(lambda z, th: linearise(with_leaves(p, names, th), z, settings))(zs, thetas)
-    norms = jax.vmap(_flat_norms)(lins)  # (2n + 1, outputs)
+    norms = point_norms(lins)  # (2n + 1, outputs)
     total = ((norms[1 : n + 1] - norms[n + 1 :]) / (2 * h[:, None])).T  # (outputs, names)
     lin = jax.tree_util.tree_map(lambda a: a[0], lins)
     sens = _from_linearisation(lin, z_star, tol)
@@ -271,12 +283,61 @@ def sensitivity_gradients(
     sens, total = _gradients_jit[check_method(method, "method")](
         params, _one_design(params, z_star), names=names, settings=settings, tol=tol
     )
+    return sens, _gradients_dict(total, names)
+
+
+def _gradients_dict(total, names) -> dict[str, dict[str, jax.Array]]:
     total = np.asarray(total)  # on the host: no eager device op a derivative
-    grads = {
+    return {
         out: {n: total[r, k] for k, n in enumerate(names)}
         for r, out in enumerate(SENSITIVITY_OUTPUTS)
     }
-    return sens, grads
+
+
+@runs.memoised("sensitivity_gradients_batch")
+def sensitivity_gradients_batch(
+    designs: Sequence[Params],
+    z_stars,
+    names: Sequence[str] = ("K", "B"),
+    settings: Settings = Settings(),
+    *,
+    tol: float = 1e-8,
+) -> list[tuple[GaitSensitivity, dict[str, dict[str, jax.Array]]]]:
+    """:func:`sensitivity_gradients` (``method="differences"``) of several designs,
+    ``batches.THREADS`` of them at once (one a host thread, each a call of the same
+    compiled program): each result is the one design's own call, to the bit.
+
+    Args:
+        designs: the designs, one ``Params`` each (scalar leaves, SI units).
+        z_stars: their fixed points (n, 6) [rad, m, rad/s, m/s].
+        names: the ``Params`` leaves to differentiate in.
+        settings: the step map's integration settings.
+        tol: the largest residual ``max |P(z*) - z*|`` that still counts as a fixed point.
+
+    Returns:
+        One ``(sens, grads)`` a design, as :func:`sensitivity_gradients` returns them.
+
+    Raises:
+        ValueError: as :func:`sensitivity_gradients`, or for ``z_stars`` that are not
+            one fixed point a design.
+    """
+    require_float64()
+    names = check_names(names)
+    designs = list(designs)
+    z_stars = np.asarray(z_stars, float).reshape(-1, 6) if len(designs) else np.zeros((0, 6))
+    if z_stars.shape[0] != len(designs):
+        raise ValueError(
+            f"{len(designs)} designs need {len(designs)} fixed points, got {z_stars.shape[0]}"
+        )
+    program = _gradients_jit["differences"]
+
+    # Threads that call the program before it is compiled wait for one compilation.
+    def one(i: int):
+        z = _one_design(designs[i], z_stars[i])
+        sens, total = program(designs[i], z, names=names, settings=settings, tol=tol)
+        return jax.device_get(sens), _gradients_dict(total, names)
+
+    return batches.in_threads(one, range(len(designs)))
 
 
 # -- the report: what inerjax gait --robustness prints --------------------------------------

@@ -13,6 +13,7 @@ from inerjax.runs._budget import (
 )
 from inerjax.runs._checkpoint import (
     CALLS_FOLDER,
+    Background,
     kept_in,
     memoised,
     resumed_text,
@@ -36,6 +37,7 @@ from inerjax.runs._rundir import (
 )
 
 __all__ = [
+    "Background",
     "CALLS_FOLDER",
     "COLUMNS_FILE",
     "RunFolder",

@@ -35,6 +35,7 @@ import functools
 import hashlib
 import io
 import pickle
+import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -169,7 +170,10 @@ class Store:
         # A run that starts with no kept calls is not a resumed one, though it takes its
         # own repeated calls (the same design solved by two of its runs) from the folder.
         self.resumed = self.folder.is_dir() and any(self.folder.iterdir())
-        self._inside = False
+        # Calls may come from several threads (a front's two ends run at once): whether
+        # a thread is inside a kept call is its own, and the counts are locked.
+        self._thread = threading.local()
+        self._lock = threading.Lock()
 
     def path(self, name: str, args: tuple, kwargs: dict[str, Any]) -> Path:
         """The file of the call ``name(*args, **kwargs)``; :class:`Unkeyable` if an
@@ -188,7 +192,7 @@ class Store:
     def call(self, name: str, fn: Callable, args: tuple, kwargs: dict[str, Any]) -> Any:
         """``fn(*args, **kwargs)``, from the folder when it holds it, else computed and
         kept. Calls made inside a kept call are not kept again (they are part of it)."""
-        if self._inside:
+        if getattr(self._thread, "inside", False):
             return fn(*args, **kwargs)
         try:
             path = self.path(name, args, kwargs)
@@ -196,14 +200,16 @@ class Store:
             return fn(*args, **kwargs)
         found, result = self.load(path)
         if found:
-            self.hits += 1
+            with self._lock:
+                self.hits += 1
             return result
-        self._inside = True
+        self._thread.inside = True
         try:
             result = jax.device_get(fn(*args, **kwargs))
         finally:
-            self._inside = False
-        self.misses += 1
+            self._thread.inside = False
+        with self._lock:
+            self.misses += 1
         try:
             data = pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL)
         except (pickle.PicklingError, TypeError, AttributeError):
@@ -235,6 +241,35 @@ def memoised(name: str) -> Callable[[Callable], Callable]:
         return kept
 
     return decorate
+
+
+class Background:
+    """``fn()`` on a thread of its own, begun at once with a copy of the caller's
+    context (so the open :class:`Store` keeps its calls as it keeps the caller's); for
+    two independent parts of one run on a 2-core machine, where each part's calls
+    leave a core idle. :meth:`result` waits for it. A daemon thread: Ctrl-C in the
+    caller ends the process without waiting for it (its finished calls are kept)."""
+
+    def __init__(self, fn: Callable[[], Any]):
+        self._value: Any = None
+        self._error: BaseException | None = None
+        context = contextvars.copy_context()
+
+        def run() -> None:
+            try:
+                self._value = context.run(fn)
+            except BaseException as error:  # raised again in the caller by result()
+                self._error = error
+
+        self._thread = threading.Thread(target=run, name="inerjax-background", daemon=True)
+        self._thread.start()
+
+    def result(self) -> Any:
+        """``fn()``'s value, once it has returned; its exception, if it raised one."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value
 
 
 @contextlib.contextmanager
