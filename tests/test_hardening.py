@@ -421,13 +421,13 @@ def test_estimates_and_limits():
     # One step-down check: 0, 2 mm, ..., 0.1 m.
     checked = budget.optimise_estimate(4, 40, 7, 13, min_step_down=0.1)
     assert checked.seconds - default.seconds == pytest.approx(51 * budget.STEP_DOWN_SIZE_S)
-    # The stored fronts' runs (docs/robust/kb: 306 s in all; docs/robust/coupled, the
-    # co-design front over 6 variables: 1,042 s) are the measurements the costs come
+    # The stored fronts' runs (docs/robust/kb: 231 s in all; docs/robust/coupled, the
+    # co-design front over 6 variables: 534 s) are the measurements the costs come
     # from; the estimates are within a factor of two of them.
     front = budget.pareto_estimate(10, 4, 40, 0.1)
-    assert 153 < front.seconds < 612 and "13 step-down checks of 51 sizes" in front.what
+    assert 115 < front.seconds < 462 and "13 step-down checks of 51 sizes" in front.what
     co = budget.pareto_estimate(6, 4, 40, 0.1, seeds=10, variables=6)
-    assert 521 < co.seconds < 2084
+    assert 267 < co.seconds < 1068
     # Seeded with a front of 10 designs: a level more a seed, each with one more start.
     seeded = budget.pareto_estimate(10, 4, 40, 0.1, seeds=10)
     assert seeded.what == "20 levels (58 starts x 41 calls, 23 step-down checks of 51 sizes)"

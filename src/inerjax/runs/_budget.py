@@ -78,13 +78,16 @@ OPTIMISE_MAP_DESIGN_S = 0.3
 #: cost a design variable (the GSN's gradient takes two linearisations a variable), and
 #: one size of a design's step-down check (a 200-step rollout on the 2 mm grid, with the
 #: design's re-solve shared out) [s]. Measured on the stored fronts (2-core AMD EPYC,
-#: empty caches, ``timing_s`` in their config.json, 2026-12-21): the K, B front (2
-#: variables) spent 287 s of the estimate's 1,148 evaluations at 0.25 s and 113 s on
-#: 13 checks of 51 sizes (0.17 s a size); the co-design front (6 variables) 1,042 s in
-#: all, where this estimate gives 2,050 evaluations at 0.41 s and 19 checks.
-PARETO_EVALUATION_S = 0.17
-PARETO_EVALUATION_VARIABLE_S = 0.04
-STEP_DOWN_SIZE_S = 0.17
+#: empty caches, ``timing_s`` in their config.json, 2026-12-21, the two ends at once):
+#: the K, B front (2 variables) spent 155 s on its runs (the robust end's, which the
+#: fast end's and the paper design's checks ran beside, and the constrained run) for the
+#: estimate's 1,148 evaluations (0.135 s each) and 72 s on 12 checks (the estimate's 13
+#: of 51 sizes: 0.11 s a size); the co-design front (6 variables) 488 s on its runs for
+#: 2,050 evaluations (0.238 s each). The estimate errs long where starts stop early or a
+#: front's designs fail small steps (the co-design front: 534 s in all, estimated 589 s).
+PARETO_EVALUATION_S = 0.085
+PARETO_EVALUATION_VARIABLE_S = 0.025
+STEP_DOWN_SIZE_S = 0.11
 
 #: The least a sweep's batched call costs, however few its designs [s]: README, Sweeps,
 #: the 3 x 41 sweep's 63 batched solves of 3 designs took 45 s (0.7 s a call; the
