@@ -590,16 +590,28 @@ def test_a_background_part_keeps_its_calls_in_the_caller_s_store(tmp_path):
         return x * x
 
     with checkpoint.kept_in(tmp_path) as store:
-        part = checkpoint.Background(lambda: slow_square(3.0))
+        part = checkpoint.Background(lambda stop: slow_square(3.0))
         assert square_when_other_is_inside(4.0) == 16.0
         assert part.result() == 9.0
     assert (store.hits, store.misses) == (0, 2) and sorted(calls) == [3.0, 4.0]
     kept = sorted(p.name.split("-")[0] for p in (tmp_path / checkpoint.CALLS_FOLDER).iterdir())
     assert kept == ["slow_square", "square_when_other_is_inside"]
     # Its exception is raised in the caller, by result().
-    failing = checkpoint.Background(lambda: 1 / 0)
+    failing = checkpoint.Background(lambda stop: 1 / 0)
     with pytest.raises(ZeroDivisionError):
         failing.result()
+    # cancel() sets its stop event and returns once it has ended.
+    ended = []
+
+    def until_stopped(stop):
+        while not stop.wait(0.01):
+            pass
+        ended.append(True)
+        raise checkpoint.Cancelled
+
+    looping = checkpoint.Background(until_stopped)
+    looping.cancel()
+    assert ended == [True] and not looping._thread.is_alive()
 
 
 @pytest.fixture(scope="module")

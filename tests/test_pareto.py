@@ -15,6 +15,8 @@ import json
 import math
 import re
 import shutil
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -381,3 +383,31 @@ def test_a_front_killed_two_thirds_through_resumes_to_the_same_file(front_run, t
 def test_cli_refuses_bad_arguments(extra, message, tmp_path, capsys):
     assert main(["pareto", "--no-write", *extra]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_ctrl_c_in_the_fast_end_stops_the_robust_end_before_it_returns(monkeypatch):
+    """The robust end runs on a thread of its own beside the fast end: Ctrl-C (or an
+    error) in the fast end stops it at its next probe and waits for it, so that no
+    computation outlives the command (a thread left inside XLA aborts the interpreter's
+    exit: measured, exit status -6 instead of 130)."""
+    probes, probing = [], threading.Event()
+
+    def robust_end(problem, starts, settings, say, stop):
+        while not stop.wait(0.01):  # the probe's check, once an optimiser call
+            probes.append(1)
+            probing.set()
+        raise checkpoint.Cancelled("stopped")
+
+    def fast_end(*args):
+        assert probing.wait(10)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pareto, "run_robust_end", robust_end)
+    monkeypatch.setattr(pareto, "run_unconstrained", fast_end)
+    threads = threading.active_count()
+    with pytest.raises(KeyboardInterrupt):
+        pareto.run_ends(None, 4, None, print, (), None, 0.1, {})
+    assert probes and threading.active_count() == threads
+    n = len(probes)
+    time.sleep(0.05)
+    assert len(probes) == n  # stopped, not left running

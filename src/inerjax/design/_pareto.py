@@ -187,11 +187,19 @@ def gsn_objective(problem: DesignProblem) -> ProbeFn:
     return probe_gsn
 
 
-def run_robust_end(problem, starts: int, settings, say) -> OptimisationResult:
+def run_robust_end(problem, starts: int, settings, say, stop=None) -> OptimisationResult:
     """The robust end: minimise the GSN of a step down under the problem's constraints
-    from the starts of the unconstrained run (rows' ``speed`` is ``-gsn``)."""
+    from the starts of the unconstrained run (rows' ``speed`` is ``-gsn``); ``stop`` (a
+    ``threading.Event``), once set, ends it at its next probe (``runs.Cancelled``)."""
     say(f"robust end: minimise the GSN from {starts} starts, {settings.steps} steps")
-    return optimise(problem, front_starts(problem, starts), settings, gsn_objective(problem))
+    probe = gsn_objective(problem)
+
+    def probe_or_stop(theta, guess, fresh):
+        if stop is not None and stop.is_set():
+            raise runs_pkg.Cancelled("the robust end was stopped")
+        return probe(theta, guess, fresh)
+
+    return optimise(problem, front_starts(problem, starts), settings, probe_or_stop)
 
 
 def run_ends(problem, starts, settings, say, seeds, lower, max_size, timing: dict):
@@ -199,17 +207,23 @@ def run_ends(problem, starts, settings, say, seeds, lower, max_size, timing: dic
     fast end's run, the paper design's checks and the robust end's run (None with a
     ``lower`` given), each's seconds in ``timing``. They are independent: the robust
     end runs on a thread of its own beside the other two (on a 2-core machine each
-    run's calls keep one core busy, not two)."""
+    run's calls keep one core busy, not two); Ctrl-C or an error here stops it after
+    its current iteration's call."""
     robust_end = None
     if lower is None:
         robust_end = runs_pkg.Background(
-            lambda: timed(run_robust_end, problem, starts, settings, say)
+            lambda stop: timed(run_robust_end, problem, starts, settings, say, stop)
         )
-    fast_result, timing["unconstrained"] = timed(
-        run_unconstrained, problem, starts, settings, say, seeds
-    )
-    paper, timing["paper_check"] = timed(paper_reference, problem, max_size)
-    robust, timing["robust_end"] = (None, 0.0) if robust_end is None else robust_end.result()
+    try:
+        fast_result, timing["unconstrained"] = timed(
+            run_unconstrained, problem, starts, settings, say, seeds
+        )
+        paper, timing["paper_check"] = timed(paper_reference, problem, max_size)
+        robust, timing["robust_end"] = (None, 0.0) if robust_end is None else robust_end.result()
+    except BaseException:
+        if robust_end is not None:
+            robust_end.cancel()
+        raise
     return fast_result, paper, robust
 
 

@@ -14,6 +14,7 @@ from inerjax.runs._budget import (
 from inerjax.runs._checkpoint import (
     CALLS_FOLDER,
     Background,
+    Cancelled,
     kept_in,
     memoised,
     resumed_text,
@@ -38,6 +39,7 @@ from inerjax.runs._rundir import (
 
 __all__ = [
     "Background",
+    "Cancelled",
     "CALLS_FOLDER",
     "COLUMNS_FILE",
     "RunFolder",

@@ -243,33 +243,45 @@ def memoised(name: str) -> Callable[[Callable], Callable]:
     return decorate
 
 
+class Cancelled(Exception):
+    """Raised inside a :class:`Background` part that was asked to stop."""
+
+
 class Background:
-    """``fn()`` on a thread of its own, begun at once with a copy of the caller's
+    """``fn(stop)`` on a thread of its own, begun at once with a copy of the caller's
     context (so the open :class:`Store` keeps its calls as it keeps the caller's); for
     two independent parts of one run on a 2-core machine, where each part's calls
-    leave a core idle. :meth:`result` waits for it. A daemon thread: Ctrl-C in the
-    caller ends the process without waiting for it (its finished calls are kept)."""
+    leave a core idle. ``stop`` is a ``threading.Event`` that ``fn`` checks between its
+    calls (raising :class:`Cancelled` once it is set). :meth:`result` waits for it;
+    :meth:`cancel` (on Ctrl-C or an error in the caller) sets ``stop`` and waits for
+    ``fn`` to end, so that no computation outlives the command."""
 
-    def __init__(self, fn: Callable[[], Any]):
+    def __init__(self, fn: Callable[[threading.Event], Any]):
         self._value: Any = None
         self._error: BaseException | None = None
+        self.stop = threading.Event()
         context = contextvars.copy_context()
 
         def run() -> None:
             try:
-                self._value = context.run(fn)
+                self._value = context.run(fn, self.stop)
             except BaseException as error:  # raised again in the caller by result()
                 self._error = error
 
-        self._thread = threading.Thread(target=run, name="inerjax-background", daemon=True)
+        self._thread = threading.Thread(target=run, name="inerjax-background")
         self._thread.start()
 
     def result(self) -> Any:
-        """``fn()``'s value, once it has returned; its exception, if it raised one."""
+        """``fn``'s value, once it has returned; its exception, if it raised one."""
         self._thread.join()
         if self._error is not None:
             raise self._error
         return self._value
+
+    def cancel(self) -> None:
+        """Ask ``fn`` to stop, and wait until it has (its result is dropped)."""
+        self.stop.set()
+        self._thread.join()
 
 
 @contextlib.contextmanager
