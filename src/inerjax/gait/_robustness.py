@@ -283,15 +283,12 @@ def sensitivity_gradients(
     sens, total = _gradients_jit[check_method(method, "method")](
         params, _one_design(params, z_star), names=names, settings=settings, tol=tol
     )
-    return sens, _gradients_dict(total, names)
-
-
-def _gradients_dict(total, names) -> dict[str, dict[str, jax.Array]]:
     total = np.asarray(total)  # on the host: no eager device op a derivative
-    return {
+    grads = {
         out: {n: total[r, k] for k, n in enumerate(names)}
         for r, out in enumerate(SENSITIVITY_OUTPUTS)
     }
+    return sens, grads
 
 
 @runs.memoised("sensitivity_gradients_batch")
@@ -329,13 +326,12 @@ def sensitivity_gradients_batch(
         raise ValueError(
             f"{len(designs)} designs need {len(designs)} fixed points, got {z_stars.shape[0]}"
         )
-    program = _gradients_jit["differences"]
 
-    # Threads that call the program before it is compiled wait for one compilation.
+    # Each design is sensitivity_gradients' own call (inside this kept call, or on a
+    # worker thread, it is not kept again). Threads that call the program before it is
+    # compiled wait for one compilation.
     def one(i: int):
-        z = _one_design(designs[i], z_stars[i])
-        sens, total = program(designs[i], z, names=names, settings=settings, tol=tol)
-        return jax.device_get(sens), _gradients_dict(total, names)
+        return sensitivity_gradients(designs[i], z_stars[i], names, settings, tol=tol)
 
     return batches.in_threads(one, range(len(designs)))
 
