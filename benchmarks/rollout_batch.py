@@ -53,7 +53,7 @@ def main() -> None:
         ws = jnp.stack([jnp.linspace(0.002, 0.05, n), jnp.zeros(n)], 1)
 
         def call(_=None, ws=ws):
-            out = _tolerance._rollouts_jit(p, z, ws, steps=200, settings=Settings())
+            out = _tolerance._rollout_batch(p, z, ws, 200, Settings())
             return jax.block_until_ready(out)
 
         first = _best(call, 1)

@@ -65,3 +65,29 @@ def test_without_a_cache_dir_nothing_is_written(monkeypatch, tmp_path):
     with pytest.raises(ValueError, match="no compilation cache"):
         exported.load_or_export("toy", _program, jnp.ones(2), jnp.asarray(1.0))
     assert not any(tmp_path.iterdir())
+
+
+def _tree_program(x, y):
+    return {"a": (jnp.sin(x) * y, jnp.cos(x)), "b": jnp.sum(x**2)}
+
+
+def test_a_program_keeps_its_traced_form_and_returns_its_pytree(cache, monkeypatch):
+    # exported.program (the norm's and the rollouts' programs): the result's structure
+    # given, the same values as jax.jit of the function to the bit; a new process (its
+    # calls forgotten) reads the traced form back instead of tracing again.
+    x, y = jnp.linspace(0.0, 1.0, 5), jnp.asarray(2.0)
+    tree = jax.tree.structure(_tree_program(x, y))
+    want = jax.jit(_tree_program)(x, y)
+    got = exported.program("tree", _tree_program, tree, x, y)(x, y)
+    assert jax.tree.structure(got) == tree
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert exported.is_cached("tree", x, y)
+
+    def no_export(*args, **kwargs):
+        raise AssertionError("traced again")
+
+    monkeypatch.setattr(exported, "_CALLS", {})  # as a new process
+    monkeypatch.setattr(exported.export, "export", no_export)
+    again = exported.program("tree", _tree_program, tree, x, y)(x + 1.0, y)
+    np.testing.assert_allclose(np.asarray(again["b"]), float(jnp.sum((x + 1.0) ** 2)), rtol=1e-14)

@@ -348,7 +348,7 @@ def test_statuses_instead_of_nan(gaits, paper_sensitivity):
     p, z, _, _ = gaits[2]
     with TraceCounter() as traces:
         s = robustness.gait_sensitivity(p, z)  # the paper's program, new values
-    assert traces.count("_sensitivity") == 0
+    assert traces.names == []  # nothing traced: the same program, new values
     assert int(s.status) == Result.NORM_DIVERGES
     assert float(s.floquet_max) > 1.0 and np.all(np.isinf(np.asarray(s.gsn)))
     # Not a fixed point: the paper's z* for another design.

@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import threading
 import uuid
 import warnings
 from collections.abc import Callable, Sequence
@@ -89,3 +90,27 @@ def load_or_export(name: str, fn: Callable, *args) -> export.Exported:
     except (OSError, ImportError) as exc:  # a read-only cache, or no flatbuffers
         warnings.warn(f"traced program not cached ({exc})", stacklevel=2)
     return exp
+
+
+_CALLS: dict[tuple, Callable] = {}
+_CALLS_LOCK = threading.Lock()  # one trace a program, whichever thread asks first
+
+
+def program(name: str, fn: Callable, out_tree, *args) -> Callable:
+    """``jax.jit(fn)`` for arguments shaped as ``args`` (arrays or
+    ``jax.ShapeDtypeStruct``), its traced form kept on disk where a cache dir is set
+    (:func:`load_or_export`: a new process then does not trace it again). ``name`` must
+    name everything ``fn`` closes over (its static configuration). ``fn`` may return
+    any pytree of arrays whose structure is ``out_tree`` (a ``jax.tree.structure``):
+    what is kept is its flat list of leaves, and the callable returned unflattens it.
+    The traced program is the same either way, so are its results, to the bit."""
+    specs = tuple(jax.ShapeDtypeStruct(a.shape, a.dtype) for a in args)
+    with _CALLS_LOCK:
+        key = (name, tuple((s.shape, str(s.dtype)) for s in specs))
+        if key not in _CALLS:
+            flat = lambda *a: tuple(jax.tree.leaves(fn(*a)))
+            if cache_dir() is not None and jax.process_count() == 1:
+                flat = load_or_export(name, flat, *specs).call
+            _CALLS[key] = jax.jit(flat)
+        call = _CALLS[key]
+    return lambda *a: jax.tree.unflatten(out_tree, call(*a))

@@ -47,9 +47,10 @@ import numpy as np
 
 from inerjax import robot, runs
 from inerjax.results import Result
-from inerjax.robot import Params, Settings, require_float64
+from inerjax.robot import PARAM_FIELDS, Params, Settings, require_float64
 
 from . import _batches as batches
+from . import _exported as exported
 from ._fixed_point import check_names, evaluate, leaves_vector, with_leaves
 from ._floquet import check_method, difference_points
 from ._tolerance import (
@@ -188,7 +189,7 @@ def gait_sensitivity(
     """
     require_float64()
     z = _one_design(params, z_star)
-    return _gradients_jit["differences"](params, z, names=("K", "B"), settings=settings, tol=tol)[0]
+    return _differences(params, z, ("K", "B"), settings, tol)[0]
 
 
 def _flat_norms(lin: Linearisation) -> jax.Array:
@@ -240,10 +241,20 @@ def _sensitivity_differences(p: Params, z_star, names, settings: Settings, tol: 
     return sens, jnp.where(sens.status == Result.OK, total, jnp.nan)
 
 
-_gradients_jit = {
-    "exact": jax.jit(_sensitivity_gradients, static_argnames=("names", "settings", "tol")),
-    "differences": jax.jit(_sensitivity_differences, static_argnames=("names", "settings", "tol")),
-}
+_exact_jit = jax.jit(_sensitivity_gradients, static_argnames=("names", "settings", "tol"))
+
+#: The structure of the programs' results: ``(GaitSensitivity, total derivatives)``.
+_OUT_TREE = jax.tree.structure((GaitSensitivity(*[0] * 6, Linearisation(*[0] * 6)), 0))
+
+
+def _differences(params: Params, z, names, settings: Settings, tol: float):
+    """The ``"differences"`` program (one design, its Params as a vector): its traced
+    form kept on disk beside the gait engine's where a cache is set
+    (``_exported.program``), so that a new process does not trace it again."""
+    vector = np.asarray([float(getattr(params, f)) for f in PARAM_FIELDS])
+    name = f"gsn-differences-{'_'.join(names)}-{hash(settings) & 0xFFFFFFFF:08x}-{tol!r}"
+    fn = lambda v, z: _sensitivity_differences(Params.from_vector(v), z, names, settings, tol)
+    return exported.program(name, fn, _OUT_TREE, vector, z)(vector, z)
 
 
 @runs.memoised("sensitivity_gradients")
@@ -280,9 +291,11 @@ def sensitivity_gradients(
     """
     require_float64()
     names = check_names(names)
-    sens, total = _gradients_jit[check_method(method, "method")](
-        params, _one_design(params, z_star), names=names, settings=settings, tol=tol
-    )
+    z = _one_design(params, z_star)
+    if check_method(method, "method") == "exact":
+        sens, total = _exact_jit(params, z, names=names, settings=settings, tol=tol)
+    else:
+        sens, total = _differences(params, z, names, settings, tol)
     total = np.asarray(total)  # on the host: no eager device op a derivative
     grads = {
         out: {n: total[r, k] for k, n in enumerate(names)}

@@ -25,9 +25,10 @@ import numpy as np
 
 from inerjax import robot, runs
 from inerjax.results import Result
-from inerjax.robot import Params, Settings, require_float64, require_one_design
+from inerjax.robot import PARAM_FIELDS, Params, Settings, require_float64, require_one_design
 
 from . import _batches as batches
+from . import _exported as exported
 
 #: The gait indicators, from the step map's StepInfo.
 INDICATORS = ("step_length", "step_time")
@@ -104,7 +105,18 @@ def _batched_rollouts(p, z_star, ws, steps, settings):
     return jax.vmap(lambda w: _rollout(p, z_star, w, steps, settings))(ws)
 
 
-_rollouts_jit = jax.jit(_batched_rollouts, static_argnames=("steps", "settings"))
+_ROLLOUTS_TREE = jax.tree.structure(Rollouts(*[0] * 5))
+
+
+def _rollout_batch(params: Params, z, ws, steps: int, settings: Settings) -> Rollouts:
+    """The compiled rollout program on one batch of ``ws`` (the design's Params as a
+    vector): its traced form kept on disk beside the gait engine's where a cache is set
+    (``_exported.program``), so that a new process does not trace it again."""
+    vector = np.asarray([float(getattr(params, f)) for f in PARAM_FIELDS])
+    name = f"rollouts-{steps}-{hash(settings) & 0xFFFFFFFF:08x}"
+    fn = lambda v, z, ws: _batched_rollouts(Params.from_vector(v), z, ws, steps, settings)
+    return exported.program(name, fn, _ROLLOUTS_TREE, vector, z, ws)(vector, z, ws)
+
 
 #: Disturbances a call of the compiled rollout program: any number runs as calls of it
 #: (the last padded with undisturbed rollouts, dropped): one program a (steps, settings).
@@ -152,7 +164,7 @@ def rollouts(
     z = _one_design(params, z_star)
 
     def call(i: int) -> Rollouts:  # one batch, waited for (its thread runs it)
-        out = _rollouts_jit(params, z, ws[i : i + size], steps=steps, settings=settings)
+        out = _rollout_batch(params, z, ws[i : i + size], steps, settings)
         return jax.block_until_ready(out)
 
     parts = batches.in_threads(call, range(0, ws.shape[0], size))
