@@ -886,3 +886,23 @@ def test_pareto_s_measure_and_its_deprecated_spelling(capsys):
     assert "deprecated" not in capsys.readouterr().err
     assert parser.parse_args(["pareto", "--robustness", "step-down"]).robustness == "step-down"
     assert "--robustness is deprecated, use --measure" in capsys.readouterr().err
+
+
+def test_a_run_records_the_source_of_the_whole_package():
+    # config.json's "source": the digest of every module of inerjax (not of the runs
+    # subpackage the recording code lives in), and "dirty" from the whole package's
+    # checkout, so that an edit of the model or the optimiser is seen.
+    import hashlib
+
+    import inerjax
+
+    root = Path(inerjax.__file__).resolve().parent
+    assert rundir.PACKAGE_ROOT == root
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode())
+        h.update(path.read_bytes())
+    assert rundir.source_sha256() == h.hexdigest()
+    assert {"gait/_engine.py", "design/_pareto.py", "runs/_rundir.py"} <= {
+        p.relative_to(root).as_posix() for p in root.rglob("*.py")
+    }

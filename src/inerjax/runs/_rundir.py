@@ -403,15 +403,17 @@ class RunFolder:
 # -- what a run records about itself ----------------------------------------------------------
 
 
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]  #: inerjax (this is inerjax.runs)
+
+
 @functools.cache
 def source_sha256() -> str:
-    """The SHA-256 of the package's source files (their paths and contents)."""
+    """The SHA-256 of the package's source files (paths and contents), every module."""
     import hashlib
 
-    root = Path(__file__).resolve().parent
     h = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        h.update(path.relative_to(root).as_posix().encode())
+    for path in sorted(PACKAGE_ROOT.rglob("*.py")):
+        h.update(path.relative_to(PACKAGE_ROOT).as_posix().encode())
         h.update(path.read_bytes())
     return h.hexdigest()
 
@@ -422,20 +424,15 @@ def _package_source() -> dict[str, Any]:
     traced to the code that made it even from an installed copy."""
     import subprocess
 
-    root = Path(__file__).resolve().parent
     record: dict[str, Any] = {"source_sha256": source_sha256()}
     try:
-        git = ["git", "-C", str(root)]
+        git = ["git", "-C", str(PACKAGE_ROOT)]
         commit = subprocess.run(
             [*git, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10, check=True
         ).stdout.strip()
-        dirty = subprocess.run(
-            [*git, "status", "--porcelain", "--", "."],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        ).stdout.strip()
+        status = [*git, "status", "--porcelain", "--", "."]
+        dirty = subprocess.run(status, capture_output=True, text=True, timeout=10, check=True)
+        dirty = dirty.stdout.strip()
         record.update(commit=commit, dirty=bool(dirty))
     except (OSError, subprocess.SubprocessError):
         record.update(commit=None, dirty=None)
