@@ -143,7 +143,7 @@ class _Programs:
     def _name(self, kind: str) -> str:
         return (
             f"engine-{kind}-{'_'.join(self.names) or 'none'}-{self.size}x{len(self.devices)}"
-            f"-{hash(self.settings) & 0xFFFFFFFF:08x}"
+            f"-{exported.settings_tag(self.settings)}"
         )
 
     def _function(self, kind: str) -> Callable:

@@ -92,6 +92,11 @@ def load_or_export(name: str, fn: Callable, *args) -> export.Exported:
     return exp
 
 
+def settings_tag(settings) -> str:
+    """A short tag of the step map's settings for a program's name (8 hex digits)."""
+    return f"{hash(settings) & 0xFFFFFFFF:08x}"
+
+
 _CALLS: dict[tuple, Callable] = {}
 _CALLS_LOCK = threading.Lock()  # one trace a program, whichever thread asks first
 

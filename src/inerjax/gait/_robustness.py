@@ -47,10 +47,11 @@ import numpy as np
 
 from inerjax import robot, runs
 from inerjax.results import Result
-from inerjax.robot import PARAM_FIELDS, Params, Settings, require_float64
+from inerjax.robot import Params, Settings, require_float64
 
 from . import _batches as batches
 from . import _exported as exported
+from ._engine import params_matrix
 from ._fixed_point import check_names, evaluate, leaves_vector, with_leaves
 from ._floquet import check_method, difference_points
 from ._tolerance import (
@@ -251,8 +252,8 @@ def _differences(params: Params, z, names, settings: Settings, tol: float):
     """The ``"differences"`` program (one design, its Params as a vector): its traced
     form kept on disk beside the gait engine's where a cache is set
     (``_exported.program``), so that a new process does not trace it again."""
-    vector = np.asarray([float(getattr(params, f)) for f in PARAM_FIELDS])
-    name = f"gsn-differences-{'_'.join(names)}-{hash(settings) & 0xFFFFFFFF:08x}-{tol!r}"
+    vector = params_matrix(params)[0]  # on the host, as the engine's rows
+    name = f"gsn-differences-{'_'.join(names)}-{exported.settings_tag(settings)}-{tol!r}"
     fn = lambda v, z: _sensitivity_differences(Params.from_vector(v), z, names, settings, tol)
     return exported.program(name, fn, _OUT_TREE, vector, z)(vector, z)
 

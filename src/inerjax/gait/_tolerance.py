@@ -25,10 +25,11 @@ import numpy as np
 
 from inerjax import robot, runs
 from inerjax.results import Result
-from inerjax.robot import PARAM_FIELDS, Params, Settings, require_float64, require_one_design
+from inerjax.robot import Params, Settings, require_float64, require_one_design
 
 from . import _batches as batches
 from . import _exported as exported
+from ._engine import params_matrix
 
 #: The gait indicators, from the step map's StepInfo.
 INDICATORS = ("step_length", "step_time")
@@ -112,8 +113,8 @@ def _rollout_batch(params: Params, z, ws, steps: int, settings: Settings) -> Rol
     """The compiled rollout program on one batch of ``ws`` (the design's Params as a
     vector): its traced form kept on disk beside the gait engine's where a cache is set
     (``_exported.program``), so that a new process does not trace it again."""
-    vector = np.asarray([float(getattr(params, f)) for f in PARAM_FIELDS])
-    name = f"rollouts-{steps}-{hash(settings) & 0xFFFFFFFF:08x}"
+    vector = params_matrix(params)[0]  # on the host, as the engine's rows
+    name = f"rollouts-{steps}-{exported.settings_tag(settings)}"
     fn = lambda v, z, ws: _batched_rollouts(Params.from_vector(v), z, ws, steps, settings)
     return exported.program(name, fn, _ROLLOUTS_TREE, vector, z, ws)(vector, z, ws)
 

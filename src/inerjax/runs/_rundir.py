@@ -431,9 +431,8 @@ def _package_source() -> dict[str, Any]:
             [*git, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10, check=True
         ).stdout.strip()
         status = [*git, "status", "--porcelain", "--", "."]
-        dirty = subprocess.run(status, capture_output=True, text=True, timeout=10, check=True)
-        dirty = dirty.stdout.strip()
-        record.update(commit=commit, dirty=bool(dirty))
+        edits = subprocess.run(status, capture_output=True, text=True, timeout=10, check=True)
+        record.update(commit=commit, dirty=bool(edits.stdout.strip()))
     except (OSError, subprocess.SubprocessError):
         record.update(commit=None, dirty=None)
     return record
