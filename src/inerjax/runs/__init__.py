@@ -18,7 +18,6 @@ from inerjax.runs._checkpoint import (
     kept_in,
     memoised,
     resumed_text,
-    source_digest,
     source_files,
 )
 from inerjax.runs._rundir import (
@@ -32,6 +31,7 @@ from inerjax.runs._rundir import (
     records_table,
     run_record,
     savez,
+    source_digest,
     versioned,
     write_csv,
     write_json,

@@ -53,7 +53,8 @@ CALLS_FOLDER = Path("state") / "calls"
 #: each, with this module's, is part of every key.
 #: ``results``: the outcome codes the traced programs and the kept results carry.
 COMPUTING_PACKAGES = ("results", "robot", "gait")
-_PACKAGE = Path(__file__).resolve().parents[1]
+_PACKAGE = rundir.PACKAGE_ROOT
+source_digest = rundir.source_digest  # the run record hashes the same way
 
 
 def source_files(packages: tuple[str, ...]) -> list[Path]:
@@ -71,22 +72,6 @@ def source_files(packages: tuple[str, ...]) -> list[Path]:
         module = _PACKAGE / f"{name}.py"
         paths += [module] if module.is_file() else list((_PACKAGE / name).glob("*.py"))
     return sorted(paths)
-
-
-def source_digest(paths: list[Path]) -> str:
-    """The SHA-256 of the files' names (relative to the package) and contents.
-
-    Args:
-        paths: files inside the package, in the order hashed.
-
-    Returns:
-        The digest, in hexadecimal.
-    """
-    h = hashlib.sha256()
-    for path in paths:
-        h.update(path.relative_to(_PACKAGE).as_posix().encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()
 
 
 @functools.cache

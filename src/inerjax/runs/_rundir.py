@@ -406,16 +406,20 @@ class RunFolder:
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]  #: inerjax (this is inerjax.runs)
 
 
-@functools.cache
-def source_sha256() -> str:
-    """The SHA-256 of the package's source files (paths and contents), every module."""
+def source_digest(paths: list[Path]) -> str:
+    """The SHA-256 of the files' names (relative to the package) and contents, in order."""
     import hashlib
 
     h = hashlib.sha256()
-    for path in sorted(PACKAGE_ROOT.rglob("*.py")):
-        h.update(path.relative_to(PACKAGE_ROOT).as_posix().encode())
-        h.update(path.read_bytes())
+    for path in paths:
+        h.update(path.relative_to(PACKAGE_ROOT).as_posix().encode() + path.read_bytes())
     return h.hexdigest()
+
+
+@functools.cache
+def source_sha256() -> str:
+    """The SHA-256 of the package's source files (paths and contents), every module."""
+    return source_digest(sorted(PACKAGE_ROOT.rglob("*.py")))
 
 
 def _package_source() -> dict[str, Any]:
