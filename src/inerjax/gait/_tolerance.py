@@ -85,18 +85,16 @@ def _rollout(p: Params, z_star, w, steps: int, settings: Settings):
     z_next = jnp.concatenate([states[1:], z_last[None]])
     dist = jnp.where(ok, jnp.linalg.norm(z_next - z_star, axis=-1), nan)
     ind = jnp.where(ok[:, None], jax.vmap(_indicators)(info), nan)
-    failed = ~ok
-    first = jnp.argmax(failed)
-    any_failed = jnp.any(failed)
+    step_status, failed_step = robot.first_failure(info)
     outcome = jnp.where(
-        any_failed,
+        failed_step >= 0,
         Result.STEP_FAILURE,
         jnp.where(dist[-1] < dist[0], Result.SURVIVED, Result.NOT_RECOVERED),
     )
     return Rollouts(
         outcome=outcome.astype(jnp.int32),
-        step_status=jnp.where(any_failed, info.status[first], Result.OK).astype(jnp.int32),
-        failed_step=jnp.where(any_failed, first, -1).astype(jnp.int32),
+        step_status=step_status.astype(jnp.int32),
+        failed_step=failed_step.astype(jnp.int32),
         distance=dist,
         indicators=ind,
     )

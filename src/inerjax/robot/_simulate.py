@@ -117,15 +117,30 @@ def scan_steps(z_start, alive, z_ref, p: Params, steps: int, settings: Settings,
     return z_last, alive, states, info
 
 
-def _as_rollout(states: jax.Array, info: StepInfo) -> Rollout:
-    """The Rollout of the states ``(steps + 1, 6)`` and the StepInfo of the steps."""
+def first_failure(info: StepInfo) -> tuple[jax.Array, jax.Array]:
+    """The first failed step of a rollout (after it :func:`scan_steps` skips the rest).
+
+    Args:
+        info: the StepInfo of the rollout's steps (each field ``(steps, ...)``).
+
+    Returns:
+        ``(status, index)``: the first failed step's status (a Result, in the status's
+        dtype) and its index, or ``Result.OK`` and -1 where every step ended OK.
+    """
     failed = info.status != Result.OK
     first = jnp.argmax(failed)
+    any_failed = jnp.any(failed)
+    status = jnp.where(any_failed, info.status[first], Result.OK).astype(info.status.dtype)
+    return status, jnp.where(any_failed, first, -1)
+
+
+def _as_rollout(states: jax.Array, info: StepInfo) -> Rollout:
+    """The Rollout of the states ``(steps + 1, 6)`` and the StepInfo of the steps."""
     return Rollout(
         states=states,
         info=info,
         completed=jnp.sum(info.status == Result.OK),
-        status=jnp.where(jnp.any(failed), info.status[first], Result.OK).astype(info.status.dtype),
+        status=first_failure(info)[0],
     )
 
 

@@ -235,7 +235,7 @@ def _fmt(v: Any) -> str:
     if isinstance(v, str):
         return v
     if isinstance(v, bool | np.bool_):
-        return "true" if v else "false"
+        return runs.csv_cell(v)
     if isinstance(v, int | np.integer):
         return str(int(v))
     return runs.csv_cell(float(v))  # every digit; a number not available as an empty cell
