@@ -54,7 +54,6 @@ CALLS_FOLDER = Path("state") / "calls"
 #: ``results``: the outcome codes the traced programs and the kept results carry.
 COMPUTING_PACKAGES = ("results", "robot", "gait")
 _PACKAGE = rundir.PACKAGE_ROOT
-source_digest = rundir.source_digest  # the run record hashes the same way
 
 
 def source_files(packages: tuple[str, ...]) -> list[Path]:
@@ -81,7 +80,8 @@ def computing_source() -> str:
     import jaxlib
 
     h = hashlib.sha256()
-    h.update(source_digest([*source_files(COMPUTING_PACKAGES), Path(__file__).resolve()]).encode())
+    digest = rundir.source_digest([*source_files(COMPUTING_PACKAGES), Path(__file__).resolve()])
+    h.update(digest.encode())
     h.update(f"jax {jax.__version__} jaxlib {jaxlib.__version__} numpy {np.__version__}".encode())
     return h.hexdigest()
 
