@@ -202,6 +202,35 @@ def test_reachable_trials_are_solved_fresh_and_keep_the_followed_gait():
     assert reach.best.speed <= _smooth_optimum(1620.0)[2] + 1e-12 < runs[False].best.speed
 
 
+def test_a_start_at_an_edge_stops_there_instead_of_halving_into_it_again():
+    # Past K = 1630 every trial is unstable (a wall the optimiser has no gradient of),
+    # and the speed rises toward it: each accepted step is followed by a full step into
+    # the wall, halved back. With edge_tol the start stops once a trial accepted after
+    # rejected ones moved less than it (the rejected one, at twice the step, is past the
+    # wall); without it, it stalls after max_halvings rejections, many evaluations later.
+    def wall_probe(theta, guess, fresh):
+        pr = _smooth_probe(theta, guess, fresh)
+        values = pr.values.copy()
+        values[theta[:, 0] > 1630.0, 1] = 1.05
+        return pr._replace(values=values)
+
+    problem = opt.DesignProblem(ranges={"K": (1400.0, 1800.0), "B": (0.0, 0.006)})
+    runs = {}
+    for tol in (1e-3, 0.0):
+        settings = opt.OptimiserSettings(steps=80, edge_tol=tol)
+        runs[tol] = opt.optimise(problem, [[1600.0, 0.0]], settings, probe=wall_probe)
+    edge, stall = runs[1e-3], runs[0.0]
+    assert (
+        edge.per_start[0].status == Result.AT_EDGE and stall.per_start[0].status == Result.STALLED
+    )
+    assert edge.per_start[0].evaluations < stall.per_start[0].evaluations
+    accepted = [r for r in edge.history if r.accepted]
+    assert all(r.K <= 1630.0 for r in accepted)
+    assert 0.0 <= 1630.0 - accepted[-1].K < 1e-3 * 400.0  # within edge_tol of the wall
+    rejected = [r for r in edge.history if not r.accepted]
+    assert rejected and all(r.reason == Result.UNSTABLE.message for r in rejected)
+
+
 def test_a_best_that_is_not_reached_is_not_the_headline(capsys):
     # Warm trials follow the first gait past K = 1620, where a fresh solve finds the
     # other one: the optimiser's best is not verified, and the headline is the fastest

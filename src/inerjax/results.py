@@ -79,6 +79,7 @@ class Result(enum.IntEnum):
     STALLED = 44, "stalled"
     STEPS_EXHAUSTED = 45, "steps exhausted"
     NOT_REACHED = 46, "not reached"
+    AT_EDGE = 47, "stopped at an edge"  # an optimiser start: a rejected trial next to it
 
     def __str__(self) -> str:
         return self.message

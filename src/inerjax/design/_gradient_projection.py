@@ -45,7 +45,9 @@ host:
   floquet_max far from the tangent's prediction). The optimiser's state only ever sees
   accepted iterates, so no NaN reaches it. A start without a usable gait is continued
   from the nearest start that has one (:func:`continue_from_donor`: the same design
-  warm, then halfway toward that start, and so on).
+  warm, then halfway toward that start, and so on). A start whose trial, accepted after
+  rejected ones, moved less than ``edge_tol`` stops at that edge (:func:`at_edge`):
+  the next full step would land past it again, to be halved back.
 - **Result.** The fastest *feasible* accepted iterate over all starts and iterations
   (feasible exactly: no tolerance on the constraints); with ``min_step_down``, the
   fastest that also passes the nonlinear step-down check (a filter, not a constraint:
@@ -330,6 +332,18 @@ def halve_step(fraction: float, halvings: int, accepted: bool) -> tuple[float, i
     return (1.0, 0) if accepted else (fraction * 0.5, halvings + 1)
 
 
+def at_edge(state: OptimiserState, i: int, accepted: bool) -> bool:
+    """Whether start ``i``'s trial, accepted after rejected ones, moved less than
+    ``edge_tol`` from the iterate before it: the last rejected trial lay at twice that
+    step, so an edge of the usable designs (unstable, no gait, another branch) is within
+    ``edge_tol`` ahead. The step rule would propose a full step into it again and halve
+    back, to no gain: the start stops there (``Result.AT_EDGE``)."""
+    it, tr = state.iterates, state.trials
+    if not (accepted and tr.halvings[i] > 0 and it.has[i]):
+        return False
+    return float(np.max(np.abs(tr.x[i] - it.x[i]))) < state.setup.settings.edge_tol
+
+
 def continue_from_donor(state: OptimiserState, iterates: Iterates, i: int, donors, halvings):
     """The next trial of start ``i``, which has no gait yet: the same design warm from
     the nearest start that has one (its donor), then halfway toward the donor, and so
@@ -356,8 +370,8 @@ def continue_from_donor(state: OptimiserState, iterates: Iterates, i: int, donor
 def next_trials(state: OptimiserState, iterates: Iterates, accepted: np.ndarray):
     """Each running start's next trial: the accepted iterate plus the (halved) proposed
     step, projected onto the box, warm from the tangent's prediction; a start stops when
-    converged (``patience`` accepted steps below ``xtol``) or stalled (more than
-    ``max_halvings`` rejections in a row). Returns the new Trials, Donors and status."""
+    converged (``patience`` accepted steps below ``xtol``), at an edge
+    (:func:`at_edge`) or stalled (more than ``max_halvings`` rejections in a row). Returns the new Trials, Donors and status."""
     settings, tr = state.setup.settings, state.trials
     x, guess, fraction = tr.x.copy(), tr.guess.copy(), tr.fraction.copy()
     halvings, small, status = tr.halvings.copy(), tr.small.copy(), state.status.copy()
@@ -370,12 +384,15 @@ def next_trials(state: OptimiserState, iterates: Iterates, accepted: np.ndarray)
             else:
                 x[i], guess[i] = nxt
             continue
+        edge = at_edge(state, i, accepted[i])
         fraction[i], halvings[i] = halve_step(fraction[i], halvings[i], accepted[i])
         target = np.clip(iterates.x[i] + fraction[i] * iterates.step[i], 0.0, 1.0)
         moved = float(np.max(np.abs(target - iterates.x[i])))
         small[i] = small[i] + 1 if (accepted[i] and moved < settings.xtol) else 0
         if small[i] >= settings.patience:
             status[i] = Result.CONVERGED
+        elif edge:
+            status[i] = Result.AT_EDGE
         elif halvings[i] > settings.max_halvings:
             status[i] = Result.STALLED
         x[i] = target

@@ -177,7 +177,7 @@ def gsn_objective(problem: DesignProblem) -> ProbeFn:
 
     def probe_gsn(theta, guess, fresh):
         out = base(theta, guess, fresh)
-        gsn, dgsn = gsn_columns(problem, theta, out.status, out.z)
+        gsn, dgsn = gsn_columns(problem, theta, out.status, out.z, out.values[:, 1])
         values = np.array(out.values, float)
         jac = np.array(out.jac, float)
         extra = {**out.extra, "speed": values[:, 0].copy()}

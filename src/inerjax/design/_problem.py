@@ -365,7 +365,7 @@ def model_probe(problem: DesignProblem, batch_size: int = gait.DEFAULT_BATCH) ->
         values = np.stack([np.asarray(getattr(g, o), float) for o in OBJECTIVE_OUTPUTS], 1)
         jac = sol.doutputs[:, rows, :]
         if problem.max_gsn is not None:
-            gsn, dgsn = gsn_columns(problem, theta, status, np.asarray(g.z, float))
+            gsn, dgsn = gsn_columns(problem, theta, status, np.asarray(g.z, float), values[:, 1])
             values = np.concatenate([values, gsn[:, None]], 1)
             jac = np.concatenate([np.asarray(jac, float), dgsn[:, None, :]], 1)
         return Probe(
@@ -419,19 +419,36 @@ def design_params(problem: DesignProblem, theta) -> Params:
     return problem.base.replace(**{n: float(v) for n, v in zip(problem.variables, theta)})
 
 
-def gsn_columns(problem: DesignProblem, theta, status, z) -> tuple[np.ndarray, np.ndarray]:
+def gsn_columns(
+    problem: DesignProblem, theta, status, z, floquet_max=None
+) -> tuple[np.ndarray, np.ndarray]:
     """GSN_OUTPUT of each design (n,) and its implicit gradient (n, d) in the variables
     [SI], by :func:`inerjax.gait.sensitivity_gradients_batch` (the converged designs
     in one call, each its own call of one compiled program per variables and
     settings); NaN where the gait did not converge or the norm's status is not OK (inf
-    where the gait is unstable)."""
+    where the gait is unstable). Given the engine's ``floquet_max`` (n,), a converged
+    design with ``floquet_max >= 1`` (the optimiser's test of an unstable trial) is not
+    evaluated: its norm diverges (inf, a NaN gradient), and an unstable trial is rejected
+    whatever its norm (on the robust end most of the trials past the stability edge)."""
     theta = np.atleast_2d(np.asarray(theta, float))
     gsn = np.full(len(theta), np.nan)
     jac = np.full(theta.shape, np.nan)
     column = gait.DISTURBANCES.index("step_down")
-    rows = np.flatnonzero(np.asarray(status) == Result.CONVERGED)
+    converged = np.asarray(status) == Result.CONVERGED
+    if floquet_max is not None:
+        unstable = converged & ~(np.asarray(floquet_max, float) < 1.0)
+        gsn[unstable & (np.asarray(floquet_max, float) >= 1.0)] = np.inf
+        converged &= ~unstable
+    rows = np.flatnonzero(converged)
     if not rows.size:
         return gsn, jac
+    designs = [design_params(problem, theta[i]) for i in rows]
+    z = np.asarray(z, float)[rows]
+    out = gait.sensitivity_gradients_batch(designs, z, problem.variables, problem.settings)
+    for i, (sens, grads) in zip(rows, out):
+        gsn[i] = float(sens.gsn[column])
+        jac[i] = [float(grads[GSN_OUTPUT][n]) for n in problem.variables]
+    return gsn, jac
     designs = [design_params(problem, theta[i]) for i in rows]
     z = np.asarray(z, float)[rows]
     out = gait.sensitivity_gradients_batch(designs, z, problem.variables, problem.settings)
@@ -458,6 +475,10 @@ class OptimiserSettings(NamedTuple):
     floquet_tolerance: float = 0.05  # max |floquet_max - predicted| before it is one too
     xtol: float = 1e-6  # a start has converged after ``patience`` steps below this
     patience: int = 3
+    # A start stops at an edge of the usable designs (Result.AT_EDGE) when a trial
+    # accepted after rejected ones moved less than this: the rejected trial before it, at
+    # twice that step, lies within this of it (0.4 N/m of K, 6 mg of B by default).
+    edge_tol: float = 1e-3
     # Every trial solved as find_gait solves it (the rollout of the paper's initial
     # state, then Newton) and kept only where that gait is the predicted one: the
     # iterates are then gaits a robot started in the paper's state runs into.

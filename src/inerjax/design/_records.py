@@ -153,10 +153,9 @@ CHECK_KEYS = (
 def reference(problem: DesignProblem, theta, z, max_size: float, checked=()) -> dict[str, Any]:
     """Speed, GSN and step-down tolerance of a design at its fixed point ``z``. The
     tolerance of a design that is one of the ``checked`` records (the same variables and
-    fixed point, to the bit) is that record's: the same rollouts, not run again."""
-    gsn = float(
-        gsn_columns(problem, np.asarray([theta]), [Result.CONVERGED], np.asarray([z]))[0][0]
-    )
+    fixed point, to the bit) is that record's: the same rollouts, not run again. The
+    rollouts come first: the paper design's reference is scored while the robust end's
+    thread compiles the norm's program, which the rollouts do not need."""
     key = design_key(theta, z)
     same = [r for r in checked if r["found"] and record_key(problem, r) == key]
     if same:
@@ -164,6 +163,9 @@ def reference(problem: DesignProblem, theta, z, max_size: float, checked=()) -> 
     else:
         tol = step_down_check(problem, theta, z, max_size)
         tolerance = tol.tolerance
+    gsn = float(
+        gsn_columns(problem, np.asarray([theta]), [Result.CONVERGED], np.asarray([z]))[0][0]
+    )
     return {
         "theta": [float(v) for v in theta],
         "gsn_step_down": gsn,

@@ -105,7 +105,7 @@ class StartResult(NamedTuple):
     start: int
     variables: tuple[str, ...]
     theta0: tuple[float, ...]  # the start's design [SI]
-    status: Result  # CONVERGED, STEPS_EXHAUSTED, STALLED or NO_GAIT
+    status: Result  # CONVERGED, AT_EDGE, STEPS_EXHAUSTED, STALLED or NO_GAIT
     evaluations: int
     accepted: int
     rejected: int

@@ -67,7 +67,7 @@ class OptimiserState(NamedTuple):
 
     setup: Setup
     iteration: int  # the iteration the next step evaluates (0: the starts)
-    status: np.ndarray  # (n,) Result: RUNNING, CONVERGED, STALLED, NO_GAIT
+    status: np.ndarray  # (n,) Result: RUNNING, CONVERGED, AT_EDGE, STALLED, NO_GAIT
     iterates: Iterates
     trials: Trials
     donors: Donors
