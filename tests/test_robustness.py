@@ -242,6 +242,33 @@ def test_a_batch_of_sensitivity_gradients_is_each_design_s_own_call(gaits, monke
         robustness.sensitivity_gradients_batch([designs[0][0]] * 2, [designs[0][1]])
 
 
+def test_a_design_problem_skips_the_norm_of_an_unstable_trial(gaits, monkeypatch):
+    # gsn_columns given the engine's floquet_max: the unstable design's norm is inf and
+    # its gradient NaN without a call of the program, as the program gives them; the
+    # stable designs' are the same to the bit, from one call of the two of them.
+    from inerjax.design import _problem
+
+    rows = [gaits[i] for i in (0, 1, 2)]
+    theta = np.array([[float(p.K), float(p.B)] for p, *_ in rows])
+    z = np.array([z for _, z, _, _ in rows])
+    floquet = np.asarray(rows[0][2].floquet_max)[[i for *_, i in rows]]
+    status = np.full(3, Result.CONVERGED)
+    problem = _problem.DesignProblem()
+    every = _problem.gsn_columns(problem, theta, status, z)
+    calls, real = [], gait.sensitivity_gradients_batch
+
+    def counted(designs, *args, **kwargs):
+        calls.append(len(designs))
+        return real(designs, *args, **kwargs)
+
+    monkeypatch.setattr(gait, "sensitivity_gradients_batch", counted)
+    skipped = _problem.gsn_columns(problem, theta, status, z, floquet)
+    assert calls == [2] and floquet[2] >= 1.0 > max(floquet[:2])
+    for a, b in zip(every, skipped):
+        np.testing.assert_array_equal(a, b)
+    assert skipped[0][2] == np.inf and np.all(np.isnan(skipped[1][2]))
+
+
 _TWO_THREADS = """
 import concurrent.futures, jax, jax.numpy as jnp, numpy as np
 jax.config.update("jax_enable_x64", True)

@@ -370,8 +370,9 @@ def continue_from_donor(state: OptimiserState, iterates: Iterates, i: int, donor
 def next_trials(state: OptimiserState, iterates: Iterates, accepted: np.ndarray):
     """Each running start's next trial: the accepted iterate plus the (halved) proposed
     step, projected onto the box, warm from the tangent's prediction; a start stops when
-    converged (``patience`` accepted steps below ``xtol``), at an edge
-    (:func:`at_edge`) or stalled (more than ``max_halvings`` rejections in a row). Returns the new Trials, Donors and status."""
+    converged (``patience`` accepted steps below ``xtol``), at an edge (:func:`at_edge`)
+    or stalled (more than ``max_halvings`` rejections in a row). Returns the new Trials,
+    Donors and status."""
     settings, tr = state.setup.settings, state.trials
     x, guess, fraction = tr.x.copy(), tr.guess.copy(), tr.fraction.copy()
     halvings, small, status = tr.halvings.copy(), tr.small.copy(), state.status.copy()

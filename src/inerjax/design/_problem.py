@@ -436,19 +436,13 @@ def gsn_columns(
     column = gait.DISTURBANCES.index("step_down")
     converged = np.asarray(status) == Result.CONVERGED
     if floquet_max is not None:
-        unstable = converged & ~(np.asarray(floquet_max, float) < 1.0)
-        gsn[unstable & (np.asarray(floquet_max, float) >= 1.0)] = np.inf
+        floquet_max = np.asarray(floquet_max, float)
+        unstable = converged & ~(floquet_max < 1.0)  # NaN too: rejected as unstable
+        gsn[unstable & (floquet_max >= 1.0)] = np.inf
         converged &= ~unstable
     rows = np.flatnonzero(converged)
     if not rows.size:
         return gsn, jac
-    designs = [design_params(problem, theta[i]) for i in rows]
-    z = np.asarray(z, float)[rows]
-    out = gait.sensitivity_gradients_batch(designs, z, problem.variables, problem.settings)
-    for i, (sens, grads) in zip(rows, out):
-        gsn[i] = float(sens.gsn[column])
-        jac[i] = [float(grads[GSN_OUTPUT][n]) for n in problem.variables]
-    return gsn, jac
     designs = [design_params(problem, theta[i]) for i in rows]
     z = np.asarray(z, float)[rows]
     out = gait.sensitivity_gradients_batch(designs, z, problem.variables, problem.settings)
