@@ -77,6 +77,7 @@ from ._problem import (
     Probe,
     ProbeFn,
     branch_test,
+    is_stable,
     model_probe,
     probe_rows,
     trial_verdict,
@@ -204,7 +205,7 @@ def judge_trials(state: OptimiserState, pr: Probe):
     it, tr, dn = state.iterates, state.trials, state.donors
     fresh, n = tr.fresh, len(tr.fresh)
     finite = np.all(np.isfinite(pr.jac), axis=(1, 2)) & np.all(np.isfinite(pr.values), 1)
-    stable = pr.values[:, 1] < 1.0
+    stable = is_stable(pr.values[:, 1])
     with np.errstate(invalid="ignore"):
         err = np.where(fresh, 0.0, np.max(np.abs(pr.z - tr.guess), axis=1))
     err = np.where(np.isfinite(err), err, np.inf)
@@ -336,8 +337,7 @@ def at_edge(state: OptimiserState, i: int, accepted: bool) -> bool:
     """Whether start ``i``'s trial, accepted after rejected ones, moved less than
     ``edge_tol`` from the iterate before it: the last rejected trial lay at twice that
     step, so an edge of the usable designs (unstable, no gait, another branch) is within
-    ``edge_tol`` ahead. The step rule would propose a full step into it again and halve
-    back, to no gain: the start stops there (``Result.AT_EDGE``)."""
+    ``edge_tol`` ahead, where the next full step would land again (``Result.AT_EDGE``)."""
     it, tr = state.iterates, state.trials
     if not (accepted and tr.halvings[i] > 0 and it.has[i]):
         return False

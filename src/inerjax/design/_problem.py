@@ -419,6 +419,12 @@ def design_params(problem: DesignProblem, theta) -> Params:
     return problem.base.replace(**{n: float(v) for n, v in zip(problem.variables, theta)})
 
 
+def is_stable(floquet_max) -> np.ndarray:
+    """The optimiser's test of a stable trial, ``floquet_max < 1`` (False where NaN): an
+    unstable one is rejected, and its gait sensitivity norm is not evaluated."""
+    return np.asarray(floquet_max, float) < 1.0
+
+
 def gsn_columns(
     problem: DesignProblem, theta, status, z, floquet_max=None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -436,9 +442,8 @@ def gsn_columns(
     column = gait.DISTURBANCES.index("step_down")
     converged = np.asarray(status) == Result.CONVERGED
     if floquet_max is not None:
-        floquet_max = np.asarray(floquet_max, float)
-        unstable = converged & ~(floquet_max < 1.0)  # NaN too: rejected as unstable
-        gsn[unstable & (floquet_max >= 1.0)] = np.inf
+        unstable = converged & ~is_stable(floquet_max)  # NaN too: rejected as unstable
+        gsn[unstable & (np.asarray(floquet_max, float) >= 1.0)] = np.inf
         converged &= ~unstable
     rows = np.flatnonzero(converged)
     if not rows.size:
