@@ -91,3 +91,42 @@ def test_a_program_keeps_its_traced_form_and_returns_its_pytree(cache, monkeypat
     monkeypatch.setattr(exported.export, "export", no_export)
     again = exported.program("tree", _tree_program, tree, x, y)(x + 1.0, y)
     np.testing.assert_allclose(np.asarray(again["b"]), float(jnp.sum((x + 1.0) ** 2)), rtol=1e-14)
+
+
+def test_a_program_is_built_once_whichever_threads_ask(cache, monkeypatch):
+    # exported.program builds (traces and compiles) a program on its first use, under a
+    # lock of its own: callers on other threads meanwhile wait for that build (what
+    # gait.prepare relies on: the norm's program built on a thread of its own while
+    # the first call waits for it), and every caller gets the same compiled program.
+    import threading
+
+    traced, inside, release = [], threading.Event(), threading.Event()
+
+    def slow(x, y):
+        traced.append(1)
+        inside.set()
+        assert release.wait(10)  # the first build holds its lock here
+        return {"s": jnp.sin(x) * y}
+
+    x, y = jnp.linspace(0.0, 1.0, 5), jnp.asarray(2.0)
+    tree = jax.tree.structure({"s": 0})
+    specs = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in (x, y)]
+    monkeypatch.setattr(exported, "_CALLS", {})
+    calls = []
+    first = threading.Thread(
+        target=lambda: calls.append(exported.program("slow", slow, tree, *specs))
+    )
+    first.start()
+    assert inside.wait(10)
+    second = threading.Thread(
+        target=lambda: calls.append(exported.program("slow", slow, tree, x, y))
+    )
+    second.start()
+    second.join(0.2)
+    assert second.is_alive()  # waiting for the first build, not building a second
+    release.set()
+    first.join(10)
+    second.join(10)
+    assert len(traced) == 1 and len(calls) == 2
+    for call in calls:
+        np.testing.assert_array_equal(np.asarray(call(x, y)["s"]), np.asarray(jnp.sin(x) * y))

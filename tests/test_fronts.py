@@ -79,7 +79,7 @@ def test_verified_only_reads_only_verified_designs():
 
 
 def test_refinement_spans_the_verified_levels():
-    from inerjax.design import _pareto as pareto
+    from inerjax.design import _levels as pareto
 
     levels = pareto.gsn_levels(16.0, 4.0, 5)  # 16, 13, 10, 7, 4
 
@@ -251,7 +251,7 @@ def test_a_design_that_is_several_levels_design_is_checked_once(monkeypatch):
 
     calls = []
 
-    def check(problem, thetas, zs, max_size, say=None):
+    def check(problem, thetas, zs, max_size, say=None, ahead=None):
         calls.append([tuple(t) for t in thetas])
         return [{"same_gait": True, "step_down_tolerance": 0.05} for _ in thetas]
 

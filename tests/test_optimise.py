@@ -24,6 +24,7 @@ import pytest
 import inerjax.design
 import inerjax.gait
 from conftest import assert_columns_described, assert_figure
+from inerjax import runs
 from inerjax.cli import main
 from inerjax.design import _optimise as opt
 from inerjax.gait import _engine as engine
@@ -641,6 +642,56 @@ def test_a_background_part_keeps_its_calls_in_the_caller_s_store(tmp_path):
     looping = checkpoint.Background(until_stopped)
     looping.cancel()
     assert ended == [True] and not looping._thread.is_alive()
+
+
+def test_calls_made_ahead_are_the_calls_own_results_wherever_they_ran(tmp_path):
+    """A front's step-down checks of designs known early are made ahead (runs.Ahead):
+    on a thread of their own at nice 19 (Linux), one at a time in the order added, kept
+    in the caller's store; take() returns such a result (its error raised again),
+    waiting for the one running, and leaves a call still queued, or never added, to the
+    caller (taking it off the queue)."""
+    import os
+    import threading
+
+    gate, where = threading.Event(), {}
+    nice = lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    @checkpoint.memoised("cube")
+    def cube(x):
+        if x == 1.0:
+            assert gate.wait(10)  # holds the thread: the calls after it stay queued
+        if x < 0:
+            raise ValueError(f"negative {x}")
+        where[x] = (threading.current_thread().name, nice())
+        return x**3
+
+    with checkpoint.kept_in(tmp_path) as store:
+        ahead = runs.Ahead(cube)
+        for x in (1.0, 2.0, -1.0, 3.0):
+            ahead.add(x, x)
+        ahead.add(2.0, 99.0)  # a key once: not queued again
+        assert not ahead.started(3.0) and ahead.take(3.0) == (False, None)  # off the queue
+        deadline = time.monotonic() + 10
+        while not ahead.started(1.0) and time.monotonic() < deadline:  # its thread takes it
+            time.sleep(0.01)
+        assert ahead.started(1.0) and not ahead.started(2.0)  # running; queued
+        gate.set()
+        assert ahead.take(1.0) == (True, 1.0)  # waited for
+        assert ahead.take(2.0) == (True, 8.0)
+        with pytest.raises(ValueError, match="negative -1.0"):
+            ahead.take(-1.0)
+        assert ahead.take(5.0) == (False, None)  # never added
+        ahead.close()
+    assert {x: w[0] for x, w in where.items()} == {1.0: "inerjax-ahead", 2.0: "inerjax-ahead"}
+    if sys.platform.startswith("linux"):
+        assert where[1.0][1] == where[2.0][1] == 19 != nice()  # the lowest priority
+    kept = sorted(p.name.split("-")[0] for p in (tmp_path / checkpoint.CALLS_FOLDER).iterdir())
+    assert kept == ["cube", "cube"] and store.misses == 2 and not ahead._thread.is_alive()
+    # close() drops what is queued; a call added after it is never made ahead.
+    ahead = runs.Ahead(cube)
+    ahead.close()
+    ahead.add(4.0, 4.0)
+    assert not ahead.started(4.0) and ahead.take(4.0) == (False, None) and 4.0 not in where
 
 
 @pytest.fixture(scope="module")

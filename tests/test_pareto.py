@@ -18,6 +18,7 @@ import shutil
 import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -404,9 +405,11 @@ def test_ctrl_c_in_the_fast_end_stops_the_robust_end_before_it_returns(monkeypat
 
     monkeypatch.setattr(pareto, "run_robust_end", robust_end)
     monkeypatch.setattr(pareto, "run_unconstrained", fast_end)
+    monkeypatch.setattr(pareto.gait, "prepare", lambda names, settings: None)
     threads = threading.active_count()
     with pytest.raises(KeyboardInterrupt):
-        pareto.run_ends(None, 4, None, print, (), None, 0.1, {})
+        problem = SimpleNamespace(variables=("K", "B"), settings=None)
+        pareto.run_ends(problem, 4, None, print, (), None, 0.1, {}, ahead=None)
     assert probes and threading.active_count() == threads
     n = len(probes)
     time.sleep(0.05)

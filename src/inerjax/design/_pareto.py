@@ -16,7 +16,9 @@ sensitivity norm of a step down (``gsn_step_down`` [m/m], smaller is more robust
    robust design of the box leaves its problem without a feasible design: reported,
    not hidden). The two ends do not depend on each other: the robust end runs on a
    thread of its own while the fast end and then the paper design's checks run (each
-   run's calls keep one core busy; its result is the same to the bit).
+   run's calls keep one core busy; its result is the same to the bit). Before both,
+   the engine and the norm's program are built (:func:`inerjax.gait.prepare`: the
+   norm's is traced while XLA compiles the engine's).
 3. **The levels and one batched run.** ``points`` limits ``eps_i`` evenly spaced from
    ``g_fast`` down to ``g_low``. The ``points`` problems ``max gsn_step_down <=
    eps_i`` are solved as ``2 points`` starts of ONE optimiser run
@@ -43,7 +45,11 @@ sensitivity norm of a step down (``gsn_step_down`` [m/m], smaller is more robust
    gait and the gait survives the first step (``min_step_down``): a design whose gait
    exists but is not the one a robot started in the paper's initial state runs (or
    that the re-solve does not find at all) is kept in the records with its status, and
-   is not a front design (:attr:`ParetoFront.front`).
+   is not a front design (:attr:`ParetoFront.front`). The step-down checks of designs
+   known before the checks are due (each end's design once its run ends, a level's
+   design so far once all of its starts have stopped) are made ahead
+   (:class:`inerjax.runs.Ahead`: on one core, at the lowest priority, in the time the
+   runs leave a core idle); a check finds its result there, the same rollouts to the bit.
 6. **The verified span, refined once.** Where fewer than ``points`` designs are
    verified, ``points`` limits evenly spaced from ``g_fast`` down to the least GSN
    limit whose design is verified (the span a robot started in the paper's initial
@@ -83,8 +89,9 @@ from inerjax import gait
 from inerjax import runs as runs_pkg
 from inerjax.results import Result
 
-from ._fronts import Seed, in_front, is_verified, mark_non_dominated, seed_starts, seeded_levels
-from ._gradient_projection import final_result, finished, init, optimise, step
+from ._fronts import Seed, in_front, is_verified, mark_non_dominated, seeded_levels
+from ._gradient_projection import optimise
+from ._levels import gsn_levels, level_records, refine, run_levels
 from ._problem import (
     DesignProblem,
     OptimiserSettings,
@@ -93,7 +100,12 @@ from ._problem import (
     gsn_columns,
     model_probe,
 )
-from ._records import check_rows, design_record, paper_reference, references
+from ._records import (
+    check_ahead,
+    checks_ahead,
+    paper_reference,
+    references,
+)
 from ._result import Iterate, OptimisationResult, start_status
 
 #: The robustness measures a front is drawn against.
@@ -153,13 +165,6 @@ def check_front_arguments(points, starts, max_size, lower) -> None:
         raise ValueError(f"lower must be a finite GSN limit > 0, got {lower!r}")
 
 
-def gsn_levels(g_fast: float, g_low: float, points: int) -> np.ndarray:
-    """``points`` limits from ``g_fast`` down to ``g_low`` (evenly spaced)."""
-    if points < 1:
-        raise ValueError(f"points must be >= 1, got {points}")
-    return np.linspace(g_fast, g_low, points) if points > 1 else np.array([g_fast])
-
-
 def row_gsn(problem: DesignProblem, rows: list[Iterate]) -> np.ndarray:
     """The GSN of a step down of history rows (the probe's compiled program)."""
     theta = np.array([r.theta for r in rows])
@@ -202,13 +207,19 @@ def run_robust_end(problem, starts: int, settings, say, stop=None) -> Optimisati
     return optimise(problem, front_starts(problem, starts), settings, probe_or_stop)
 
 
-def run_ends(problem, starts, settings, say, seeds, lower, max_size, timing: dict):
+def run_ends(problem, starts, settings, say, seeds, lower, max_size, timing: dict, ahead):
     """Steps 1 and 2 of the module docstring, and the paper design's reference: the
     fast end's run, the paper design's checks and the robust end's run (None with a
     ``lower`` given), each's seconds in ``timing``. They are independent: the robust
     end runs on a thread of its own beside the other two (on a 2-core machine each
     run's calls keep one core busy, not two); Ctrl-C or an error here stops it after
-    its current iteration's call."""
+    its current iteration's call. Each end's design is given to ``ahead``
+    (:func:`checks_ahead`) as soon as it is found: its step-down check is then made in
+    the time the runs after it leave a core idle."""
+    # The engine, and the norm's program beside it (every part of a front needs both):
+    # the norm's is traced while XLA compiles the engine, not after the robust end's
+    # first call of the engine (about 25 s sooner on 2 cores; the same programs).
+    _, timing["build"] = timed(gait.prepare, problem.variables, problem.settings)
     robust_end = None
     if lower is None:
         robust_end = runs_pkg.Background(
@@ -218,8 +229,10 @@ def run_ends(problem, starts, settings, say, seeds, lower, max_size, timing: dic
         fast_result, timing["unconstrained"] = timed(
             run_unconstrained, problem, starts, settings, say, seeds
         )
+        check_ahead(ahead, fast_result.best)
         paper, timing["paper_check"] = timed(paper_reference, problem, max_size)
         robust, timing["robust_end"] = (None, 0.0) if robust_end is None else robust_end.result()
+        check_ahead(ahead, None if robust is None else robust.best)
     except BaseException:
         if robust_end is not None:
             robust_end.cancel()
@@ -250,90 +263,6 @@ def lower_bound(robust: OptimisationResult | None, g_fast: float, lower=None) ->
         return {"g_low": float(-best.speed), "source": source, "design": list(best.theta)}
     source = f"{FALLBACK_FRACTION} x g_fast (no feasible design more robust found)"
     return {"g_low": FALLBACK_FRACTION * g_fast, "source": source}
-
-
-def run_levels(
-    problem, levels, ends: list[Iterate], settings, say, seeds: Sequence[Seed] = ()
-) -> OptimisationResult:
-    """The problems ``gsn_step_down <= levels[i]`` as the starts of one run, warm from
-    the fixed points of ``ends``: ``len(levels)`` starts at each (the fast optimum, then
-    the robust end when there is one), then one start a level at its seed
-    (:func:`seed_starts`). A seed feasible for its level is a feasible accepted
-    iterate of the run (its first evaluation), so the level's design is at least as
-    fast (:func:`level_design`): a front seeded with another front never falls below
-    it where its seeds verify."""
-    n = len(levels)
-    seeded = seed_starts(levels, seeds)
-    limits = tuple(float(v) for v in levels) * len(ends)
-    limits += tuple(float(levels[i]) for i, _ in seeded)
-    constrained = dataclasses.replace(problem, max_gsn=limits)
-    starts = np.concatenate(
-        [np.tile(np.asarray(e.theta), (n, 1)) for e in ends]
-        + [np.reshape([s.theta for _, s in seeded], (-1, len(problem.variables)))]
-    )
-    guesses = np.concatenate(
-        [np.tile(e.z, (n, 1)) for e in ends] + [np.reshape([s.z for _, s in seeded], (-1, 6))]
-    )
-    state, t0 = init(constrained, starts, settings, guesses=guesses), time.perf_counter()
-    while not finished(state):
-        state = step(state)
-        k, running = state.iteration - 1, int(np.sum(state.status == Result.RUNNING))
-        # The most left: every start runs on (the starts, then the iterations).
-        left = runs_pkg.time_left(time.perf_counter() - t0, k + 1, settings.steps + 1)
-        say(f"constrained run: iteration {k}, {running} running, at most about {left} more")
-    return final_result(state)
-
-
-def level_design(problem: DesignProblem, history: list[Iterate], limit: float):
-    """The fastest accepted row feasible for the limit ``gsn_step_down <= limit``."""
-    best = None
-    for r in history:
-        g = problem.constraints((r.speed, r.floquet_max, r.max_compression, r.gsn_step_down), limit)
-        ok = r.accepted and bool(np.all(g <= 0.0))
-        if ok and (best is None or r.speed > best.speed):
-            best = r
-    return best
-
-
-def level_records(problem, levels, run: OptimisationResult, ends, checks, refined, say):
-    """Each level's design in ``run`` (:func:`level_design`), checked
-    (:func:`design_record`, ``checks = (max_size, min_step)``): the records and the
-    rows they came from. ``ends`` names the run's ends in the order of its starts."""
-    records, checked = [], {}
-    rows = [level_design(problem, run.history, limit) for limit in levels]
-    check_rows(problem, rows, checks[0], checked, say)  # every level's design, one batch
-    for limit, row in zip(levels, rows):
-        end = None if row is None else ends[row.start // len(levels)]
-        records.append(design_record(problem, limit, row, end, refined, *checks, checked))
-        say(f"max_gsn {limit:.4f}: " + level_text(records[-1]))
-    return records, rows
-
-
-def refinement_levels(levels: np.ndarray, records: list[dict[str, Any]], points: int):
-    """The limits of the verified span's run (module docstring, step 6): ``points``
-    limits from ``levels[0]`` (``g_fast``) down to the least limit whose design is
-    verified, less the ``levels`` already solved; empty where ``points`` designs are
-    verified or none below ``g_fast`` is."""
-    verified = [r["max_gsn"] for r in records if is_verified(r)]
-    if len(verified) >= points or not verified or min(verified) >= levels[0]:
-        return np.array([])
-    span = gsn_levels(float(levels[0]), min(verified), points)
-    return np.array([v for v in span if not np.any(np.isclose(v, levels, rtol=1e-9, atol=0.0))])
-
-
-def refine(problem, fast: Iterate, records, rows, points: int, settings, checks, say):
-    """Step 6 of the module docstring: the records of both runs by decreasing limit, and
-    the verified span's run (None where :func:`refinement_levels` is empty)."""
-    levels = np.array([r["max_gsn"] for r in records])
-    refined = refinement_levels(levels, records, points)
-    if not refined.size:
-        return records, None
-    k = min((i for i, r in enumerate(records) if is_verified(r)), key=lambda i: levels[i])
-    say(f"{sum(map(is_verified, records))} of {points} designs verified: refining the span")
-    say(f"  {levels[0]:.4f} .. {levels[k]:.4f} with {refined.size} more levels")
-    run = run_levels(problem, refined, [fast, rows[k]], settings, say)
-    more, _ = level_records(problem, refined, run, ("fast", "verified"), checks, True, say)
-    return sorted(records + more, key=lambda r: -r["max_gsn"]), run
 
 
 def pareto_front(
@@ -379,9 +308,23 @@ def pareto_front(
     check_front_arguments(points, starts, max_size, lower)
     say = progress or (lambda line: None)
     problem = dataclasses.replace(problem, max_gsn=None, min_step_down=None)
+    checks = (max_size, min_step_down)
+    ahead = checks_ahead(problem, max_size)
+    try:
+        return traced_front(
+            problem, points, robustness, starts, settings, lower, checks, say, seeds, ahead
+        )
+    finally:
+        ahead.close()  # what it still has queued is not needed any more
+
+
+def traced_front(problem, points, robustness, starts, settings, lower, checks, say, seeds, ahead):
+    """:func:`pareto_front`'s steps (its module docstring), ``checks = (max_size,
+    min_step_down)``, with the step-down checks made ``ahead`` where they can be."""
+    max_size = checks[0]
     t0, timing = time.perf_counter(), {}
     fast_result, paper, robust = run_ends(
-        problem, starts, settings, say, seeds, lower, max_size, timing
+        problem, starts, settings, say, seeds, lower, max_size, timing, ahead
     )
     fast = fast_result.best
     g_fast = float(row_gsn(problem, [fast])[0])
@@ -393,15 +336,16 @@ def pareto_front(
     t = time.perf_counter()
     robust_row = robust.best if "design" in low else None
     ends = [fast] if robust_row is None else [fast, robust_row]
-    constrained = run_levels(problem, levels, ends, settings, say, seeds)
+    constrained = run_levels(problem, levels, ends, settings, say, seeds, ahead)
     timing["constrained"] = time.perf_counter() - t
     t = time.perf_counter()
-    checks = (max_size, min_step_down)
+    # The checks now have both cores: what ahead has not started, they roll out on two.
+    ahead.stop()
     names = ("fast", "robust")[: len(ends)] + ("seed",)
-    records, rows = level_records(problem, levels, constrained, names, checks, False, say)
+    records, rows = level_records(problem, levels, constrained, names, checks, False, say, ahead)
     timing["checks"] = time.perf_counter() - t
     t = time.perf_counter()
-    records, refinement = refine(problem, fast, records, rows, points, settings, checks, say)
+    records, refinement = refine(problem, fast, records, rows, points, settings, checks, say, ahead)
     levels = np.array([r["max_gsn"] for r in records])
     timing.update({"refinement": time.perf_counter() - t} if refinement is not None else {})
     for i, r in enumerate(records):
@@ -411,7 +355,7 @@ def pareto_front(
     # the robust end's first start: after one start a level at the fast optimum
     firsts = [r for r in constrained.history if r.start == len(rows) and r.iteration == 0]
     robust_start = firsts[0] if robust_row is not None and firsts else None
-    refs = references(problem, paper, fast, robust_start, max_size, records)
+    refs = references(problem, paper, fast, robust_start, max_size, records, ahead)
     timing["checks"] += time.perf_counter() - t
     timing["total"] = time.perf_counter() - t0
     return ParetoFront(
@@ -452,18 +396,6 @@ def run_unconstrained(
     if result.best is None:
         raise ValueError("the problem without a robustness limit has no feasible design")
     return result
-
-
-def level_text(r: dict[str, Any]) -> str:
-    """One level's design on one line."""
-    if not r["found"]:
-        return "no feasible design"
-    tol = r["step_down_tolerance"]
-    tol_text = "n/a" if tol is None else f"{tol:.3f} m"
-    return (
-        f"speed {r['speed']:.5f} m/s, GSN {r['gsn_step_down']:.4f}, step-down tolerance "
-        f"{tol_text}, re-solve {r['resolve_status']} (same gait: {r['same_gait']})"
-    )
 
 
 def summary(front: ParetoFront) -> dict[str, Any]:

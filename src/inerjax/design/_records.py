@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from inerjax import gait
+from inerjax import gait, runs
 from inerjax.results import Result
 from inerjax.robot import PAPER_VALUES
 
@@ -35,9 +35,15 @@ def fresh_solves(problem: DesignProblem, thetas):
     return sol.gait
 
 
-def step_down_check(problem: DesignProblem, theta, z, max_size: float) -> gait.Tolerance:
+def step_down_check(
+    problem: DesignProblem, theta, z, max_size: float, ahead=None
+) -> gait.Tolerance:
     """The step-down tolerance of design ``theta`` at its fixed point ``z``, on the
-    default 2 mm grid up to ``max_size``, rolled out until the first size not survived."""
+    default 2 mm grid up to ``max_size``, rolled out until the first size not survived.
+    ``ahead`` (:func:`checks_ahead`'s): the check it made ahead, where it did."""
+    found, tol = (False, None) if ahead is None else ahead.take(design_key(theta, z))
+    if found:
+        return tol
     p = design_params(problem, theta)
     return gait.tolerance(
         p,
@@ -49,38 +55,63 @@ def step_down_check(problem: DesignProblem, theta, z, max_size: float) -> gait.T
     )
 
 
+def checks_ahead(problem: DesignProblem, max_size: float) -> runs.Ahead:
+    """Step-down checks made ahead (:class:`inerjax.runs.Ahead`: at the lowest priority,
+    in the time a front's runs leave a core idle), for designs known before their
+    checks are due (the two ends' designs): ``add(design_key(theta, z), theta, z)``;
+    :func:`step_down_check` given it takes the check from there. Close it when done."""
+
+    def check(theta, z) -> gait.Tolerance:
+        with gait.one_thread():  # one core: the run beside it has the other
+            return step_down_check(problem, theta, z, max_size)
+
+    return runs.Ahead(check)
+
+
+def check_ahead(ahead, row: Iterate | None) -> None:
+    """Give ``row``'s design (if any) to ``ahead`` (:func:`checks_ahead`) for its
+    step-down check."""
+    if row is not None:
+        ahead.add(design_key(row.theta, row.z), row.theta, row.z)
+
+
 def check_designs(
-    problem: DesignProblem, thetas, zs, max_size: float, say=None
+    problem: DesignProblem, thetas, zs, max_size: float, say=None, ahead=None
 ) -> list[dict[str, Any]]:
     """Each design's fresh re-solve from the paper's initial state (one batched call,
     :func:`fresh_solves`) and its step-down tolerance at its ``z`` (rolled out until
-    the first failure); ``say`` (a progress callback) hears of each design's."""
+    the first failure; those ``ahead`` has started are taken last, so that its one core
+    is not waited for while there are others to roll out); ``say`` (a progress
+    callback) hears of each design's."""
     g = fresh_solves(problem, thetas)
-    out = []
-    for i, (theta, z) in enumerate(zip(thetas, zs)):
+    keys = [design_key(theta, z) for theta, z in zip(thetas, zs)]
+    order = sorted(range(len(keys)), key=lambda i: ahead is not None and ahead.started(keys[i]))
+    out: list[dict[str, Any]] = [{} for _ in keys]
+    for done, i in enumerate(order):
+        theta, z = thetas[i], zs[i]
         ok = int(g.status[i]) == Result.CONVERGED
         z_fresh = np.asarray(g.z[i], float)
         distance = float(np.max(np.abs(z_fresh - np.asarray(z)))) if ok else None
-        tol = step_down_check(problem, theta, z, max_size)
-        out.append(
-            {
-                "resolve_status": gait.status_name(int(g.status[i]), int(g.step_status[i])),
-                "resolve_speed": float(g.speed[i]) if ok else None,
-                "resolve_distance": distance,
-                "same_gait": bool(distance is not None and distance < SAME_GAIT_TOL),
-                "step_down_status": tol.reason,
-                "step_down_tolerance": tol.tolerance,
-                "step_down_first_failure": tol.first_failure,
-                "step_down_failure": tol.failure_reason,
-            }
-        )
+        tol = step_down_check(problem, theta, z, max_size, ahead)
+        out[i] = {
+            "resolve_status": gait.status_name(int(g.status[i]), int(g.step_status[i])),
+            "resolve_speed": float(g.speed[i]) if ok else None,
+            "resolve_distance": distance,
+            "same_gait": bool(distance is not None and distance < SAME_GAIT_TOL),
+            "step_down_status": tol.reason,
+            "step_down_tolerance": tol.tolerance,
+            "step_down_first_failure": tol.first_failure,
+            "step_down_failure": tol.failure_reason,
+        }
         if say is not None:
             size = "n/a" if tol.tolerance is None else f"{tol.tolerance:.3f} m"
-            say(f"checked design {i + 1} of {len(zs)}: step-down tolerance {size}")
+            say(f"checked {done + 1} of {len(zs)} (design {i + 1}): step-down tolerance {size}")
     return out
 
 
-def check_rows(problem: DesignProblem, rows, max_size: float, checked: dict, say=None) -> None:
+def check_rows(
+    problem: DesignProblem, rows, max_size: float, checked: dict, say=None, ahead=None
+) -> None:
     """The checks of the designs of ``rows`` (Iterates or None) not yet in ``checked``
     (by :func:`design_key`), in one batch (:func:`check_designs`), added to it."""
     new = {}
@@ -91,7 +122,7 @@ def check_rows(problem: DesignProblem, rows, max_size: float, checked: dict, say
     if new:
         todo = list(new.values())
         thetas, zs = [r.theta for r in todo], [r.z for r in todo]
-        results = check_designs(problem, thetas, zs, max_size, say)
+        results = check_designs(problem, thetas, zs, max_size, say, ahead)
         checked.update(zip(new, results))
 
 
@@ -150,7 +181,9 @@ CHECK_KEYS = (
 )
 
 
-def reference(problem: DesignProblem, theta, z, max_size: float, checked=()) -> dict[str, Any]:
+def reference(
+    problem: DesignProblem, theta, z, max_size: float, checked=(), ahead=None
+) -> dict[str, Any]:
     """Speed, GSN and step-down tolerance of a design at its fixed point ``z``. The
     tolerance of a design that is one of the ``checked`` records (the same variables and
     fixed point, to the bit) is that record's: the same rollouts, not run again. The
@@ -161,8 +194,7 @@ def reference(problem: DesignProblem, theta, z, max_size: float, checked=()) -> 
     if same:
         tolerance = same[0]["step_down_tolerance"]
     else:
-        tol = step_down_check(problem, theta, z, max_size)
-        tolerance = tol.tolerance
+        tolerance = step_down_check(problem, theta, z, max_size, ahead).tolerance
     gsn = float(
         gsn_columns(problem, np.asarray([theta]), [Result.CONVERGED], np.asarray([z]))[0][0]
     )
@@ -185,7 +217,9 @@ def paper_reference(problem: DesignProblem, max_size: float) -> dict[str, Any] |
     return {"speed": float(g.speed[0]), **paper}
 
 
-def references(problem, paper, fast: Iterate, robust: Iterate | None, max_size: float, checked=()):
+def references(
+    problem, paper, fast: Iterate, robust: Iterate | None, max_size: float, checked=(), ahead=None
+):
     """The paper's design (``paper``: :func:`paper_reference`'s record, or None where
     it has no gait), the fast optimum and the robust end (when there is one), scored
     like the front (a design among the ``checked`` records keeps its record's
@@ -194,6 +228,6 @@ def references(problem, paper, fast: Iterate, robust: Iterate | None, max_size: 
     ends = {"fast_optimum": fast, "robust_end": robust}
     for name, row in ends.items():
         if row is not None:
-            ref = reference(problem, row.theta, row.z, max_size, checked)
+            ref = reference(problem, row.theta, row.z, max_size, checked, ahead)
             out[name] = {"speed": row.speed, **ref}
     return out

@@ -3,6 +3,7 @@ Floquet stability, continuation of gait branches, and robustness (gait sensitivi
 
 from inerjax.gait._batches import (
     THREADS,
+    one_thread,
 )
 from inerjax.gait._continuation import (
     BranchTest,
@@ -39,6 +40,7 @@ from inerjax.gait._gait import (
 from inerjax.gait._robustness import (
     DISTURBANCES,
     gait_sensitivity,
+    prepare,
     report,
     sensitivity_gradients,
     sensitivity_gradients_batch,
@@ -78,6 +80,8 @@ __all__ = [
     "gait_sensitivity",
     "is_fold",
     "locate_crossings",
+    "one_thread",
+    "prepare",
     "programs",
     "report",
     "rollouts",

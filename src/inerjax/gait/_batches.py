@@ -11,13 +11,15 @@ concurrently, each on its own core).
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
+import contextvars
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 import numpy as np
 
-__all__ = ["THREADS", "chunks", "in_threads", "layout"]
+__all__ = ["THREADS", "chunks", "in_threads", "layout", "one_thread"]
 
 
 def _threads() -> int:
@@ -65,13 +67,29 @@ def layout(m: int, size: int, devices: int) -> tuple[np.ndarray, np.ndarray]:
     return src, slots
 
 
+_ONE_THREAD = contextvars.ContextVar("inerjax_one_thread", default=False)
+
+
+@contextlib.contextmanager
+def one_thread() -> Iterator[None]:
+    """Inside, :func:`in_threads` runs its calls one after the other on the calling
+    thread (the same calls, the same results): for work that should take one core only,
+    beside a run that has the others (a front's checks made ahead)."""
+    token = _ONE_THREAD.set(True)
+    try:
+        yield
+    finally:
+        _ONE_THREAD.reset(token)
+
+
 def in_threads(fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
     """``[fn(item) for item in items]``, on up to :data:`THREADS` host threads at once
     (each ``fn`` a call of a compiled program that waits for its result: XLA runs calls
-    from different threads concurrently, one a core). The order is kept, and a result
-    does not depend on the thread it ran on."""
+    from different threads concurrently, one a core; one thread inside
+    :func:`one_thread`). The order is kept, and a result does not depend on the thread
+    it ran on."""
     items = list(items)
-    if len(items) <= 1 or THREADS == 1:
+    if len(items) <= 1 or THREADS == 1 or _ONE_THREAD.get():
         return [fn(item) for item in items]
     with concurrent.futures.ThreadPoolExecutor(min(THREADS, len(items))) as pool:
         return list(pool.map(fn, items))

@@ -167,14 +167,20 @@ class _Programs:
             return jax.jit(exp.call).lower(*shapes)
         return jax.jit(fn).lower(*shapes)
 
-    def build(self, floquet: bool) -> None:
+    def build(self, floquet: bool, then: Callable[[], Any] | None = None) -> None:
         """Trace (or read) and compile the programs not yet built: the second is traced
         while the first compiles, and then both compile at once (XLA releases the GIL).
-        A caller on another thread meanwhile waits for this build, not a second one."""
+        A caller on another thread meanwhile waits for this build, not a second one.
+        ``then`` (another program's build, say) starts on a thread of its own once these
+        are traced, while XLA compiles them (at once where nothing is to be built); its
+        errors are dropped: what it built is built again, and raises, where it is used."""
+        thread = threading.Thread(target=_quietly(then), name="inerjax-build")
         with self._lock:
-            self._build(floquet)
+            self._build(floquet, thread.start if then is not None else None)
+        if then is not None and thread.ident is None:  # not started: nothing was traced
+            thread.start()
 
-    def _build(self, floquet: bool) -> None:
+    def _build(self, floquet: bool, traced: Callable[[], None] | None = None) -> None:
         # The Floquet program first: it takes longest to trace and to compile, and the
         # solve program is traced and compiled meanwhile (2 cores: 52 s, not 58 s one
         # after the other; benchmarks/profile_engine.py).
@@ -207,6 +213,8 @@ class _Programs:
                 lowered = self._lower(k)
                 self.timings[f"{k}_trace_s"] = time.perf_counter() - t
                 futures[k] = pool.submit(compile_, k, lowered)
+            if traced is not None:
+                traced()
             for k, fut in futures.items():
                 setattr(self, k, fut.result())
                 self.builds += 1
@@ -221,6 +229,17 @@ class _Programs:
         # alike: each process supplies the shards of its own devices.
         sharding = self.replicated if replicated else self.sharding
         return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+
+
+def _quietly(fn: Callable[[], Any] | None) -> Callable[[], None]:
+    def run() -> None:
+        try:
+            if fn is not None:
+                fn()
+        except Exception:  # built again where it is used, and raised there
+            pass
+
+    return run
 
 
 def _built(programs: int, loaded: int) -> str:

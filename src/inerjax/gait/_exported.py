@@ -97,25 +97,39 @@ def settings_tag(settings) -> str:
     return f"{hash(settings) & 0xFFFFFFFF:08x}"
 
 
-_CALLS: dict[tuple, Callable] = {}
-_CALLS_LOCK = threading.Lock()  # one trace a program, whichever thread asks first
+class _Entry:
+    """One program of :func:`program`: its compiled form once built, and the lock its
+    first caller holds while tracing and compiling it (a second caller, on another
+    thread, waits for that build instead of compiling the program again)."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.call: Callable | None = None
+
+
+_CALLS: dict[tuple, _Entry] = {}
+_CALLS_LOCK = threading.Lock()  # guards _CALLS itself
 
 
 def program(name: str, fn: Callable, out_tree, *args) -> Callable:
     """``jax.jit(fn)`` for arguments shaped as ``args`` (arrays or
-    ``jax.ShapeDtypeStruct``), its traced form kept on disk where a cache dir is set
-    (:func:`load_or_export`: a new process then does not trace it again). ``name`` must
+    ``jax.ShapeDtypeStruct``), traced and compiled here, on first use (a caller on
+    another thread meanwhile waits for this build), its traced form kept on disk where a
+    cache dir is set (:func:`load_or_export`: a new process then does not trace it
+    again); :func:`inerjax.gait.prepare` builds one before its first call. ``name`` must
     name everything ``fn`` closes over (its static configuration). ``fn`` may return
     any pytree of arrays whose structure is ``out_tree`` (a ``jax.tree.structure``):
     what is kept is its flat list of leaves, and the callable returned unflattens it.
     The traced program is the same either way, so are its results, to the bit."""
     specs = tuple(jax.ShapeDtypeStruct(a.shape, a.dtype) for a in args)
+    key = (name, tuple((s.shape, str(s.dtype)) for s in specs))
     with _CALLS_LOCK:
-        key = (name, tuple((s.shape, str(s.dtype)) for s in specs))
-        if key not in _CALLS:
+        entry = _CALLS.setdefault(key, _Entry())
+    with entry.lock:
+        if entry.call is None:
             flat = lambda *a: tuple(jax.tree.leaves(fn(*a)))
             if cache_dir() is not None and jax.process_count() == 1:
                 flat = load_or_export(name, flat, *specs).call
-            _CALLS[key] = jax.jit(flat)
-        call = _CALLS[key]
+            entry.call = jax.jit(flat).lower(*specs).compile()
+        call = entry.call
     return lambda *a: jax.tree.unflatten(out_tree, call(*a))

@@ -38,7 +38,7 @@ or (for the norm) whose gait is unstable reports why (its :class:`~inerjax.resul
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import jax
@@ -47,11 +47,11 @@ import numpy as np
 
 from inerjax import robot, runs
 from inerjax.results import Result
-from inerjax.robot import Params, Settings, require_float64
+from inerjax.robot import PARAM_FIELDS, Params, Settings, require_float64
 
 from . import _batches as batches
 from . import _exported as exported
-from ._engine import params_matrix
+from ._engine import params_matrix, programs
 from ._fixed_point import check_names, evaluate, leaves_vector, with_leaves
 from ._floquet import check_method, difference_points
 from ._tolerance import (
@@ -248,14 +248,40 @@ _exact_jit = jax.jit(_sensitivity_gradients, static_argnames=("names", "settings
 _OUT_TREE = jax.tree.structure((GaitSensitivity(*[0] * 6, Linearisation(*[0] * 6)), 0))
 
 
-def _differences(params: Params, z, names, settings: Settings, tol: float):
-    """The ``"differences"`` program (one design, its Params as a vector): its traced
-    form kept on disk beside the gait engine's where a cache is set
+def _differences_program(names, settings: Settings, tol: float) -> Callable:
+    """The ``"differences"`` program (one design, its Params as a vector, and its fixed
+    point): its traced form kept on disk beside the gait engine's where a cache is set
     (``_exported.program``), so that a new process does not trace it again."""
-    vector = params_matrix(params)[0]  # on the host, as the engine's rows
+    f64 = jnp.result_type(float)
+    vector = jax.ShapeDtypeStruct((len(PARAM_FIELDS),), f64)
+    z = jax.ShapeDtypeStruct((6,), f64)
     name = f"gsn-differences-{'_'.join(names)}-{exported.settings_tag(settings)}-{tol!r}"
     fn = lambda v, z: _sensitivity_differences(Params.from_vector(v), z, names, settings, tol)
-    return exported.program(name, fn, _OUT_TREE, vector, z)(vector, z)
+    return exported.program(name, fn, _OUT_TREE, vector, z)
+
+
+def _differences(params: Params, z, names, settings: Settings, tol: float):
+    vector = params_matrix(params)[0]  # on the host, as the engine's rows
+    return _differences_program(names, settings, tol)(vector, z)
+
+
+def prepare(names: Sequence[str], settings: Settings = Settings(), *, tol: float = 1e-8) -> None:
+    """Build the programs a design problem in ``names`` evaluates: the gait engine's
+    solve program (:func:`inerjax.gait.programs`, on this thread) and the norm's
+    program of :func:`sensitivity_gradients` (on a thread of its own, traced once the
+    engine's is traced, while XLA compiles that: on 2 cores the two compilations then
+    overlap instead of following each other). Returns once the engine is built; a first
+    call of the norm's program before its build ends waits for it. Loaded, not
+    compiled, where the compilation cache holds them.
+
+    Args:
+        names: the Params leaves the programs differentiate in.
+        settings: the step map's integration settings.
+        tol: the norm's fixed-point tolerance (:func:`sensitivity_gradients`'s).
+    """
+    names = check_names(names)
+    build_norm = lambda: _differences_program(names, settings, tol)
+    programs(names, settings).build(False, then=build_norm)
 
 
 @runs.memoised("sensitivity_gradients")

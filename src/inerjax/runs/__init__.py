@@ -1,5 +1,8 @@
 """Run folders (the one writer of every file a command puts in one), the calls a run keeps so that it resumes, and job estimates."""
 
+from inerjax.runs._ahead import (
+    Ahead,
+)
 from inerjax.runs._budget import (
     check,
     format_duration,
@@ -38,6 +41,7 @@ from inerjax.runs._rundir import (
 )
 
 __all__ = [
+    "Ahead",
     "Background",
     "Cancelled",
     "CALLS_FOLDER",
