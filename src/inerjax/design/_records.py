@@ -56,10 +56,11 @@ def step_down_check(
 
 
 def checks_ahead(problem: DesignProblem, max_size: float) -> runs.Ahead:
-    """Step-down checks made ahead (:class:`inerjax.runs.Ahead`: at the lowest priority,
-    in the time a front's runs leave a core idle), for designs known before their
-    checks are due (the two ends' designs): ``add(design_key(theta, z), theta, z)``;
-    :func:`step_down_check` given it takes the check from there. Close it when done."""
+    """Step-down checks made ahead (:class:`inerjax.runs.Ahead`: on one thread at the
+    lowest priority, in the time a front's runs leave a core idle), for designs known
+    before their checks are due (the two ends' designs, a level's once its starts have
+    stopped): :func:`check_ahead` adds one; :func:`step_down_check` given it takes the
+    check from there. Close it when done."""
 
     def check(theta, z) -> gait.Tolerance:
         with gait.one_thread():  # one core: the run beside it has the other
