@@ -70,8 +70,10 @@ def check_stopped_levels(problem, levels, limits, state, ahead, done: set[int]) 
     still running finds a faster one feasible for it) and added to ``done``."""
     running = np.asarray(state.status) == Result.RUNNING
     for i, limit in enumerate(levels):
+        if i in done:
+            continue
         mine = [j for j, v in enumerate(limits) if v == float(limit)]
-        if i not in done and not running[mine].any():
+        if not running[mine].any():
             done.add(i)
             check_ahead(ahead, level_design(problem, state.history, float(limit)))
 

@@ -311,14 +311,14 @@ def pareto_front(
     checks = (max_size, min_step_down)
     ahead = checks_ahead(problem, max_size)
     try:
-        return traced_front(
+        return run_front(
             problem, points, robustness, starts, settings, lower, checks, say, seeds, ahead
         )
     finally:
         ahead.close()  # what it still has queued is not needed any more
 
 
-def traced_front(problem, points, robustness, starts, settings, lower, checks, say, seeds, ahead):
+def run_front(problem, points, robustness, starts, settings, lower, checks, say, seeds, ahead):
     """:func:`pareto_front`'s steps (its module docstring), ``checks = (max_size,
     min_step_down)``, with the step-down checks made ``ahead`` where they can be."""
     max_size = checks[0]

@@ -443,7 +443,7 @@ def gsn_columns(
     converged = np.asarray(status) == Result.CONVERGED
     if floquet_max is not None:
         unstable = converged & ~is_stable(floquet_max)  # NaN too: rejected as unstable
-        gsn[unstable & (np.asarray(floquet_max, float) >= 1.0)] = np.inf
+        gsn[unstable & ~np.isnan(np.asarray(floquet_max, float))] = np.inf
         converged &= ~unstable
     rows = np.flatnonzero(converged)
     if not rows.size:

@@ -188,8 +188,8 @@ def reference(
     """Speed, GSN and step-down tolerance of a design at its fixed point ``z``. The
     tolerance of a design that is one of the ``checked`` records (the same variables and
     fixed point, to the bit) is that record's: the same rollouts, not run again. The
-    rollouts come first: the paper design's reference is scored while the robust end's
-    thread compiles the norm's program, which the rollouts do not need."""
+    rollouts come first: they do not need the norm's program, which may still be
+    compiling on its own thread (:func:`inerjax.gait.prepare`)."""
     key = design_key(theta, z)
     same = [r for r in checked if r["found"] and record_key(problem, r) == key]
     if same:

@@ -174,10 +174,14 @@ class _Programs:
         ``then`` (another program's build, say) starts on a thread of its own once these
         are traced, while XLA compiles them (at once where nothing is to be built); its
         errors are dropped: what it built is built again, and raises, where it is used."""
+        if then is None:
+            with self._lock:
+                self._build(floquet)
+            return
         thread = threading.Thread(target=_quietly(then), name="inerjax-build")
         with self._lock:
-            self._build(floquet, thread.start if then is not None else None)
-        if then is not None and thread.ident is None:  # not started: nothing was traced
+            self._build(floquet, thread.start)
+        if thread.ident is None:  # not started: nothing was traced
             thread.start()
 
     def _build(self, floquet: bool, traced: Callable[[], None] | None = None) -> None:
@@ -231,11 +235,10 @@ class _Programs:
         return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
 
 
-def _quietly(fn: Callable[[], Any] | None) -> Callable[[], None]:
+def _quietly(fn: Callable[[], Any]) -> Callable[[], None]:
     def run() -> None:
         try:
-            if fn is not None:
-                fn()
+            fn()
         except Exception:  # built again where it is used, and raised there
             pass
 

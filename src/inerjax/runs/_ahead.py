@@ -41,8 +41,8 @@ class Ahead:
     ``add(key, *args)`` queues ``fn(*args)`` under ``key`` (once a key); ``take(key)``
     returns its result (its exception, raised again), waiting for it while it runs; a
     call still queued is taken off the queue, for the caller to make at its own priority
-    and on its own threads. :meth:`close` drops the queue and waits for the call
-    running, if any.
+    and on its own threads. :meth:`stop` drops the queue; :meth:`close` also waits for
+    the call running, if any.
     """
 
     def __init__(self, fn: Callable[..., Any]):
